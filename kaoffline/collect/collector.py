@@ -1,0 +1,166 @@
+"""`ka collect`: roll out a behaviour policy in a Fetch env into LeRobot and/or MCAP datasets.
+
+    from kaoffline.collect import CollectConfig, collect
+    summary = collect(CollectConfig(env_id="FetchPush-v4", policy="scripted", episodes=100, seed=0,
+                                    out="datasets/push-scripted"))
+
+Episodes are written in batches of `flush_every` (batch boundaries depend only on episode
+indices, so the same seed gives the same bytes); an interrupted run keeps every batch written and,
+on Ctrl-C, the completed episodes of the current one. Running the same command again continues.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from kaoffline.collect.rollout import episode_seeds, rollout
+from kaoffline.collect.sinks import Sink, open_sinks, provenance_for
+
+FORMATS = ("lerobot", "mcap", "both")
+
+
+class CollectError(ValueError):
+    """A bad `ka collect` request."""
+
+
+@dataclass
+class CollectConfig:
+    env_id: str
+    out: str
+    episodes: int
+    policy: str = "random"        # random | scripted | checkpoint path
+    zone: str = "all"             # all | near | far (FetchSlide only)
+    seed: int = 0
+    format: str = "lerobot"       # lerobot | mcap | both
+    workers: int = 1
+    noise_std: float = 0.0        # Gaussian action noise of the behaviour policy
+    random_eps: float = 0.0       # probability of a uniform random action
+    flush_every: int = 100        # episodes per written batch (one parquet / MCAP file each)
+    repo_id: str = field(default="")
+
+    def validate(self) -> None:
+        from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
+
+        if self.env_id not in FETCH_ENV_IDS:
+            raise CollectError(f"--env {self.env_id}: unknown env id, expected one of {', '.join(FETCH_ENV_IDS)}")
+        if self.zone not in ZONES:
+            raise CollectError(f"--zone {self.zone}: expected one of {', '.join(ZONES)}")
+        if self.zone != "all" and self.env_id not in ZONED_ENV_IDS:
+            raise CollectError(f"--zone {self.zone}: {self.env_id} has no goal zones (only {', '.join(ZONED_ENV_IDS)})")
+        if self.episodes <= 0:
+            raise CollectError(f"--episodes {self.episodes}: expected a positive number of episodes")
+        if self.workers <= 0:
+            raise CollectError(f"--workers {self.workers}: expected at least 1")
+        if self.format not in FORMATS:
+            raise CollectError(f"--format {self.format}: expected one of {', '.join(FORMATS)}")
+        if self.policy == "scripted" and not self.env_id.startswith(("FetchPush", "FetchSlide")):
+            raise CollectError(f"--policy scripted: no scripted expert for {self.env_id} (FetchPush-v4, FetchSlide-v4 have one)")
+
+
+# -- workers ------------------------------------------------------------------------------------
+_WORKER: dict = {}
+
+
+def _worker_setup(cfg: dict) -> None:
+    from kaoffline.envs import make_env
+    from kaoffline.policies import make_policy
+
+    _WORKER["env"] = make_env(cfg["env_id"], zone=cfg["zone"])
+    _WORKER["policy"] = make_policy(cfg["policy"], cfg["env_id"], noise_std=cfg["noise_std"], random_eps=cfg["random_eps"])
+    _WORKER["seed"] = cfg["seed"]
+
+
+def _run_episodes(indices: list[int]) -> list[dict[str, np.ndarray]]:
+    env, policy, seed = _WORKER["env"], _WORKER["policy"], _WORKER["seed"]
+    out = []
+    for i in indices:
+        reset_seed, rng = episode_seeds(seed, i)
+        out.append(rollout(env, policy, reset_seed, rng))
+    return out
+
+
+def iter_episodes(cfg: CollectConfig, start: int, stop: int, pool=None):
+    """Yield (index, episode) for indices start..stop-1, in order, from `pool` or this process."""
+    chunk = 4
+    batches = [list(range(i, min(i + chunk, stop))) for i in range(start, stop, chunk)]
+    results = pool.imap(_run_episodes, batches) if pool is not None else map(_run_episodes, batches)
+    for indices, episodes in zip(batches, results):
+        yield from zip(indices, episodes)
+
+
+# -- the command --------------------------------------------------------------------------------
+def collect(cfg: CollectConfig, progress: bool = True) -> dict:
+    """Collect `cfg.episodes` episodes into `cfg.out`, continuing what is already there."""
+    cfg.validate()
+    out = Path(cfg.out)
+    worker_cfg = {k: getattr(cfg, k) for k in ("env_id", "zone", "policy", "noise_std", "random_eps", "seed")}
+    _worker_setup(worker_cfg)  # in-process env: the schema (obs size) and a check that the policy loads
+    obs_dim = _WORKER["env"].obs_dim
+    meta = provenance_for(cfg, _WORKER["env"], _WORKER["policy"])
+    sinks: list[Sink] = open_sinks(out, cfg.format, meta, obs_dim, repo_id=cfg.repo_id or f"kaoffline/{out.name}")
+    done = min(s.n_episodes for s in sinks)
+    start_time = time.perf_counter()
+    n_new, n_success = 0, 0
+    pool = None
+    if cfg.workers > 1 and cfg.episodes - done > 4:
+        pool = mp.get_context("fork").Pool(cfg.workers, initializer=_worker_setup, initargs=(worker_cfg,))
+    buffer: list[dict] = []
+    bar = _progress(progress, cfg, done)
+    try:
+        with bar:
+            task = bar.add_task("collect", total=cfg.episodes, completed=done, rate="", success="")
+            for index, episode in iter_episodes(cfg, done, cfg.episodes, pool):
+                buffer.append(episode)
+                n_new += 1
+                n_success += bool(episode["next.success"][-1, 0])
+                if (index + 1) % cfg.flush_every == 0 or index + 1 == cfg.episodes:
+                    for s in sinks:
+                        s.append(buffer)
+                    buffer = []
+                elapsed = time.perf_counter() - start_time
+                bar.update(task, advance=1, rate=f"{n_new / elapsed:.1f} ep/s", success=f"success {n_success / n_new:.0%}")
+    except KeyboardInterrupt:
+        for s in sinks:
+            s.append(buffer)  # every completed episode stays
+        buffer = []
+        raise
+    finally:
+        if pool is not None:
+            pool.terminate()
+    for s in sinks:
+        s.close()
+    elapsed = time.perf_counter() - start_time
+    return {
+        "out": str(out), "format": cfg.format, "episodes": sinks[0].n_episodes, "new_episodes": n_new,
+        "new_success_rate": n_success / n_new if n_new else None, "seconds": elapsed,
+        "episodes_per_s": n_new / elapsed if n_new else None, "paths": [str(s.path) for s in sinks],
+        "config": asdict(cfg),
+    }
+
+
+class _NoBar:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def add_task(self, *a, **k):
+        return 0
+
+    def update(self, *a, **k):
+        pass
+
+
+def _progress(enabled: bool, cfg: CollectConfig, done: int):
+    if not enabled:
+        return _NoBar()
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(TextColumn(f"{cfg.env_id} {cfg.policy}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[success]}"), TimeRemainingColumn())

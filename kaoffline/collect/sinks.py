@@ -1,0 +1,145 @@
+"""Where collected episodes go: one small interface over the LeRobot and MCAP backends."""
+
+from __future__ import annotations
+
+import importlib.metadata as md
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from kaoffline.data.lerobot_io import PROVENANCE, LeRobotWriter, read_info
+from kaoffline.data.mcap_io import mcap_files, read_mcap, write_mcap
+from kaoffline.data.schema import DataError, collect_features
+
+SCHEMA_VERSION = "kaoffline.collect/1"
+# provenance fields that must match for a run to continue an existing output
+RESUME_KEYS = ("schema", "env_id", "zone", "behaviour_policy", "seed", "observation_dim")
+
+
+class OutputError(DataError):
+    """An output folder that cannot be written or continued."""
+
+
+def package_versions() -> dict[str, str]:
+    out = {}
+    for name in ("kaoffline", "lerobot", "gymnasium", "gymnasium-robotics", "mujoco", "mcap", "numpy", "torch"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def provenance_for(cfg, env, policy) -> dict:
+    from kaoffline.envs.zones import REACH_X_BY_Y, REACH_Y
+
+    return {
+        "schema": SCHEMA_VERSION,
+        "kind": "collected",
+        "env_id": cfg.env_id,
+        "env_version": cfg.env_id.rsplit("-", 1)[-1],
+        "zone": cfg.zone,
+        "reach_threshold": {"y": REACH_Y.tolist(), "x": REACH_X_BY_Y.tolist(),
+                            "rule": "near: goal x <= reach_x(goal y), linear in y"},
+        "distance_threshold": env.distance_threshold,
+        "behaviour_policy": {"spec": cfg.policy, "name": policy.name, "noise_std": cfg.noise_std, "random_eps": cfg.random_eps},
+        "seed": cfg.seed,
+        "observation_dim": env.obs_dim,
+        "episode_length": 50,
+        "contact": "gripper (link + fingers) / object contact in any of the 20 substeps",
+        "packages": package_versions(),
+    }
+
+
+def _check_resumable(path: Path, existing: dict, meta: dict) -> None:
+    for key in RESUME_KEYS:
+        if existing.get(key) != meta.get(key):
+            raise OutputError(f"{path}: holds a dataset with {key}={json.dumps(existing.get(key))}, "
+                              f"this run has {key}={json.dumps(meta.get(key))}; refusing to mix them (choose another --out)")
+
+
+def _check_writable(folder: Path) -> None:
+    probe = folder if folder.exists() else folder.parent
+    while not probe.exists():
+        probe = probe.parent
+    if not os.access(probe, os.W_OK):
+        raise OutputError(f"{folder}: cannot write here ({probe} is not writable)")
+
+
+class Sink:
+    path: Path
+    n_episodes: int
+
+    def append(self, episodes: list[dict[str, np.ndarray]]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class LeRobotSink(Sink):
+    def __init__(self, path: Path, meta: dict, features: dict, repo_id: str):
+        self.path = path
+        _check_writable(path)
+        if path.exists() and any(path.iterdir()):
+            prov = path / PROVENANCE
+            if not prov.exists():
+                raise OutputError(f"{path}: exists and is not a kaoffline dataset (no {PROVENANCE}); refusing to overwrite")
+            try:
+                existing = json.loads(prov.read_text())
+            except json.JSONDecodeError:
+                raise OutputError(f"{prov}: not valid JSON; refusing to overwrite") from None
+            _check_resumable(path, existing, meta)
+            info = read_info(path)
+            if {k: list(v["shape"]) for k, v in features.items()} != {k: list(info["features"].get(k, {}).get("shape", [])) for k in features}:
+                raise OutputError(f"{path / 'meta/info.json'}: features differ from the collection schema; refusing to mix")
+            self.writer = LeRobotWriter.open_for_append(path, features, repo_id, meta)
+        else:
+            self.writer = LeRobotWriter(path, features, repo_id, meta)
+
+    @property
+    def n_episodes(self) -> int:
+        return self.writer.total_episodes
+
+    def append(self, episodes):
+        self.writer.append(episodes)
+
+
+class McapSink(Sink):
+    """A folder of MCAP files, one per batch: episodes-<first index>.mcap."""
+
+    def __init__(self, path: Path, meta: dict, features: dict):
+        self.path, self.meta, self.features = path, meta, features
+        _check_writable(path)
+        self.n_episodes = 0
+        if path.exists() and any(path.iterdir()):
+            if not list(path.glob("episodes-*.mcap")):
+                raise OutputError(f"{path}: exists and holds no kaoffline MCAP recording; refusing to overwrite")
+            for tmp in path.glob(".*.tmp"):
+                tmp.unlink()
+            episodes, existing, _ = read_mcap(path)
+            _check_resumable(path, existing, meta)
+            self.n_episodes = len(episodes)
+
+    def append(self, episodes):
+        if episodes:
+            write_mcap(self.path / f"episodes-{self.n_episodes:06d}.mcap", episodes, self.n_episodes, self.features, self.meta)
+            self.n_episodes += len(episodes)
+
+
+def open_sinks(out: Path, fmt: str, meta: dict, obs_dim: int, repo_id: str) -> list[Sink]:
+    features = collect_features(obs_dim)
+    sinks: list[Sink] = []
+    if fmt in ("lerobot", "both"):
+        sinks.append(LeRobotSink(out, meta, features, repo_id))
+    if fmt == "mcap":
+        sinks.append(McapSink(out, meta, features))
+    if fmt == "both":
+        sinks.append(McapSink(out / "mcap", meta, features))
+    counts = {s.n_episodes for s in sinks}
+    if len(counts) > 1:
+        raise OutputError(f"{out}: the LeRobot dataset and the MCAP recording hold different episode counts {sorted(counts)}")
+    return sinks
+
+
+__all__ = ["LeRobotSink", "McapSink", "OutputError", "Sink", "mcap_files", "open_sinks", "provenance_for"]

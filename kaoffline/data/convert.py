@@ -1,0 +1,47 @@
+"""`ka convert SRC DST`: MCAP recording <-> LeRobot dataset, lossless both ways."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from kaoffline.data.lerobot_io import LeRobotWriter, read_frames, read_info, read_provenance, split_episodes
+from kaoffline.data.mcap_io import read_mcap, write_mcap
+from kaoffline.data.schema import DataError
+
+
+def is_mcap(path: Path) -> bool:
+    path = Path(path)
+    return path.suffix == ".mcap" or (path.is_dir() and any(path.glob("*.mcap")) and not (path / "meta/info.json").exists())
+
+
+def load_episodes(src: Path) -> tuple[list[dict], dict, dict]:
+    """(episodes, provenance, features) of a LeRobot dataset or an MCAP recording."""
+    src = Path(src)
+    if not src.exists():
+        raise DataError(f"{src}: no such file or folder")
+    if is_mcap(src):
+        return read_mcap(src)
+    info = read_info(src)
+    features = {k: {**v, "shape": tuple(v["shape"])} for k, v in info["features"].items()
+                if k not in ("timestamp", "frame_index", "episode_index", "index", "task_index")}
+    frames = read_frames(src)
+    return split_episodes(frames, features), read_provenance(src), features
+
+
+def convert(src: Path, dst: Path, batch: int = 100) -> dict:
+    """Convert between formats: DST ending in .mcap (or SRC a LeRobot folder) writes MCAP."""
+    src, dst = Path(src), Path(dst)
+    if dst.exists() and (dst.is_file() or any(dst.iterdir())):
+        raise DataError(f"{dst}: already exists; refusing to overwrite")
+    episodes, meta, features = load_episodes(src)
+    if is_mcap(src):
+        writer = LeRobotWriter(dst, features, repo_id=f"kaoffline/{dst.name}", meta=meta)
+        for i in range(0, len(episodes), batch):
+            writer.append(episodes[i:i + batch])
+        return {"from": "mcap", "to": "lerobot", "episodes": len(episodes), "out": str(dst)}
+    if dst.suffix == ".mcap":
+        write_mcap(dst, episodes, 0, features, meta)
+    else:
+        for i in range(0, len(episodes), batch):
+            write_mcap(dst / f"episodes-{i:06d}.mcap", episodes[i:i + batch], i, features, meta)
+    return {"from": "lerobot", "to": "mcap", "episodes": len(episodes), "out": str(dst)}

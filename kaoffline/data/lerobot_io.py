@@ -1,0 +1,293 @@
+"""LeRobot v3.0 datasets: a bulk, crash-safe writer and a fast reader.
+
+The writer produces what `LeRobotDataset(repo_id, root=DIR)` loads: `data/chunk-000/file-NNN.parquet`
+(one row group per episode), `meta/episodes/chunk-000/file-NNN.parquet` with per-episode stats,
+`meta/info.json`, `meta/stats.json`, `meta/tasks.parquet`, plus our `meta/kaoffline.json`.
+LeRobot's own `add_frame`/`save_episode` path validates and converts frame by frame (~9 episodes/s
+here); this writes whole batches of episodes with pyarrow, using LeRobot's own feature schema,
+info template and stats aggregation.
+
+Crash safety: each `append` writes files under temporary names and renames them into place,
+data first, then the episode index, then stats and info. LeRobot counts episodes from
+info.json and the episode index, so a kill at any point leaves a dataset that loads with every
+episode of the earlier appends; `open_for_append` drops a data file that no episode references.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from kaoffline.data.schema import FPS, TASK, DataError
+
+QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
+PROVENANCE = "meta/kaoffline.json"
+DEFAULT_FEATURES = {
+    "timestamp": {"dtype": "float32", "shape": (1,), "names": None},
+    "frame_index": {"dtype": "int64", "shape": (1,), "names": None},
+    "episode_index": {"dtype": "int64", "shape": (1,), "names": None},
+    "index": {"dtype": "int64", "shape": (1,), "names": None},
+    "task_index": {"dtype": "int64", "shape": (1,), "names": None},
+}
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def write_json_atomic(path: Path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+
+
+def _write_parquet_atomic(table: pa.Table, path: Path, row_group_sizes: list[int] | None = None) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")  # not *.parquet: LeRobot's glob never sees it
+    writer = pq.ParquetWriter(str(tmp), table.schema, compression="snappy", use_dictionary=True)
+    try:
+        start = 0
+        for size in row_group_sizes or [table.num_rows]:
+            writer.write_table(table.slice(start, size))
+            start += size
+    finally:
+        writer.close()
+    os.replace(tmp, path)
+
+
+def episode_stats(values: np.ndarray) -> dict[str, np.ndarray]:
+    """LeRobot-style stats per episode for values (E, T, D): each (E, D), count (E, 1)."""
+    v = values.astype(np.float64)
+    stats = {"min": v.min(axis=1), "max": v.max(axis=1), "mean": v.mean(axis=1), "std": v.std(axis=1),
+             "count": np.full((len(v), 1), v.shape[1], dtype=np.int64)}
+    for q, arr in zip(QUANTILES, np.quantile(v, QUANTILES, axis=1)):
+        stats[f"q{int(q * 100):02d}"] = arr
+    return stats
+
+
+def _column(values: np.ndarray, spec: dict) -> pa.Array:
+    dtype = pa.from_numpy_dtype(np.dtype(spec["dtype"]))
+    if tuple(spec["shape"]) == (1,):
+        return pa.array(values.reshape(-1), type=dtype)
+    flat = pa.array(values.reshape(-1), type=dtype)
+    return pa.FixedSizeListArray.from_arrays(flat, int(np.prod(spec["shape"])))
+
+
+def _list_column(values: np.ndarray) -> pa.Array:
+    """(E, D) -> list<element> column (the layout LeRobot's episode index uses)."""
+    e, d = values.shape
+    offsets = pa.array(np.arange(0, (e + 1) * d, d, dtype=np.int32))
+    return pa.ListArray.from_arrays(offsets, pa.array(values.reshape(-1)))
+
+
+class LeRobotWriter:
+    """Appends batches of episodes to a LeRobot v3.0 dataset at `root`."""
+
+    def __init__(self, root: Path, features: dict[str, dict], repo_id: str, meta: dict, robot_type: str | None = None):
+        self.root = Path(root)
+        self.repo_id = repo_id
+        self.features = {**features, **DEFAULT_FEATURES}
+        self.user_features = features
+        self.meta = meta
+        self.robot_type = robot_type
+        self.total_episodes = 0
+        self.total_frames = 0
+        self.next_file = 0
+        self.stats: dict | None = None
+        from lerobot.datasets.feature_utils import get_hf_features_from_features
+
+        self.schema = get_hf_features_from_features(self.features).arrow_schema
+
+    # -- opening ------------------------------------------------------------------------------
+    @classmethod
+    def open_for_append(cls, root: Path, features: dict[str, dict], repo_id: str, meta: dict) -> "LeRobotWriter":
+        """Continue an existing dataset: counts from info.json, unreferenced data files removed."""
+        root = Path(root)
+        info = json.loads((root / "meta/info.json").read_text())
+        w = cls(root, features, repo_id, meta, info.get("robot_type"))
+        w.total_episodes, w.total_frames = info["total_episodes"], info["total_frames"]
+        ep_files = sorted((root / "meta/episodes").glob("*/*.parquet"))
+        referenced = set()
+        for f in ep_files:
+            t = pq.read_table(f, columns=["data/file_index"])
+            referenced.update(t.column(0).to_pylist())
+        for f in sorted((root / "data").glob("*/*.parquet")):
+            if int(f.stem.split("-")[1]) not in referenced:
+                f.unlink()  # written by an append that was killed before its episode index landed
+        for f in ep_files:
+            if int(f.stem.split("-")[1]) not in referenced:
+                f.unlink()
+        w.next_file = max(referenced) + 1 if referenced else 0
+        w.stats = _load_stats(root)
+        return w
+
+    # -- writing ------------------------------------------------------------------------------
+    def append(self, episodes: list[dict[str, np.ndarray]]) -> None:
+        """Write `episodes` (each a dict of (T, ...) arrays of `features`) as one data file."""
+        if not episodes:
+            return
+        lengths = [len(next(iter(ep.values()))) for ep in episodes]
+        n = sum(lengths)
+        cols = {k: np.concatenate([ep[k] for ep in episodes]) for k in self.user_features}
+        ep_index = np.repeat(np.arange(self.total_episodes, self.total_episodes + len(episodes)), lengths)
+        frame_index = np.concatenate([np.arange(t) for t in lengths])
+        cols["timestamp"] = (frame_index / FPS).astype(np.float32)
+        cols["frame_index"] = frame_index.astype(np.int64)
+        cols["episode_index"] = ep_index.astype(np.int64)
+        cols["index"] = np.arange(self.total_frames, self.total_frames + n, dtype=np.int64)
+        cols["task_index"] = np.zeros(n, dtype=np.int64)
+        table = pa.Table.from_arrays([_column(cols[k], self.features[k]) for k in self.schema.names], schema=self.schema)
+
+        file_index = self.next_file
+        first_write = not (self.root / "meta/info.json").exists()
+        target = self.root
+        if first_write:  # build the whole first version elsewhere, then one rename
+            target = self.root.with_name(f".{self.root.name}.creating")
+            shutil.rmtree(target, ignore_errors=True)
+        _write_parquet_atomic(table, target / f"data/chunk-000/file-{file_index:03d}.parquet", lengths)
+        batch_stats = self._episode_index(episodes, lengths, cols, file_index, target)
+        self.stats = batch_stats if self.stats is None else _aggregate([self.stats, batch_stats])
+        self.total_episodes += len(episodes)
+        self.total_frames += n
+        self.next_file += 1
+        if first_write:
+            _write_parquet_atomic(pa.table({"task_index": pa.array([0], pa.int64()), "task": [TASK]}),
+                                  target / "meta/tasks.parquet")
+            write_json_atomic(target / PROVENANCE, self.meta)
+        write_json_atomic(target / "meta/stats.json", _serialise(self.stats))
+        write_json_atomic(target / "meta/info.json", self._info())
+        if first_write:
+            if self.root.exists():
+                self.root.rmdir()  # an empty folder the user made; anything else was refused earlier
+            os.replace(target, self.root)
+
+    def _episode_index(self, episodes, lengths, cols, file_index, target) -> dict:
+        e = len(episodes)
+        starts = self.total_frames + np.concatenate([[0], np.cumsum(lengths)[:-1]])
+        columns = {
+            "episode_index": pa.array(np.arange(self.total_episodes, self.total_episodes + e, dtype=np.int64)),
+            "tasks": pa.array([[TASK]] * e, type=pa.list_(pa.string())),
+            "length": pa.array(np.array(lengths, dtype=np.int64)),
+            "data/chunk_index": pa.array(np.zeros(e, dtype=np.int64)),
+            "data/file_index": pa.array(np.full(e, file_index, dtype=np.int64)),
+            "dataset_from_index": pa.array(starts.astype(np.int64)),
+            "dataset_to_index": pa.array((starts + lengths).astype(np.int64)),
+        }
+        batch_stats = {}
+        same_length = len(set(lengths)) == 1
+        for key in self.features:
+            per_ep = self._per_episode_stats(cols[key], lengths, same_length)
+            for stat, values in per_ep.items():
+                columns[f"stats/{key}/{stat}"] = _list_column(values)
+            batch_stats[key] = _aggregate_rows(per_ep)
+        columns["meta/episodes/chunk_index"] = pa.array(np.zeros(e, dtype=np.int64))
+        columns["meta/episodes/file_index"] = pa.array(np.full(e, file_index, dtype=np.int64))
+        _write_parquet_atomic(pa.table(columns), target / f"meta/episodes/chunk-000/file-{file_index:03d}.parquet")
+        return batch_stats
+
+    @staticmethod
+    def _per_episode_stats(values: np.ndarray, lengths: list[int], same_length: bool) -> dict[str, np.ndarray]:
+        values = values.reshape(len(values), -1)
+        if same_length:
+            return episode_stats(values.reshape(len(lengths), lengths[0], -1))
+        parts = np.split(values, np.cumsum(lengths)[:-1])
+        rows = [episode_stats(p[None]) for p in parts]
+        return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
+
+    def _info(self) -> dict:
+        from lerobot.datasets.dataset_metadata import CODEBASE_VERSION
+        from lerobot.datasets.feature_utils import create_empty_dataset_info
+
+        info = create_empty_dataset_info(CODEBASE_VERSION, FPS, _json_features(self.features), use_videos=False,
+                                         robot_type=self.robot_type).to_dict()
+        info.update(total_episodes=self.total_episodes, total_frames=self.total_frames, total_tasks=1,
+                    splits={"train": f"0:{self.total_episodes}"})
+        return info
+
+
+def _json_features(features: dict) -> dict:
+    return {k: {**v, "shape": list(v["shape"])} for k, v in features.items()}
+
+
+def _aggregate_rows(per_ep: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    rows = [{k: v[i] for k, v in per_ep.items()} for i in range(len(per_ep["count"]))]
+    return _aggregate_feature(rows)
+
+
+def _aggregate_feature(rows: list[dict]) -> dict[str, np.ndarray]:
+    from lerobot.datasets.compute_stats import aggregate_feature_stats
+
+    return aggregate_feature_stats(rows)
+
+
+def _aggregate(stats_list: list[dict]) -> dict:
+    return {k: _aggregate_feature([s[k] for s in stats_list]) for k in stats_list[0]}
+
+
+def _serialise(stats: dict) -> dict:
+    return {k: {s: np.asarray(v).tolist() for s, v in d.items()} for k, d in stats.items()}
+
+
+def _load_stats(root: Path) -> dict | None:
+    path = root / "meta/stats.json"
+    if not path.exists():
+        return None
+    raw = json.loads(path.read_text())
+    return {k: {s: np.asarray(v) for s, v in d.items()} for k, d in raw.items()}
+
+
+# -- reading ------------------------------------------------------------------------------------
+def read_info(root: Path) -> dict:
+    path = Path(root) / "meta/info.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DataError(f"{path}: not found (expected a LeRobot v3.0 dataset folder)") from None
+    except json.JSONDecodeError as e:
+        raise DataError(f"{path}: not valid JSON ({e})") from None
+
+
+def read_provenance(root: Path) -> dict:
+    path = Path(root) / PROVENANCE
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DataError(f"{path}: not found (not a kaoffline dataset)") from None
+    except json.JSONDecodeError as e:
+        raise DataError(f"{path}: not valid JSON ({e})") from None
+
+
+def read_frames(root: Path, columns: list[str] | None = None) -> dict[str, np.ndarray]:
+    """Every frame of the episodes info.json counts, as numpy arrays (N, ...), in index order."""
+    root = Path(root)
+    info = read_info(root)
+    files = sorted((root / "data").glob("*/*.parquet"))
+    if not files:
+        raise DataError(f"{root / 'data'}: no parquet files (expected data/chunk-*/file-*.parquet)")
+    table = pa.concat_tables([pq.read_table(f, columns=columns and [*columns, "index", "episode_index"]) for f in files])
+    table = table.sort_by("index").filter(pa.compute.less(table.sort_by("index")["episode_index"], info["total_episodes"]))
+    out = {}
+    for name in table.column_names:
+        col = table.column(name).combine_chunks()
+        if pa.types.is_fixed_size_list(col.type):
+            out[name] = col.values.to_numpy(zero_copy_only=False).reshape(len(col), col.type.list_size)
+        else:
+            out[name] = col.to_numpy(zero_copy_only=False).reshape(len(col), 1)
+            if name in DEFAULT_FEATURES and name != "timestamp":
+                out[name] = out[name][:, 0]
+    return out
+
+
+def split_episodes(frames: dict[str, np.ndarray], keys) -> list[dict[str, np.ndarray]]:
+    """Frames (N, ...) with `episode_index` -> one dict of arrays per episode."""
+    ep = frames["episode_index"]
+    bounds = np.flatnonzero(np.diff(ep)) + 1
+    idx = np.split(np.arange(len(ep)), bounds)
+    return [{k: frames[k][i] for k in keys} for i in idx]

@@ -1,2 +1,54 @@
-def main():
-    print("ka")
+"""`ka`: the kaoffline command line.
+
+    ka collect --env FetchPush-v4 --policy scripted --episodes 100 --seed 0 --out datasets/push
+    ka convert datasets/push datasets/push-mcap        # LeRobot -> MCAP (and back)
+
+Every command exits non-zero with one line naming what was wrong on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import warnings
+
+from kaoffline.cli import collect_cmd, convert_cmd
+
+COMMANDS = {"collect": collect_cmd, "convert": convert_cmd}
+
+
+def quiet_third_party() -> None:
+    """No video is used: silence torchcodec's FFmpeg warning and the gymnasium-robotics banner."""
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
+    warnings.filterwarnings("ignore", message=".*torchcodec.*")
+    warnings.filterwarnings("ignore", module="gymnasium_robotics.*")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="ka", description="Rewards-prediction credit assignment, dataset-first.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, module in COMMANDS.items():
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    quiet_third_party()
+    args = build_parser().parse_args(argv)
+    from kaoffline.errors import KaError
+
+    try:
+        return COMMANDS[args.command].run(args) or 0
+    except KaError as e:
+        print(f"ka {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"ka {args.command}: interrupted; what was written is kept (run the same command to continue)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

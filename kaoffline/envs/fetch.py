@@ -62,9 +62,13 @@ def compute_success(achieved_goal, desired_goal, threshold: float = 0.05) -> np.
 
 
 def _gym_env(env_id: str):
+    import contextlib
+    import io
+
     import gymnasium as gym
 
-    with warnings.catch_warnings():
+    # gymnasium-robotics prints a notice about the Adroit envs to stderr on import; not ours to show
+    with warnings.catch_warnings(), contextlib.redirect_stderr(io.StringIO()):
         warnings.simplefilter("ignore")
         import gymnasium_robotics  # noqa: F401  (registers the Fetch envs)
 

@@ -108,7 +108,10 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     n_new, n_success = 0, 0
     pool = None
     if cfg.workers > 1 and cfg.episodes - done > 4:
-        pool = mp.get_context("fork").Pool(cfg.workers, initializer=_worker_setup, initargs=(worker_cfg,))
+        # forkserver, not fork: this process already runs torch's threads (LeRobot imports it)
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["kaoffline.envs", "kaoffline.policies", "kaoffline.collect.rollout"])
+        pool = ctx.Pool(cfg.workers, initializer=_worker_setup, initargs=(worker_cfg,))
     buffer: list[dict] = []
     bar = _progress(progress, cfg, done)
     try:

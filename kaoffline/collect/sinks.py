@@ -64,6 +64,8 @@ def _check_writable(folder: Path) -> None:
     probe = folder if folder.exists() else folder.parent
     while not probe.exists():
         probe = probe.parent
+    if not probe.is_dir():
+        raise OutputError(f"{folder}: cannot create a folder here ({probe} is a file)")
     if not os.access(probe, os.W_OK):
         raise OutputError(f"{folder}: cannot write here ({probe} is not writable)")
 

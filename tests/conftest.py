@@ -1,0 +1,33 @@
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _hf_cache(tmp_path_factory):
+    # LeRobot's reader builds an Arrow copy of the data under HF_DATASETS_CACHE: keep it in tmp
+    os.environ["HF_DATASETS_CACHE"] = str(tmp_path_factory.mktemp("hf-datasets-cache"))
+
+
+def ka(*args, check=True, **kw) -> subprocess.CompletedProcess:
+    """Run the real `ka` command line in a subprocess."""
+    r = subprocess.run([sys.executable, "-m", "kaoffline.cli.main", *map(str, args)], capture_output=True, text=True, **kw)
+    if check and r.returncode != 0:
+        raise AssertionError(f"ka {' '.join(map(str, args))} failed:\n{r.stdout}\n{r.stderr}")
+    return r
+
+
+def tree_bytes(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(Path(root).rglob("*")) if p.is_file()}
+
+
+def load_lerobot(root: Path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset("kaoffline/test", root=root)

@@ -1,0 +1,78 @@
+import numpy as np
+import pytest
+
+from kaoffline.envs import FETCH_ENV_IDS, EnvError, compute_reward, make_env
+
+
+def _gym(env_id):
+    import gymnasium as gym
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)
+    return gym.make(env_id)
+
+
+@pytest.mark.parametrize("env_id", FETCH_ENV_IDS)
+def test_fast_step_equals_gymnasium_robotics(env_id):
+    fast, ref = make_env(env_id), _gym(env_id)
+    rng = np.random.default_rng(0)
+    for episode in range(3):
+        obs = fast.reset(seed=episode)
+        ref_obs, _ = ref.reset(seed=episode)
+        for key in ref_obs:
+            np.testing.assert_array_equal(obs[key], ref_obs[key])
+        for _ in range(50):
+            action = rng.uniform(-1, 1, 4).astype(np.float32)
+            step = fast.step(action)
+            ref_obs, ref_reward, _, _, info = ref.step(action)
+            for key in ref_obs:
+                np.testing.assert_array_equal(step.obs[key], ref_obs[key], err_msg=key)
+            assert step.reward == ref_reward
+            assert step.success == bool(info["is_success"])
+
+
+def test_compute_reward_equals_env_on_batches():
+    env = _gym("FetchPush-v4").unwrapped
+    rng = np.random.default_rng(1)
+    a = rng.uniform(1.0, 1.5, (1000, 3))
+    b = a + rng.normal(0, 0.05, (1000, 3))
+    np.testing.assert_array_equal(compute_reward(a, b, 0.05), env.compute_reward(a, b, {}))
+    assert set(np.unique(compute_reward(a, b))) == {-1.0, 0.0}
+
+
+def _end_of_step_contact(env) -> bool:
+    d = env.data
+    return bool(env._touch_table[d.contact.geom1, d.contact.geom2].any())
+
+
+def test_contact_truth_catches_hits_inside_one_step_and_gate_misses_none():
+    """Scripted Slide strikes: the substep scan sees contacts an end-of-step check misses, and
+    the distance gate never drops a contact the exhaustive scan finds."""
+    from kaoffline.collect import episode_seeds
+    from kaoffline.policies import make_policy
+
+    gated, exact = make_env("FetchSlide-v4"), make_env("FetchSlide-v4")
+    exact.exact_contact = True
+    policy = make_policy("scripted", "FetchSlide-v4", noise_std=0.3)
+    inside_only = total = 0
+    for i in range(12):
+        seed, rng = episode_seeds(0, i)
+        obs = gated.reset(seed=seed)
+        exact.reset(seed=seed)
+        policy.reset()
+        for _ in range(50):
+            action = policy.act(obs, rng)
+            s1, s2 = gated.step(action), exact.step(action)
+            assert s1.contact == s2.contact
+            np.testing.assert_array_equal(s1.obs["observation"], s2.obs["observation"])
+            total += s2.contact
+            inside_only += s2.contact and not _end_of_step_contact(exact)
+            obs = s1.obs
+    assert total > 0 and inside_only > 0
+
+
+def test_bad_env_requests():
+    with pytest.raises(EnvError, match="unknown env id"):
+        make_env("FetchFoo-v4")
+    with pytest.raises(EnvError, match="no|none"):
+        make_env("FetchPush-v4", zone="far")

@@ -1,0 +1,162 @@
+"""Collection speed, every figure a ratio against a baseline measured in this run.
+
+    .venv/bin/python bench/collect.py [--env FetchPush-v4] [--episodes 200]
+
+Prints: env steps/s of a plain `gymnasium.make` step loop, of the simulator alone
+(`mj_step(nstep=20)` per env step) and of `kaoffline.collect` into a LeRobot dataset with 1 and 2
+workers; the share of collection time spent writing; LeRobot's add_frame/save_episode writer
+against ours on the same episodes; and the cost of the substep contact scan.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def gym_loop(env_id: str, actions: np.ndarray, seeds: list[int]) -> float:
+    import gymnasium as gym
+
+    from kaoffline.envs.fetch import _gym_env
+
+    _gym_env(env_id)  # registers quietly
+    env = gym.make(env_id)
+    t = time.perf_counter()
+    for seed, episode in zip(seeds, actions):
+        env.reset(seed=seed)
+        for a in episode:
+            env.step(a)
+    return time.perf_counter() - t
+
+
+def sim_only(env_id: str, actions: np.ndarray, seeds: list[int]) -> float:
+    import mujoco
+
+    from kaoffline.envs import make_env
+
+    env = make_env(env_id)
+    m, d = env.model, env.data
+    t = time.perf_counter()
+    for seed, episode in zip(seeds, actions):
+        env.reset(seed=seed)
+        for _ in episode:
+            mujoco.mj_step(m, d, nstep=20)
+    return time.perf_counter() - t
+
+
+def fast_steps(env_id: str, actions: np.ndarray, seeds: list[int], exact_contact: bool) -> float:
+    from kaoffline.envs import make_env
+
+    env = make_env(env_id)
+    env.exact_contact = exact_contact
+    t = time.perf_counter()
+    for seed, episode in zip(seeds, actions):
+        env.reset(seed=seed)
+        for a in episode:
+            env.step(a)
+    return time.perf_counter() - t
+
+
+def collect_run(env_id: str, episodes: int, workers: int, out: Path) -> tuple[float, list]:
+    from kaoffline.collect import CollectConfig, collect
+    from kaoffline.data.lerobot_io import LeRobotWriter
+
+    timed = []
+    original = LeRobotWriter.append
+
+    def timed_append(self, eps):
+        t = time.perf_counter()
+        original(self, eps)
+        timed.append(time.perf_counter() - t)
+
+    LeRobotWriter.append = timed_append
+    try:
+        t = time.perf_counter()
+        collect(CollectConfig(env_id=env_id, out=str(out), episodes=episodes, policy="random", seed=0, workers=workers), progress=False)
+        return time.perf_counter() - t, timed
+    finally:
+        LeRobotWriter.append = original
+
+
+def lerobot_native_write(episodes: list[dict], root: Path) -> float:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from kaoffline.data.schema import FPS, TASK, collect_features
+
+    features = collect_features(episodes[0]["observation.state"].shape[1])
+    t = time.perf_counter()
+    ds = LeRobotDataset.create("bench/native", fps=FPS, root=root, features=features, use_videos=False)
+    for ep in episodes:
+        for i in range(len(ep["action"])):
+            ds.add_frame({**{k: ep[k][i] for k in features}, "task": TASK})
+        ds.save_episode()
+    ds.finalize()
+    return time.perf_counter() - t
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--env", default="FetchPush-v4")
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--native-episodes", type=int, default=20)
+    args = p.parse_args()
+    import logging
+
+    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
+    import datasets
+    import lerobot.datasets.compute_stats  # noqa: F401  (import torch and LeRobot before any timing)
+    import lerobot.datasets.feature_utils  # noqa: F401
+
+    datasets.disable_progress_bars()
+    from kaoffline.collect import episode_seeds
+    from kaoffline.data import read_frames, split_episodes
+    from kaoffline.data.lerobot_io import LeRobotWriter
+
+    n, steps = args.episodes, args.episodes * 50
+    seeds = [episode_seeds(0, i)[0] for i in range(n)]
+    actions = np.stack([episode_seeds(0, i)[1].uniform(-1, 1, (50, 4)).astype(np.float32) for i in range(n)])
+    tmp = Path(tempfile.mkdtemp(prefix="kaoffline-bench-"))
+    try:
+        t_gym = gym_loop(args.env, actions, seeds)
+        t_sim = sim_only(args.env, actions, seeds)
+        t_fast = fast_steps(args.env, actions, seeds, exact_contact=False)
+        t_scan = fast_steps(args.env, actions, seeds, exact_contact=True)
+        t_c1, writes1 = collect_run(args.env, n, 1, tmp / "w1")
+        t_c2, _ = collect_run(args.env, n, 2, tmp / "w2")
+        frames = read_frames(tmp / "w1")
+        episodes = split_episodes(frames, [k for k in frames if "." in k or k == "action"])[: args.native_episodes]
+        t_native = lerobot_native_write(episodes, tmp / "native")
+        writer = LeRobotWriter(tmp / "bulk", {k: v for k, v in __import__("kaoffline.data.schema", fromlist=["x"]).collect_features(25).items()},
+                               "bench/bulk", meta={})
+        t = time.perf_counter()
+        writer.append(episodes)
+        t_bulk = time.perf_counter() - t
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+    rate = lambda t: steps / t  # noqa: E731
+    print(f"{args.env}, {n} random-policy episodes ({steps} env steps), one process unless stated")
+    print(f"  gymnasium.make step loop (no writing)   {rate(t_gym):8.0f} steps/s   1.00x  (baseline)")
+    print(f"  simulator only, mj_step(nstep=20)        {rate(t_sim):8.0f} steps/s   {t_gym / t_sim:.2f}x gym")
+    print(f"  kaoffline FetchEnv.step (gated contact)  {rate(t_fast):8.0f} steps/s   {t_gym / t_fast:.2f}x gym   {t_sim / t_fast:.2f}x sim-only")
+    print(f"  kaoffline FetchEnv.step (scan every substep) {rate(t_scan):4.0f} steps/s   contact gate saves {t_scan / t_fast:.2f}x")
+    print(f"  ka collect -> LeRobot, 1 worker          {rate(t_c1):8.0f} steps/s   {t_gym / t_c1:.2f}x gym   {t_sim / t_c1:.2f}x sim-only")
+    print(f"  ka collect -> LeRobot, 2 workers         {rate(t_c2):8.0f} steps/s   {t_gym / t_c2:.2f}x gym   {t_c1 / t_c2:.2f}x 1 worker")
+    print(f"  writing share of 1-worker collection     {sum(writes1) / t_c1:8.1%}")
+    print(f"  LeRobot add_frame/save_episode           {args.native_episodes / t_native:8.1f} episodes/s")
+    print(f"  kaoffline bulk writer, same episodes     {args.native_episodes / t_bulk:8.1f} episodes/s   {t_native / t_bulk:.1f}x LeRobot")
+    print("  (collect timings include env and process-pool start-up and dataset creation, not imports)")
+
+
+if __name__ == "__main__":
+    main()

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 
 def add_parser(sub) -> None:
@@ -52,7 +53,7 @@ def describe(summary: dict) -> str:
                      f"fps {info['fps']}, success at the last step {final.mean():.1%}, "
                      f"frames with gripper-object contact {frames['complementary_info.contact'].mean():.1%}")
         lines.append("  features: " + ", ".join(k for k in info["features"]))
-        lines.append(f"  load it: LeRobotDataset('kaoffline/x', root={json.dumps(summary['out'])})")
+        lines.append(f"  load it: LeRobotDataset('kaoffline/{Path(summary['out']).name}', root={json.dumps(summary['out'])})")
     for path in summary["paths"]:
         if path.endswith("mcap"):
             lines.append(f"  MCAP recording (opens in Foxglove): {path}")

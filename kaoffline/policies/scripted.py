@@ -77,6 +77,7 @@ class SlideExpert:
 
     def reset(self) -> None:
         self.released = False
+        self.release_dir = None
 
     def act(self, obs, rng=None) -> np.ndarray:
         o, goal = obs["observation"], obs["desired_goal"]
@@ -89,10 +90,10 @@ class SlideExpert:
         speed_along = float(puck_v @ u)
         action = np.zeros(4)
         if self.released:
-            action[:2] = -u  # get out of the way and stay out
+            action[:2] = -self.release_dir  # back away along the push line; never chase the puck
         elif along < -0.035 and abs(cross) < 0.012:
             if speed_along > 0 and self.SLIDE_M_PER_V2 * speed_along**2 >= dist:
-                self.released = True
+                self.released, self.release_dir = True, u
                 action[:2] = -u
             else:
                 v_needed = np.sqrt(dist / self.SLIDE_M_PER_V2)

@@ -7,10 +7,11 @@ LeRobot's own `add_frame`/`save_episode` path validates and converts frame by fr
 here); this writes whole batches of episodes with pyarrow, using LeRobot's own feature schema,
 info template and stats aggregation.
 
-Crash safety: each `append` writes files under temporary names and renames them into place,
-data first, then the episode index, then stats and info. LeRobot counts episodes from
-info.json and the episode index, so a kill at any point leaves a dataset that loads with every
-episode of the earlier appends; `open_for_append` drops a data file that no episode references.
+Crash safety: each `append` writes files under temporary names and renames them into place:
+data, then the episode index, then info.json (the commit point), then stats. LeRobot counts
+episodes from info.json, so a kill at any point leaves a dataset that loads with every episode
+of the committed appends; `open_for_append` removes the files of an append that info.json
+never committed and re-aggregates stats from the episode index.
 """
 
 from __future__ import annotations
@@ -108,24 +109,24 @@ class LeRobotWriter:
     # -- opening ------------------------------------------------------------------------------
     @classmethod
     def open_for_append(cls, root: Path, features: dict[str, dict], repo_id: str, meta: dict) -> "LeRobotWriter":
-        """Continue an existing dataset: counts from info.json, unreferenced data files removed."""
+        """Continue an existing dataset from what info.json commits; later files are removed."""
         root = Path(root)
         info = json.loads((root / "meta/info.json").read_text())
         w = cls(root, features, repo_id, meta, info.get("robot_type"))
         w.total_episodes, w.total_frames = info["total_episodes"], info["total_frames"]
-        ep_files = sorted((root / "meta/episodes").glob("*/*.parquet"))
-        referenced = set()
-        for f in ep_files:
-            t = pq.read_table(f, columns=["data/file_index"])
-            referenced.update(t.column(0).to_pylist())
+        kept, per_episode = set(), []
+        for f in sorted((root / "meta/episodes").glob("*/*.parquet")):
+            t = pq.read_table(f)
+            if pa.compute.max(t["episode_index"]).as_py() >= w.total_episodes:
+                f.unlink()  # an append killed before info.json committed it
+                continue
+            kept.update(t["data/file_index"].to_pylist())
+            per_episode.append(t)
         for f in sorted((root / "data").glob("*/*.parquet")):
-            if int(f.stem.split("-")[1]) not in referenced:
-                f.unlink()  # written by an append that was killed before its episode index landed
-        for f in ep_files:
-            if int(f.stem.split("-")[1]) not in referenced:
+            if int(f.stem.split("-")[1]) not in kept:
                 f.unlink()
-        w.next_file = max(referenced) + 1 if referenced else 0
-        w.stats = _load_stats(root)
+        w.next_file = max(kept) + 1 if kept else 0
+        w.stats = _stats_from_episode_index(pa.concat_tables(per_episode), w.features) if per_episode else None
         return w
 
     # -- writing ------------------------------------------------------------------------------
@@ -161,8 +162,8 @@ class LeRobotWriter:
             _write_parquet_atomic(pa.table({"task_index": pa.array([0], pa.int64()), "task": [TASK]}),
                                   target / "meta/tasks.parquet")
             write_json_atomic(target / PROVENANCE, self.meta)
+        write_json_atomic(target / "meta/info.json", self._info())  # the commit point of this append
         write_json_atomic(target / "meta/stats.json", _serialise(self.stats))
-        write_json_atomic(target / "meta/info.json", self._info())
         if first_write:
             if self.root.exists():
                 self.root.rmdir()  # an empty folder the user made; anything else was refused earlier
@@ -229,6 +230,18 @@ def _aggregate_feature(rows: list[dict]) -> dict[str, np.ndarray]:
 
 def _aggregate(stats_list: list[dict]) -> dict:
     return {k: _aggregate_feature([s[k] for s in stats_list]) for k in stats_list[0]}
+
+
+def _stats_from_episode_index(table: pa.Table, features: dict) -> dict:
+    """Dataset stats re-aggregated from the per-episode stats of the episode index."""
+    out = {}
+    for key in features:
+        per_ep = {}
+        for stat in ("min", "max", "mean", "std", "count", *(f"q{int(q * 100):02d}" for q in QUANTILES)):
+            col = table[f"stats/{key}/{stat}"].combine_chunks()
+            per_ep[stat] = col.values.to_numpy(zero_copy_only=False).reshape(len(col), -1)
+        out[key] = _aggregate_rows(per_ep)
+    return out
 
 
 def _serialise(stats: dict) -> dict:

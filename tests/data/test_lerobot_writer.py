@@ -1,0 +1,40 @@
+import numpy as np
+import pytest
+
+import kaoffline.data.lerobot_io as lio
+from conftest import load_lerobot
+from kaoffline.data import LeRobotWriter, collect_features, read_frames
+
+
+def _episodes(n, start=0, t=50):
+    rng = np.random.default_rng(start)
+    feats = collect_features(25)
+    return [{k: (rng.random((t, *v["shape"])) > 0.5 if v["dtype"] == "bool" else rng.random((t, *v["shape"])).astype(np.float32))
+             for k, v in feats.items()} for _ in range(n)]
+
+
+@pytest.mark.parametrize("crash_before", ["meta/info.json", "meta/stats.json"])
+def test_crash_inside_an_append_then_resume_has_no_duplicate(tmp_path, monkeypatch, crash_before):
+    root, feats = tmp_path / "ds", collect_features(25)
+    w = LeRobotWriter(root, feats, "t/ds", meta={})
+    w.append(_episodes(3, 0))
+    real = lio.write_json_atomic
+
+    def dying(path, obj):
+        if str(path).endswith(crash_before):
+            raise KeyboardInterrupt  # stands in for kill -9 between two renames
+        real(path, obj)
+
+    monkeypatch.setattr(lio, "write_json_atomic", dying)
+    with pytest.raises(KeyboardInterrupt):
+        w.append(_episodes(2, 1))
+    monkeypatch.setattr(lio, "write_json_atomic", real)
+    committed = 3 if crash_before == "meta/info.json" else 5
+    assert load_lerobot(root).num_episodes == committed
+    w2 = LeRobotWriter.open_for_append(root, feats, "t/ds", meta={})
+    w2.append(_episodes(2, 2))
+    f = read_frames(root)
+    assert np.bincount(f["episode_index"]).tolist() == [50] * (committed + 2)
+    ds = load_lerobot(root)
+    assert ds.num_episodes == committed + 2 and len(ds.hf_dataset) == 50 * (committed + 2)
+    assert ds.meta.stats["action"]["count"][0] == 50 * (committed + 2)

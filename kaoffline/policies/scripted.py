@@ -60,52 +60,99 @@ class PushExpert:
 
 
 class SlideExpert:
-    """Line up behind the puck on the goal line, push it up to speed, then let it slide.
+    """Line up behind the puck, push it in steady contact, release it to coast to the goal.
 
-    A released puck slides ~ SLIDE_M_PER_V2 * v^2 metres (v in metres per env step, measured in
-    FetchSlide-v4), so the expert pushes along the goal line, steering as the Push expert does,
-    until the puck's speed is enough for the remaining distance, then pulls the gripper back.
+    Measured in FetchSlide-v4 (puck teleported in front of a resting gripper, `bench/experts.py`
+    reports the resulting success): a released puck coasts COAST_A * v^2 + COAST_B * v metres
+    (v in metres per env step); the gripper moves GRIPPER_M_PER_ACTION metres per step per unit
+    action; the closed fingers turn the puck unless the contact is offset sideways by
+    OFFSET_BY_ANGLE for the push direction. The push accelerates gently (a hard hit bounces the
+    puck off the fingers), steers by shifting the contact point against the measured heading
+    error, and lets go once the puck is fast enough to coast the rest of the way; a puck that
+    stops short, within reach, is pushed again.
     """
 
     name = "scripted-slide"
-    behind_m = 0.06
-    hover_m = 0.0  # the Slide gripper cannot rise above the puck: go around it on the table
-    SLIDE_M_PER_V2 = 300.0
+    COAST_A, COAST_B = 315.0, 1.25
+    GRIPPER_M_PER_ACTION = 0.033
+    PUCK_RADIUS_M = 0.025
+    START_M = 0.05          # grip site to puck centre where a push starts (fingers ~1 cm away)
+    ACCEL = 0.004           # m/step^2 ramp of the push speed
+    REACH_MARGIN_M = 0.03   # release before the arm runs out of reach
+    BOUNCE = 1.3
+    START_TOL_M = 0.0015    # the puck's heading is set at first contact: line up to ~1 mm
+    RELEASE_FRACTION = 0.95
+    STEER_GAIN = 0.01       # contact offset (m) per unit heading error (sine) per step
+    # push direction (deg from +x) -> sideways contact offset (m, toward the right-hand normal)
+    # at which the puck leaves straight along the push, measured
+    ANGLES = (-45.0, -30.0, -15.0, 0.0, 15.0, 30.0, 45.0)
+    OFFSET_BY_ANGLE = (-0.002, -0.002, -0.007, 0.0, 0.008, 0.001, 0.001)
 
     def __init__(self):
         self.reset()
 
     def reset(self) -> None:
-        self.released = False
-        self.release_dir = None
+        self.phase = "approach"
+        self.push_dir = None
+        self.v_cmd = 0.0
+        self.offset = 0.0
+
+    def coast_speed(self, dist: float) -> float:
+        """Release speed (m/step) for the puck to coast `dist` metres."""
+        a, b = self.COAST_A, self.COAST_B
+        return float((-b + np.sqrt(b * b + 4 * a * max(dist, 0.0))) / (2 * a))
+
+    def _initial_offset(self, u) -> float:
+        return float(np.interp(np.degrees(np.arctan2(u[1], u[0])), self.ANGLES, self.OFFSET_BY_ANGLE))
 
     def act(self, obs, rng=None) -> np.ndarray:
+        from kaoffline.envs.zones import reach_x
+
         o, goal = obs["observation"], obs["desired_goal"]
         grip, obj = o[0:3], o[3:6]
+        puck_v = o[14:16] + o[20:22]  # absolute object velocity * dt
         u, dist = _unit(goal[:2] - obj[:2])
         rel = grip[:2] - obj[:2]
-        along = float(rel @ u)
-        cross = float(rel[0] * u[1] - rel[1] * u[0])
-        puck_v = o[14:16] + o[20:22]  # absolute object velocity * dt
-        speed_along = float(puck_v @ u)
         action = np.zeros(4)
-        if self.released:
-            action[:2] = -self.release_dir  # back away along the push line; never chase the puck
-        elif along < -0.035 and abs(cross) < 0.012:
-            if speed_along > 0 and self.SLIDE_M_PER_V2 * speed_along**2 >= dist:
-                self.released, self.release_dir = True, u
-                action[:2] = -u
+        if self.phase == "coast":
+            if np.linalg.norm(puck_v) < 1e-3 and dist > 0.02:
+                self.phase = "approach"  # stopped short (or long): line up and push again
+            elif np.linalg.norm(rel) < 0.12:
+                action[:2] = -self.push_dir * 0.5
+        if self.phase == "push":
+            u = self.push_dir
+            normal = np.array([u[1], -u[0]])
+            along, cross = float(rel @ u), float(rel @ normal)
+            speed = float(puck_v @ u)
+            if along > -0.03 or abs(cross - self.offset) > 0.02:
+                # the puck slipped off or bounced ahead: let it coast if it is moving, else re-align
+                self.phase = "coast" if np.linalg.norm(puck_v) > 0.005 else "approach"
+            elif (speed > 0.003 and speed >= self.RELEASE_FRACTION * self.coast_speed(dist)) or grip[0] > reach_x(grip[1]) - self.REACH_MARGIN_M:
+                self.phase, self.v_cmd = "coast", 0.0
+                action[:2] = -u * 0.5
             else:
-                v_needed = np.sqrt(dist / self.SLIDE_M_PER_V2)
-                target = obj[:2] - u * (self.behind_m - 0.03) + u * v_needed * 1.5
-                action[:2] = _toward(target, grip[:2], gain=1.5)
-        else:
-            behind = obj[:2] - u * self.behind_m
-            if along > -0.03 and abs(cross) < 0.06:  # beside or ahead of the puck: go around
-                side = np.array([u[1], -u[0]]) * (0.07 if cross > 0 else -0.07)
-                action[:2] = _toward(obj[:2] + side - u * 0.03, grip[:2])
+                # the fingers bounce the puck ahead of them: it leaves ~BOUNCE x the gripper's speed
+                self.v_cmd = min(self.v_cmd + self.ACCEL, self.coast_speed(dist) / self.BOUNCE, self.GRIPPER_M_PER_ACTION)
+                if np.linalg.norm(puck_v) > 0.004:
+                    to_goal = _unit(goal[:2] - obj[:2])[0]
+                    heading_err = float(_unit(puck_v)[0] @ np.array([to_goal[1], -to_goal[0]]))
+                    self.offset = float(np.clip(self.offset + self.STEER_GAIN * heading_err, -0.02, 0.02))
+                target = obj[:2] - u * (self.PUCK_RADIUS_M + 0.015) + normal * self.offset
+                err = target - grip[:2]
+                v = u * (self.v_cmd + 0.5 * max(float(err @ u), 0.0)) + normal * 0.5 * float(err @ normal)
+                action[:2] = v / self.GRIPPER_M_PER_ACTION
+        if self.phase == "approach":
+            normal = np.array([u[1], -u[0]])
+            offset = self._initial_offset(u)
+            start = obj[:2] - u * self.START_M + normal * offset
+            along, cross = float(rel @ u), float(rel @ normal)
+            if np.linalg.norm(grip[:2] - start) < self.START_TOL_M and np.linalg.norm(o[20:22]) < 0.003:
+                self.phase, self.push_dir, self.v_cmd, self.offset = "push", u, 0.0, offset
+            elif along > -0.035 and abs(cross) < 0.07:  # beside or ahead of the puck: go around
+                side = normal * (0.08 if cross > 0 else -0.08)
+                action[:2] = _toward(obj[:2] + side - u * 0.04, grip[:2])
             else:
-                action[:2] = _toward(behind, grip[:2])
+                action[:2] = _toward(start, grip[:2], gain=0.9)
         action[2] = _toward([0, 0, obj[2]], [0, 0, grip[2]])[2]
         return np.clip(action, -1, 1).astype(np.float32)
 

@@ -68,6 +68,21 @@ def fast_steps(env_id: str, actions: np.ndarray, seeds: list[int], exact_contact
 
 
 def collect_run(env_id: str, episodes: int, workers: int, out: Path) -> tuple[float, list]:
+    """Time `collect` in a fresh process, as `ka collect` runs it (imports not timed)."""
+    import json
+    import subprocess
+
+    r = subprocess.run([sys.executable, __file__, "--child", env_id, str(episodes), str(workers), str(out)],
+                       capture_output=True, text=True, check=True)
+    result = json.loads(r.stdout.strip().splitlines()[-1])
+    return result["seconds"], result["writes"]
+
+
+def _child(env_id: str, episodes: int, workers: int, out: Path) -> None:
+    import json
+
+    import pandas  # noqa: F401  (pyarrow imports it on first use: an import, not writing)
+
     from kaoffline.collect import CollectConfig, collect
     from kaoffline.data.lerobot_io import LeRobotWriter
 
@@ -83,7 +98,7 @@ def collect_run(env_id: str, episodes: int, workers: int, out: Path) -> tuple[fl
     try:
         t = time.perf_counter()
         collect(CollectConfig(env_id=env_id, out=str(out), episodes=episodes, policy="random", seed=0, workers=workers), progress=False)
-        return time.perf_counter() - t, timed
+        print(json.dumps({"seconds": time.perf_counter() - t, "writes": timed}))
     finally:
         LeRobotWriter.append = original
 
@@ -105,6 +120,9 @@ def lerobot_native_write(episodes: list[dict], root: Path) -> float:
 
 
 def main() -> None:
+    if sys.argv[1:2] == ["--child"]:
+        _, env_id, episodes, workers, out = sys.argv[1:]
+        return _child(env_id, int(episodes), int(workers), Path(out))
     p = argparse.ArgumentParser()
     p.add_argument("--env", default="FetchPush-v4")
     p.add_argument("--episodes", type=int, default=200)
@@ -155,7 +173,8 @@ def main() -> None:
     print(f"  writing share of 1-worker collection     {sum(writes1) / t_c1:8.1%}")
     print(f"  LeRobot add_frame/save_episode           {args.native_episodes / t_native:8.1f} episodes/s")
     print(f"  kaoffline bulk writer, same episodes     {args.native_episodes / t_bulk:8.1f} episodes/s   {t_native / t_bulk:.1f}x LeRobot")
-    print("  (collect timings include env and process-pool start-up and dataset creation, not imports)")
+    print("  (ka collect timed in a fresh process around collect(): env and worker start-up and")
+    print("   dataset creation included, interpreter imports not)")
 
 
 if __name__ == "__main__":

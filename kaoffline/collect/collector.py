@@ -12,6 +12,8 @@ on Ctrl-C, the completed episodes of the current one. Running the same command a
 from __future__ import annotations
 
 import multiprocessing as mp
+import sys
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -99,6 +101,26 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     cfg.validate()
     out = Path(cfg.out)
     worker_cfg = {k: getattr(cfg, k) for k in ("env_id", "zone", "policy", "noise_std", "random_eps", "seed")}
+    pool = _start_pool(cfg, worker_cfg) if cfg.workers > 1 and cfg.episodes > 4 else None  # warms up meanwhile
+    try:
+        return _collect(cfg, out, worker_cfg, pool, progress)
+    finally:
+        if pool is not None:
+            pool.terminate()
+
+
+def _start_pool(cfg: CollectConfig, worker_cfg: dict):
+    # fork is fastest but unsafe once threads run (torch, imported with LeRobot, starts some):
+    # fork while this process is single-threaded, forkserver otherwise
+    if threading.active_count() == 1 and "torch" not in sys.modules:
+        ctx = mp.get_context("fork")
+    else:
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["kaoffline.envs", "kaoffline.policies", "kaoffline.collect.rollout"])
+    return ctx.Pool(cfg.workers, initializer=_worker_setup, initargs=(worker_cfg,))
+
+
+def _collect(cfg: CollectConfig, out: Path, worker_cfg: dict, pool, progress: bool) -> dict:
     _worker_setup(worker_cfg)  # in-process env: the schema (obs size) and a check that the policy loads
     obs_dim = _WORKER["env"].obs_dim
     meta = provenance_for(cfg, _WORKER["env"], _WORKER["policy"])
@@ -106,12 +128,6 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     done = min(s.n_episodes for s in sinks)
     start_time = time.perf_counter()
     n_new, n_success = 0, 0
-    pool = None
-    if cfg.workers > 1 and cfg.episodes - done > 4:
-        # forkserver, not fork: this process already runs torch's threads (LeRobot imports it)
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["kaoffline.envs", "kaoffline.policies", "kaoffline.collect.rollout"])
-        pool = ctx.Pool(cfg.workers, initializer=_worker_setup, initargs=(worker_cfg,))
     buffer: list[dict] = []
     bar = _progress(progress, cfg, done)
     try:
@@ -130,11 +146,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     except KeyboardInterrupt:
         for s in sinks:
             s.append(buffer)  # every completed episode stays
-        buffer = []
         raise
-    finally:
-        if pool is not None:
-            pool.terminate()
     for s in sinks:
         s.close()
     elapsed = time.perf_counter() - start_time

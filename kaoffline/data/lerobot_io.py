@@ -3,9 +3,10 @@
 The writer produces what `LeRobotDataset(repo_id, root=DIR)` loads: `data/chunk-000/file-NNN.parquet`
 (one row group per episode), `meta/episodes/chunk-000/file-NNN.parquet` with per-episode stats,
 `meta/info.json`, `meta/stats.json`, `meta/tasks.parquet`, plus our `meta/kaoffline.json`.
-LeRobot's own `add_frame`/`save_episode` path validates and converts frame by frame (~9 episodes/s
-here); this writes whole batches of episodes with pyarrow, using LeRobot's own feature schema,
-info template and stats aggregation.
+LeRobot's own `add_frame`/`save_episode` path validates and converts frame by frame (~10 episodes/s
+here); this writes whole batches of episodes with pyarrow. The parquet schema (with its Hugging Face
+features metadata), the info.json template and the stats aggregation are LeRobot 0.6's, restated
+here so that collecting never imports torch; `tests/data` checks each against LeRobot's own.
 
 Crash safety: each `append` writes files under temporary names and renames them into place:
 data, then the episode index, then info.json (the commit point), then stats. LeRobot counts
@@ -73,6 +74,11 @@ def episode_stats(values: np.ndarray) -> dict[str, np.ndarray]:
     return stats
 
 
+def _table(columns: dict[str, pa.Array]) -> pa.Table:
+    # not pa.table(dict): that probes for a pandas DataFrame and imports pandas (~1.5 s)
+    return pa.Table.from_arrays(list(columns.values()), names=list(columns))
+
+
 def _column(values: np.ndarray, spec: dict) -> pa.Array:
     dtype = pa.from_numpy_dtype(np.dtype(spec["dtype"]))
     if tuple(spec["shape"]) == (1,):
@@ -102,9 +108,7 @@ class LeRobotWriter:
         self.total_frames = 0
         self.next_file = 0
         self.stats: dict | None = None
-        from lerobot.datasets.feature_utils import get_hf_features_from_features
-
-        self.schema = get_hf_features_from_features(self.features).arrow_schema
+        self.schema = arrow_schema(self.features)
 
     # -- opening ------------------------------------------------------------------------------
     @classmethod
@@ -159,7 +163,7 @@ class LeRobotWriter:
         self.total_frames += n
         self.next_file += 1
         if first_write:
-            _write_parquet_atomic(pa.table({"task_index": pa.array([0], pa.int64()), "task": [TASK]}),
+            _write_parquet_atomic(_table({"task_index": pa.array([0], pa.int64()), "task": pa.array([TASK])}),
                                   target / "meta/tasks.parquet")
             write_json_atomic(target / PROVENANCE, self.meta)
         write_json_atomic(target / "meta/info.json", self._info())  # the commit point of this append
@@ -190,7 +194,7 @@ class LeRobotWriter:
             batch_stats[key] = _aggregate_rows(per_ep)
         columns["meta/episodes/chunk_index"] = pa.array(np.zeros(e, dtype=np.int64))
         columns["meta/episodes/file_index"] = pa.array(np.full(e, file_index, dtype=np.int64))
-        _write_parquet_atomic(pa.table(columns), target / f"meta/episodes/chunk-000/file-{file_index:03d}.parquet")
+        _write_parquet_atomic(_table(columns), target / f"meta/episodes/chunk-000/file-{file_index:03d}.parquet")
         return batch_stats
 
     @staticmethod
@@ -203,11 +207,7 @@ class LeRobotWriter:
         return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
 
     def _info(self) -> dict:
-        from lerobot.datasets.dataset_metadata import CODEBASE_VERSION
-        from lerobot.datasets.feature_utils import create_empty_dataset_info
-
-        info = create_empty_dataset_info(CODEBASE_VERSION, FPS, _json_features(self.features), use_videos=False,
-                                         robot_type=self.robot_type).to_dict()
+        info = empty_info(self.features, self.robot_type)
         info.update(total_episodes=self.total_episodes, total_frames=self.total_frames, total_tasks=1,
                     splits={"train": f"0:{self.total_episodes}"})
         return info
@@ -217,15 +217,50 @@ def _json_features(features: dict) -> dict:
     return {k: {**v, "shape": list(v["shape"])} for k, v in features.items()}
 
 
+def arrow_schema(features: dict[str, dict]) -> pa.Schema:
+    """The parquet schema LeRobot 0.6 writes (`get_hf_features_from_features(f).arrow_schema`)."""
+    fields, hf = [], {}
+    for key, spec in features.items():
+        value = {"dtype": spec["dtype"], "_type": "Value"}
+        arrow = pa.from_numpy_dtype(np.dtype(spec["dtype"]))
+        if tuple(spec["shape"]) == (1,):
+            fields.append(pa.field(key, arrow))
+            hf[key] = value
+        elif len(spec["shape"]) == 1:
+            fields.append(pa.field(key, pa.list_(arrow, spec["shape"][0])))
+            hf[key] = {"feature": value, "length": spec["shape"][0], "_type": "List"}
+        else:
+            raise DataError(f"feature {key!r}: shape {spec['shape']} not supported (expected (n,))")
+    return pa.schema(fields, metadata={"huggingface": json.dumps({"info": {"features": hf}})})
+
+
+def empty_info(features: dict[str, dict], robot_type: str | None = None) -> dict:
+    """LeRobot 0.6's `create_empty_dataset_info("v3.0", FPS, features, use_videos=False)`."""
+    return {"codebase_version": "v3.0", "fps": FPS, "features": _json_features(features), "total_episodes": 0,
+            "total_frames": 0, "total_tasks": 0, "chunks_size": 1000, "data_files_size_in_mb": 100,
+            "video_files_size_in_mb": 200, "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+            "video_path": None, "robot_type": robot_type, "splits": {}}
+
+
 def _aggregate_rows(per_ep: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     rows = [{k: v[i] for k, v in per_ep.items()} for i in range(len(per_ep["count"]))]
     return _aggregate_feature(rows)
 
 
 def _aggregate_feature(rows: list[dict]) -> dict[str, np.ndarray]:
-    from lerobot.datasets.compute_stats import aggregate_feature_stats
-
-    return aggregate_feature_stats(rows)
+    """LeRobot 0.6's `aggregate_feature_stats`: count-weighted mean, pooled variance, min, max,
+    count-weighted quantiles."""
+    counts = np.stack([r["count"] for r in rows]).astype(np.float64)
+    total = counts.sum(axis=0)
+    means = np.stack([r["mean"] for r in rows])
+    w = counts.reshape(counts.shape + (1,) * (means.ndim - counts.ndim))
+    mean = (means * w).sum(axis=0) / total
+    var = ((np.stack([r["std"] for r in rows]) ** 2 + (means - mean) ** 2) * w).sum(axis=0) / total
+    out = {"min": np.min(np.stack([r["min"] for r in rows]), axis=0), "max": np.max(np.stack([r["max"] for r in rows]), axis=0),
+           "mean": mean, "std": np.sqrt(var), "count": np.stack([r["count"] for r in rows]).sum(axis=0)}
+    for q in (k for k in rows[0] if k.startswith("q") and k[1:].isdigit()):
+        out[q] = (np.stack([r[q] for r in rows]) * w).sum(axis=0) / total
+    return out
 
 
 def _aggregate(stats_list: list[dict]) -> dict:

@@ -28,10 +28,10 @@ ZONED_ENV_IDS = ("FetchSlide-v4",)
 EPISODE_LENGTH = 50
 N_SUBSTEPS = 20
 GRIPPER_BODIES = ("robot0:gripper_link", "robot0:r_gripper_finger_link", "robot0:l_gripper_finger_link")
-# Farthest the gripper (mocap target moves <= 0.05 m per axis) travels relative to the object in
-# one step beyond the object's own displacement; used to skip the substep contact scan when the
-# bounding spheres of gripper and object cannot meet within the step.
-GRIPPER_TRAVEL_M = 0.1
+# Farther than the gripper travels in one step (measured <= 0.033 m per axis at full action) plus
+# the object's own displacement: the substep contact scan is skipped when no gripper geom's
+# bounding sphere can reach the object's within the step.
+GRIPPER_TRAVEL_M = 0.08
 
 
 class EnvError(ValueError):
@@ -135,11 +135,8 @@ class FetchEnv:
             self._touch_table = np.zeros((m.ngeom, m.ngeom), dtype=bool)
             self._touch_table[np.ix_(grip_geoms, obj_geoms)] = True
             self._touch_table[np.ix_(obj_geoms, grip_geoms)] = True
-            mujoco.mj_forward(m, self.data)
-            site = self.data.site_xpos[self._grip_site]
-            grip_extent = max(np.linalg.norm(self.data.geom_xpos[g] - site) + m.geom_rbound[g] for g in grip_geoms)
-            obj_extent = max(np.linalg.norm(self.data.geom_xpos[g] - self.data.site_xpos[self._obj_site]) + m.geom_rbound[g] for g in obj_geoms)
-            self.contact_gate = float(grip_extent + obj_extent + GRIPPER_TRAVEL_M)
+            self._grip_geoms, self._obj_geom = grip_geoms, int(obj_geoms[0])
+            self._gate_radii = m.geom_rbound[grip_geoms] + m.geom_rbound[obj_geoms].max() + GRIPPER_TRAVEL_M
         self.goal = np.zeros(3)
         self.initial_gripper_xpos = np.asarray(self.sim.initial_gripper_xpos).copy()
         self._obs = None
@@ -186,7 +183,8 @@ class FetchEnv:
     def _contact_possible(self) -> bool:
         o = self._obs["observation"]
         rel_disp = math.sqrt(o[14] * o[14] + o[15] * o[15] + o[16] * o[16])  # object-vs-gripper velp * dt
-        return math.sqrt(o[6] * o[6] + o[7] * o[7] + o[8] * o[8]) < self.contact_gate + 2.0 * rel_disp
+        gaps = self.data.geom_xpos[self._grip_geoms] - self.data.geom_xpos[self._obj_geom]
+        return bool((np.einsum("ij,ij->i", gaps, gaps) < (self._gate_radii + 2.0 * rel_disp) ** 2).any())
 
     def _gripper_touches_object(self) -> bool:
         c = self.data.contact

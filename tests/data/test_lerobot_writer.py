@@ -38,3 +38,20 @@ def test_crash_inside_an_append_then_resume_has_no_duplicate(tmp_path, monkeypat
     ds = load_lerobot(root)
     assert ds.num_episodes == committed + 2 and len(ds.hf_dataset) == 50 * (committed + 2)
     assert ds.meta.stats["action"]["count"][0] == 50 * (committed + 2)
+
+
+def test_schema_info_and_stats_aggregation_equal_lerobots_own():
+    from lerobot.datasets.compute_stats import aggregate_feature_stats
+    from lerobot.datasets.feature_utils import create_empty_dataset_info, get_hf_features_from_features
+
+    feats = {**collect_features(25), **lio.DEFAULT_FEATURES}
+    assert lio.arrow_schema(feats).equals(get_hf_features_from_features(feats).arrow_schema, check_metadata=True)
+    theirs = create_empty_dataset_info("v3.0", 25, lio._json_features(feats), use_videos=False).to_dict()
+    assert lio.empty_info(feats) == theirs
+    rng = np.random.default_rng(0)
+    rows = [lio.episode_stats(rng.random((1, t, 4)))for t in (50, 20, 7)]
+    rows = [{k: v[0] for k, v in r.items()} for r in rows]
+    ours, ref = lio._aggregate_feature(rows), aggregate_feature_stats(rows)
+    assert ours.keys() == ref.keys()
+    for k in ref:
+        np.testing.assert_allclose(ours[k], ref[k], rtol=1e-12, err_msg=k)

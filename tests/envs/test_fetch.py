@@ -45,17 +45,18 @@ def _end_of_step_contact(env) -> bool:
     return bool(env._touch_table[d.contact.geom1, d.contact.geom2].any())
 
 
-def test_contact_truth_catches_hits_inside_one_step_and_gate_misses_none():
-    """Scripted Slide strikes: the substep scan sees contacts an end-of-step check misses, and
-    the distance gate never drops a contact the exhaustive scan finds."""
+@pytest.mark.parametrize("env_id, policy_name", [("FetchSlide-v4", "scripted"), ("FetchPush-v4", "random")])
+def test_contact_truth_catches_hits_inside_one_step_and_gate_misses_none(env_id, policy_name):
+    """The substep scan sees contacts an end-of-step check misses, and the distance gate never
+    drops a contact the exhaustive scan finds."""
     from kaoffline.collect import episode_seeds
     from kaoffline.policies import make_policy
 
-    gated, exact = make_env("FetchSlide-v4"), make_env("FetchSlide-v4")
+    gated, exact = make_env(env_id), make_env(env_id)
     exact.exact_contact = True
-    policy = make_policy("scripted", "FetchSlide-v4", noise_std=0.3)
+    policy = make_policy(policy_name, env_id, noise_std=0.3 if policy_name == "scripted" else 0.0)
     inside_only = total = 0
-    for i in range(12):
+    for i in range(12 if policy_name == "scripted" else 40):
         seed, rng = episode_seeds(0, i)
         obs = gated.reset(seed=seed)
         exact.reset(seed=seed)
@@ -68,7 +69,9 @@ def test_contact_truth_catches_hits_inside_one_step_and_gate_misses_none():
             total += s2.contact
             inside_only += s2.contact and not _end_of_step_contact(exact)
             obs = s1.obs
-    assert total > 0 and inside_only > 0
+    assert total > 0
+    if policy_name == "scripted":
+        assert inside_only > 0
 
 
 def test_bad_env_requests():

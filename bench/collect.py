@@ -24,6 +24,16 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
+def _time_episodes(reset, step, actions: np.ndarray, seeds: list[int]) -> float:
+    """CPU seconds of this process (not wall time: this VM's wall clock includes other guests' steal)."""
+    t = time.process_time()
+    for seed, episode in zip(seeds, actions):
+        reset(seed)
+        for a in episode:
+            step(a)
+    return time.process_time() - t
+
+
 def gym_loop(env_id: str, actions: np.ndarray, seeds: list[int]) -> float:
     import gymnasium as gym
 
@@ -31,12 +41,7 @@ def gym_loop(env_id: str, actions: np.ndarray, seeds: list[int]) -> float:
 
     _gym_env(env_id)  # registers quietly
     env = gym.make(env_id)
-    t = time.perf_counter()
-    for seed, episode in zip(seeds, actions):
-        env.reset(seed=seed)
-        for a in episode:
-            env.step(a)
-    return time.perf_counter() - t
+    return _time_episodes(lambda s: env.reset(seed=s), env.step, actions, seeds)
 
 
 def sim_only(env_id: str, actions: np.ndarray, seeds: list[int]) -> float:
@@ -46,12 +51,7 @@ def sim_only(env_id: str, actions: np.ndarray, seeds: list[int]) -> float:
 
     env = make_env(env_id)
     m, d = env.model, env.data
-    t = time.perf_counter()
-    for seed, episode in zip(seeds, actions):
-        env.reset(seed=seed)
-        for _ in episode:
-            mujoco.mj_step(m, d, nstep=20)
-    return time.perf_counter() - t
+    return _time_episodes(lambda s: env.reset(seed=s), lambda a: mujoco.mj_step(m, d, nstep=20), actions, seeds)
 
 
 def fast_steps(env_id: str, actions: np.ndarray, seeds: list[int], exact_contact: bool) -> float:
@@ -59,12 +59,7 @@ def fast_steps(env_id: str, actions: np.ndarray, seeds: list[int], exact_contact
 
     env = make_env(env_id)
     env.exact_contact = exact_contact
-    t = time.perf_counter()
-    for seed, episode in zip(seeds, actions):
-        env.reset(seed=seed)
-        for a in episode:
-            env.step(a)
-    return time.perf_counter() - t
+    return _time_episodes(lambda s: env.reset(seed=s), env.step, actions, seeds)
 
 
 def collect_run(env_id: str, episodes: int, workers: int, out: Path) -> tuple[float, list]:
@@ -127,6 +122,7 @@ def main() -> None:
     p.add_argument("--env", default="FetchPush-v4")
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--native-episodes", type=int, default=20)
+    p.add_argument("--rounds", type=int, default=8, help="interleaved rounds of the in-process timings")
     args = p.parse_args()
     import logging
 
@@ -145,13 +141,24 @@ def main() -> None:
     actions = np.stack([episode_seeds(0, i)[1].uniform(-1, 1, (50, 4)).astype(np.float32) for i in range(n)])
     tmp = Path(tempfile.mkdtemp(prefix="kaoffline-bench-"))
     try:
-        t_gym = gym_loop(args.env, actions, seeds)
-        t_sim = sim_only(args.env, actions, seeds)
-        t_fast = fast_steps(args.env, actions, seeds, exact_contact=False)
-        t_scan = fast_steps(args.env, actions, seeds, exact_contact=True)
-        t_c1, writes1 = collect_run(args.env, n, 1, tmp / "w1")
-        t_c2, _ = collect_run(args.env, n, 2, tmp / "w2")
-        frames = read_frames(tmp / "w1")
+        # interleaved rounds, so that drift in this machine's speed hits every path alike
+        rounds = []
+        for r in range(args.rounds):
+            part = slice(r * n // args.rounds, (r + 1) * n // args.rounds)
+            rounds.append([gym_loop(args.env, actions[part], seeds[part]), sim_only(args.env, actions[part], seeds[part]),
+                           fast_steps(args.env, actions[part], seeds[part], exact_contact=False),
+                           fast_steps(args.env, actions[part], seeds[part], exact_contact=True)])
+        rounds = np.array(rounds)
+        t_gym, t_sim, t_fast, t_scan = rounds.sum(axis=0)
+        med = lambda a, b: float(np.median(rounds[:, a] / rounds[:, b]))  # noqa: E731  median per-round ratio
+        t_c1 = t_c2 = 0.0
+        writes1: list = []
+        for r in range(2):
+            t, w = collect_run(args.env, n, 1, tmp / f"w1-{r}")
+            t_c1, writes1 = t_c1 + t / 2, writes1 + w
+            t_c2 += collect_run(args.env, n, 2, tmp / f"w2-{r}")[0] / 2
+        writes1 = [w / 2 for w in writes1]
+        frames = read_frames(tmp / "w1-0")
         episodes = split_episodes(frames, [k for k in frames if "." in k or k == "action"])[: args.native_episodes]
         t_native = lerobot_native_write(episodes, tmp / "native")
         writer = LeRobotWriter(tmp / "bulk", {k: v for k, v in __import__("kaoffline.data.schema", fromlist=["x"]).collect_features(25).items()},
@@ -163,11 +170,13 @@ def main() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
     rate = lambda t: steps / t  # noqa: E731
-    print(f"{args.env}, {n} random-policy episodes ({steps} env steps), one process unless stated")
+    print(f"{args.env}, {n} random-policy episodes ({steps} env steps), one process unless stated;")
+    print(f"  in-process paths: CPU time in {args.rounds} interleaved rounds, ratios = median of per-round ratios;")
+    print("  ka collect: wall time, two runs each, alternating")
     print(f"  gymnasium.make step loop (no writing)   {rate(t_gym):8.0f} steps/s   1.00x  (baseline)")
-    print(f"  simulator only, mj_step(nstep=20)        {rate(t_sim):8.0f} steps/s   {t_gym / t_sim:.2f}x gym")
-    print(f"  kaoffline FetchEnv.step (gated contact)  {rate(t_fast):8.0f} steps/s   {t_gym / t_fast:.2f}x gym   {t_sim / t_fast:.2f}x sim-only")
-    print(f"  kaoffline FetchEnv.step (scan every substep) {rate(t_scan):4.0f} steps/s   contact gate saves {t_scan / t_fast:.2f}x")
+    print(f"  simulator only, mj_step(nstep=20)        {rate(t_sim):8.0f} steps/s   {med(0, 1):.2f}x gym")
+    print(f"  kaoffline FetchEnv.step (gated contact)  {rate(t_fast):8.0f} steps/s   {med(0, 2):.2f}x gym   {med(1, 2):.2f}x sim-only")
+    print(f"  kaoffline FetchEnv.step (scan every substep) {rate(t_scan):4.0f} steps/s   contact gate saves {med(3, 2):.2f}x")
     print(f"  ka collect -> LeRobot, 1 worker          {rate(t_c1):8.0f} steps/s   {t_gym / t_c1:.2f}x gym   {t_sim / t_c1:.2f}x sim-only")
     print(f"  ka collect -> LeRobot, 2 workers         {rate(t_c2):8.0f} steps/s   {t_gym / t_c2:.2f}x gym   {t_c1 / t_c2:.2f}x 1 worker")
     print(f"  writing share of 1-worker collection     {sum(writes1) / t_c1:8.1%}")

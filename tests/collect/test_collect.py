@@ -89,6 +89,26 @@ def test_kill_9_then_resume_gives_exactly_n_whole_episodes(tmp_path):
     assert (f["index"] == np.arange(3000)).all()
 
 
+def test_ctrl_c_keeps_every_completed_episode_then_resume(tmp_path):
+    out = tmp_path / "interrupted"
+    args = ["collect", "--env", "FetchPush-v4", "--episodes", "80", "--seed", "4", "--out", out,
+            "--flush-every", "7", "--no-progress"]
+    proc = subprocess.Popen([sys.executable, "-m", "kaoffline.cli.main", *map(str, args)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and not list((out / "data").glob("*/*.parquet")):
+        time.sleep(0.02)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in err
+    partial = load_lerobot(out)
+    assert 7 <= partial.num_episodes < 80 and len(partial) == 50 * partial.num_episodes
+    ka(*args)
+    f = read_frames(out)
+    assert np.bincount(f["episode_index"]).tolist() == [50] * 80
+
+
 def test_mcap_recording_holds_the_same_transitions(push_dataset):
     from kaoffline.data import read_mcap
 

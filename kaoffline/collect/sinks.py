@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kaoffline.data.lerobot_io import PROVENANCE, LeRobotWriter, read_info
+from kaoffline.data.lerobot_io import PROVENANCE, LeRobotWriter, read_info, read_provenance
 from kaoffline.data.mcap_io import mcap_files, read_mcap, write_mcap
 from kaoffline.data.schema import DataError, collect_features
 
@@ -84,14 +84,9 @@ class LeRobotSink(Sink):
         self.path = path
         _check_writable(path)
         if path.exists() and any(path.iterdir()):
-            prov = path / PROVENANCE
-            if not prov.exists():
+            if not (path / PROVENANCE).exists():
                 raise OutputError(f"{path}: exists and is not a kaoffline dataset (no {PROVENANCE}); refusing to overwrite")
-            try:
-                existing = json.loads(prov.read_text())
-            except json.JSONDecodeError:
-                raise OutputError(f"{prov}: not valid JSON; refusing to overwrite") from None
-            _check_resumable(path, existing, meta)
+            _check_resumable(path, read_provenance(path), meta)
             info = read_info(path)
             if {k: list(v["shape"]) for k, v in features.items()} != {k: list(info["features"].get(k, {}).get("shape", [])) for k in features}:
                 raise OutputError(f"{path / 'meta/info.json'}: features differ from the collection schema; refusing to mix")

@@ -112,7 +112,7 @@ class LeRobotWriter:
 
     # -- opening ------------------------------------------------------------------------------
     @classmethod
-    def open_for_append(cls, root: Path, features: dict[str, dict], repo_id: str, meta: dict) -> "LeRobotWriter":
+    def open_for_append(cls, root: Path, features: dict[str, dict], repo_id: str, meta: dict) -> LeRobotWriter:
         """Continue an existing dataset from what info.json commits; later files are removed."""
         root = Path(root)
         info = json.loads((root / "meta/info.json").read_text())
@@ -283,33 +283,22 @@ def _serialise(stats: dict) -> dict:
     return {k: {s: np.asarray(v).tolist() for s, v in d.items()} for k, d in stats.items()}
 
 
-def _load_stats(root: Path) -> dict | None:
-    path = root / "meta/stats.json"
-    if not path.exists():
-        return None
-    raw = json.loads(path.read_text())
-    return {k: {s: np.asarray(v) for s, v in d.items()} for k, d in raw.items()}
-
-
 # -- reading ------------------------------------------------------------------------------------
-def read_info(root: Path) -> dict:
-    path = Path(root) / "meta/info.json"
+def _read_json(path: Path, missing: str) -> dict:
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
-        raise DataError(f"{path}: not found (expected a LeRobot v3.0 dataset folder)") from None
+        raise DataError(f"{path}: not found ({missing})") from None
     except json.JSONDecodeError as e:
         raise DataError(f"{path}: not valid JSON ({e})") from None
+
+
+def read_info(root: Path) -> dict:
+    return _read_json(Path(root) / "meta/info.json", "expected a LeRobot v3.0 dataset folder")
 
 
 def read_provenance(root: Path) -> dict:
-    path = Path(root) / PROVENANCE
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DataError(f"{path}: not found (not a kaoffline dataset)") from None
-    except json.JSONDecodeError as e:
-        raise DataError(f"{path}: not valid JSON ({e})") from None
+    return _read_json(Path(root) / PROVENANCE, "not a kaoffline dataset")
 
 
 def read_frames(root: Path, columns: list[str] | None = None) -> dict[str, np.ndarray]:

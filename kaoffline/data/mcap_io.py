@@ -103,7 +103,7 @@ def read_mcap(src: Path) -> tuple[list[dict[str, np.ndarray]], dict, dict]:
         try:
             with open(path, "rb") as f:
                 reader = make_reader(f)
-                for schema, channel, message in reader.iter_messages(topics=[TRANSITION_TOPIC]):
+                for schema, _channel, message in reader.iter_messages(topics=[TRANSITION_TOPIC]):
                     if features is None:
                         features = _features_from_schema(json.loads(schema.data), path)
                     m = json.loads(message.data)

@@ -12,8 +12,6 @@ on Ctrl-C, the completed episodes of the current one. Running the same command a
 from __future__ import annotations
 
 import multiprocessing as mp
-import sys
-import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -110,13 +108,9 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
 
 
 def _start_pool(cfg: CollectConfig, worker_cfg: dict):
-    # fork is fastest but unsafe once threads run (torch, imported with LeRobot, starts some):
-    # fork while this process is single-threaded, forkserver otherwise
-    if threading.active_count() == 1 and "torch" not in sys.modules:
-        ctx = mp.get_context("fork")
-    else:
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["kaoffline.envs", "kaoffline.policies", "kaoffline.collect.rollout"])
+    # forkserver, not fork: numpy's and pyarrow's native threads already run in this process
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["kaoffline.collect._preload"])
     return ctx.Pool(cfg.workers, initializer=_worker_setup, initargs=(worker_cfg,))
 
 

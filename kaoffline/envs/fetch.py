@@ -61,7 +61,8 @@ def compute_success(achieved_goal, desired_goal, threshold: float = 0.05) -> np.
     return d < threshold
 
 
-def _gym_env(env_id: str):
+def register_fetch_envs() -> None:
+    """Import gymnasium-robotics (which registers the Fetch envs), keeping its notices quiet."""
     import contextlib
     import io
 
@@ -70,9 +71,17 @@ def _gym_env(env_id: str):
     # gymnasium-robotics prints a notice about the Adroit envs to stderr on import; not ours to show
     with warnings.catch_warnings(), contextlib.redirect_stderr(io.StringIO()):
         warnings.simplefilter("ignore")
-        import gymnasium_robotics  # noqa: F401  (registers the Fetch envs)
+        import gymnasium_robotics
 
         gym.register_envs(gymnasium_robotics)
+
+
+def _gym_env(env_id: str):
+    import gymnasium as gym
+
+    register_fetch_envs()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
         return gym.make(env_id)
 
 

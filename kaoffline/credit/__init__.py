@@ -1,0 +1,30 @@
+"""The paper's credit assignment (section III-B): labels, differential table, key action,
+CA_1, CA_2 and the zone-adaptive strategy. Pure numpy; no I/O."""
+
+from kaoffline.credit.batched import (
+    assign_ca1_batch,
+    assign_ca2_batch,
+    detect_key_actions,
+    differential_tables,
+    key_action_candidates_batch,
+)
+from kaoffline.credit.core import (
+    R_FAILURE,
+    R_SUCCESS,
+    assign_ca1,
+    assign_ca2,
+    assign_zone,
+    ca1_steps,
+    ca2_steps,
+    converted_rewards,
+    detect_key_action,
+    differential_table,
+    key_action_candidates,
+    reward_labels,
+)
+
+__all__ = [
+    "R_FAILURE", "R_SUCCESS", "assign_ca1", "assign_ca1_batch", "assign_ca2", "assign_ca2_batch", "assign_zone",
+    "ca1_steps", "ca2_steps", "converted_rewards", "detect_key_action", "detect_key_actions", "differential_table",
+    "differential_tables", "key_action_candidates", "key_action_candidates_batch", "reward_labels",
+]

@@ -1,0 +1,92 @@
+"""The rewards-prediction model (section III-B-1, IV-A): (s_t, g, a_t) -> p future rewards.
+
+An MLP of 4 layers of 64 tanh units with inputs normalised by statistics saved alongside the
+weights. The paper leaves the output activation open (its Fig. 5 values lie in [-1, 1]); here the
+outputs are logits and P = sigmoid(logit), so that P is a probability of success at each future
+step and the key-action differential (eq. 1) compares probabilities.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+
+@dataclass
+class PredictorConfig:
+    obs_dim: int = 25
+    goal_dim: int = 3
+    action_dim: int = 4
+    horizon: int = 50          # p, the prediction length (the paper: 50 = episode length)
+    hidden: int = 64
+    layers: int = 4
+    env_id: str = ""
+
+    @property
+    def input_dim(self) -> int:
+        return self.obs_dim + self.goal_dim + self.action_dim
+
+
+class RewardPredictor(nn.Module):
+    def __init__(self, cfg: PredictorConfig):
+        super().__init__()
+        self.cfg = cfg
+        dims = [cfg.input_dim] + [cfg.hidden] * cfg.layers
+        blocks: list[nn.Module] = []
+        for a, b in zip(dims[:-1], dims[1:]):
+            blocks += [nn.Linear(a, b), nn.Tanh()]
+        self.body = nn.Sequential(*blocks, nn.Linear(cfg.hidden, cfg.horizon))
+        self.register_buffer("in_mean", torch.zeros(cfg.input_dim))
+        self.register_buffer("in_std", torch.ones(cfg.input_dim))
+
+    def set_normaliser(self, mean: np.ndarray, std: np.ndarray) -> None:
+        self.in_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+        self.in_std.copy_(torch.as_tensor(np.maximum(std, 1e-2), dtype=torch.float32))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Logits (..., horizon) for raw inputs (..., input_dim) = concat(s_t, g, a_t)."""
+        return self.body((x - self.in_mean) / self.in_std)
+
+    @torch.no_grad()
+    def predict_table(self, inputs: np.ndarray, batch: int = 65536) -> np.ndarray:
+        """P[..., t, j] = sigmoid(logit): the predicted-reward table rows for every input."""
+        x = torch.as_tensor(inputs, dtype=torch.float32)
+        flat = x.reshape(-1, x.shape[-1])
+        out = torch.cat([torch.sigmoid(self(flat[i:i + batch])) for i in range(0, len(flat), batch)])
+        return out.reshape(*x.shape[:-1], self.cfg.horizon).numpy()
+
+
+def model_inputs(frames: dict[str, np.ndarray], goal_key: str = "observation.desired_goal") -> np.ndarray:
+    """concat(s_t, g, a_t) from dataset columns (N, ...)."""
+    return np.concatenate([frames["observation.state"], frames[goal_key], frames["action"]], axis=-1).astype(np.float32)
+
+
+def save_predictor(model: RewardPredictor, out: Path, extra: dict | None = None) -> None:
+    from safetensors.torch import save_file
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(out / "model.safetensors"))
+    (out / "config.json").write_text(json.dumps({**asdict(model.cfg), **(extra or {})}, indent=2) + "\n")
+
+
+def load_predictor(path: Path) -> RewardPredictor:
+    from safetensors.torch import load_file
+
+    from kaoffline.data.schema import DataError
+
+    path = Path(path)
+    try:
+        raw = json.loads((path / "config.json").read_text())
+    except FileNotFoundError:
+        raise DataError(f"{path / 'config.json'}: not found (expected a predictor folder from `ka train predictor`)") from None
+    fields = PredictorConfig.__dataclass_fields__
+    model = RewardPredictor(PredictorConfig(**{k: v for k, v in raw.items() if k in fields}))
+    model.load_state_dict(load_file(str(path / "model.safetensors")))
+    model.eval()
+    return model

@@ -2,6 +2,7 @@
 
     ka collect --env FetchPush-v4 --policy scripted --episodes 100 --seed 0 --out datasets/push
     ka convert datasets/push datasets/push-mcap        # LeRobot -> MCAP (and back)
+    ka train predictor --dataset datasets/push --out runs/predictor
 
 Every command exits non-zero with one line naming what was wrong on bad input.
 """
@@ -14,9 +15,9 @@ import os
 import sys
 import warnings
 
-from kaoffline.cli import collect_cmd, convert_cmd
+from kaoffline.cli import collect_cmd, convert_cmd, train_cmd
 
-COMMANDS = {"collect": collect_cmd, "convert": convert_cmd}
+COMMANDS = {"collect": collect_cmd, "convert": convert_cmd, "train": train_cmd}
 
 
 def quiet_third_party() -> None:

@@ -15,9 +15,9 @@ import os
 import sys
 import warnings
 
-from kaoffline.cli import collect_cmd, convert_cmd, train_cmd
+from kaoffline.cli import annotate_cmd, collect_cmd, convert_cmd, train_cmd
 
-COMMANDS = {"collect": collect_cmd, "convert": convert_cmd, "train": train_cmd}
+COMMANDS = {"collect": collect_cmd, "convert": convert_cmd, "train": train_cmd, "annotate": annotate_cmd}
 
 
 def quiet_third_party() -> None:

@@ -6,6 +6,8 @@ single-episode reference functions (tests/credit).
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from kaoffline.credit.core import R_FAILURE, R_SUCCESS
@@ -13,29 +15,29 @@ from kaoffline.credit.core import R_FAILURE, R_SUCCESS
 
 def differential_tables(tables: np.ndarray) -> np.ndarray:
     """eq. 1 for (E, T, p) tables, in table layout (see `core.differential_table`)."""
-    d = np.zeros(tables.shape, dtype=np.float64)
-    d[:, 1:, :-1] = tables[:, 1:, :-1] - tables[:, :-1, 1:]
+    d = np.zeros(tables.shape, dtype=np.result_type(tables.dtype, np.float32))
+    np.subtract(tables[:, 1:, :-1], tables[:, :-1, 1:], out=d[:, 1:, :-1])
     return d
 
 
-def _absolute(d: np.ndarray) -> np.ndarray:
-    """(E, T, p) table layout -> (E, T_inputs, T_rewards) with -inf where input t does not
-    predict reward index i (i < t or i - t >= p)."""
-    e, t_len, p = d.shape
-    t = np.arange(t_len)[:, None]
-    i = np.arange(t_len)[None, :]
+@lru_cache(maxsize=8)
+def _by_reward_index(t_len: int, p: int) -> np.ndarray:
+    """Flat indices into a (T * p + 1)-long row that lay dP out as [i, t'] with t = T-1-t'
+    (inputs latest first, so argmax's first maximum is the latest t); T*p points at -inf, used
+    where input t does not predict reward index i (i < t or i - t >= p)."""
+    i = np.arange(t_len)[:, None]
+    t = t_len - 1 - np.arange(t_len)[None, :]
     j = i - t
-    valid = (j >= 0) & (j < p)
-    out = np.full((e, t_len, t_len), -np.inf)
-    out[:, valid] = d[:, np.broadcast_to(t, valid.shape)[valid], j[valid]]
-    return out
+    return np.where((j >= 0) & (j < p), t * p + j, t_len * p)
 
 
 def key_action_candidates_batch(tables: np.ndarray, rewards01: np.ndarray) -> np.ndarray:
     """(E, T) candidate input t for every reward index i; -1 where r01_i != 1 (Fig. 6)."""
-    m = _absolute(differential_tables(tables))
-    t_len = m.shape[1]
-    cand = t_len - 1 - np.argmax(m[:, ::-1, :], axis=1)  # argmax over t, ties to the later t
+    d = differential_tables(tables)
+    e, t_len, p = d.shape
+    flat = np.concatenate([d.reshape(e, t_len * p), np.full((e, 1), -np.inf, d.dtype)], axis=1)
+    by_i = flat[:, _by_reward_index(t_len, p)]                    # (E, i, t latest first)
+    cand = t_len - 1 - np.argmax(by_i, axis=2)                     # ties: the later t
     return np.where(rewards01 == 1, cand, -1)
 
 

@@ -85,7 +85,8 @@ def main() -> None:
     for v in ("orig", "final"):
         acc = r[v]["key_action_accuracy"]
         print(f"key-action accuracy, {v:5s} goal: {acc['within_tolerance']}/{acc['episodes']} successful episodes "
-              f"within +-1 step of the last contact = {acc['accuracy']:.1%}")
+              f"within +-1 step of the last contact = {acc['accuracy']:.1%}; inside the contact span "
+              f"{acc['span_accuracy']:.1%}")
     print(f"  (predictor: {args.accuracy_episodes} scripted FetchSlide episodes, noise 0.1, {args.epochs} epochs, "
           "lr 1e-3, batch 128, hindsight on; the paper's lr 1e-4 needs more epochs)")
 

@@ -49,6 +49,7 @@ def run(args) -> int:
         acc = s.get("key_action_accuracy")
         if acc and acc["episodes"]:
             line += (f"; key action within +-{acc['tolerance_steps']} step of the last contact in "
-                     f"{acc['within_tolerance']}/{acc['episodes']} ({acc['accuracy']:.1%})")
+                     f"{acc['within_tolerance']}/{acc['episodes']} ({acc['accuracy']:.1%}), inside the contact span "
+                     f"in {acc['within_contact_span']} ({acc['span_accuracy']:.1%})")
         print(line)
     return 0

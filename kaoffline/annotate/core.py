@@ -89,11 +89,16 @@ def annotate_episodes(ep: dict[str, np.ndarray], predict_tables, cfg: AnnotateCo
 
 def key_action_accuracy(keys: np.ndarray, contact: np.ndarray, successful: np.ndarray, tolerance: int = 1) -> dict:
     """Share of successful episodes with contact whose key action lies within +-tolerance steps
-    of the last gripper-object contact (Fig. 9 made a number)."""
+    of the last gripper-object contact (Fig. 9 made a number), and the share whose key action lies
+    inside the contact span [first contact - tolerance, last contact + tolerance]."""
     any_contact = contact.any(axis=1)
+    first = np.argmax(contact, axis=1)
     last = contact.shape[1] - 1 - np.argmax(contact[:, ::-1], axis=1)
     eligible = successful & any_contact
     hit = eligible & (keys >= 0) & (np.abs(keys - last) <= tolerance)
+    in_span = eligible & (keys >= first - tolerance) & (keys <= last + tolerance)
     n = int(eligible.sum())
     return {"episodes": n, "within_tolerance": int(hit.sum()), "accuracy": (hit.sum() / n) if n else None,
-            "tolerance_steps": tolerance}
+            "tolerance_steps": tolerance,
+            # pushes touch the object over several steps: also report keys inside the contact span
+            "within_contact_span": int(in_span.sum()), "span_accuracy": (in_span.sum() / n) if n else None}

@@ -76,6 +76,7 @@ def test_key_action_accuracy():
     contact[1, 7] = True
     acc = key_action_accuracy(np.array([6, 3, 4]), contact, np.array([True, True, True]))
     assert acc["episodes"] == 2 and acc["within_tolerance"] == 1 and acc["accuracy"] == 0.5
+    assert acc["within_contact_span"] == 1  # episode 0: key 6 in [1, 6]; episode 1: key 3 not in [6, 8]
 
 
 def _tiny_dataset(root, mutate=lambda ep, f: None, obs_dim=25):

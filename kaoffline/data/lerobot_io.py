@@ -53,7 +53,8 @@ def write_json_atomic(path: Path, obj) -> None:
 def _write_parquet_atomic(table: pa.Table, path: Path, row_group_sizes: list[int] | None = None) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")  # not *.parquet: LeRobot's glob never sees it
-    writer = pq.ParquetWriter(str(tmp), table.schema, compression="snappy", use_dictionary=True)
+    # no dictionary encoding: float columns never repeat, and trying costs more than the write
+    writer = pq.ParquetWriter(str(tmp), table.schema, compression="snappy", use_dictionary=False)
     try:
         start = 0
         for size in row_group_sizes or [table.num_rows]:
@@ -66,11 +67,15 @@ def _write_parquet_atomic(table: pa.Table, path: Path, row_group_sizes: list[int
 
 def episode_stats(values: np.ndarray) -> dict[str, np.ndarray]:
     """LeRobot-style stats per episode for values (E, T, D): each (E, D), count (E, 1)."""
-    v = values.astype(np.float64)
-    stats = {"min": v.min(axis=1), "max": v.max(axis=1), "mean": v.mean(axis=1), "std": v.std(axis=1),
-             "count": np.full((len(v), 1), v.shape[1], dtype=np.int64)}
-    for q, arr in zip(QUANTILES, np.quantile(v, QUANTILES, axis=1)):
-        stats[f"q{int(q * 100):02d}"] = arr
+    v = np.sort(values.astype(np.float64), axis=1)
+    t_len = v.shape[1]
+    stats = {"min": v[:, 0], "max": v[:, -1], "mean": v.mean(axis=1), "std": v.std(axis=1),
+             "count": np.full((len(v), 1), t_len, dtype=np.int64)}
+    for q in QUANTILES:  # numpy's default ("linear") quantile, on the sorted values
+        pos = q * (t_len - 1)
+        lo = int(np.floor(pos))
+        hi = min(lo + 1, t_len - 1)
+        stats[f"q{int(q * 100):02d}"] = v[:, lo] + (v[:, hi] - v[:, lo]) * (pos - lo)
     return stats
 
 
@@ -243,24 +248,24 @@ def empty_info(features: dict[str, dict], robot_type: str | None = None) -> dict
 
 
 def _aggregate_rows(per_ep: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    rows = [{k: v[i] for k, v in per_ep.items()} for i in range(len(per_ep["count"]))]
-    return _aggregate_feature(rows)
+    """LeRobot 0.6's `aggregate_feature_stats` over stacked stats (N, ...): count-weighted mean,
+    pooled variance, min, max, count-weighted quantiles."""
+    counts = per_ep["count"].astype(np.float64)
+    total = counts.sum(axis=0)
+    means = per_ep["mean"]
+    w = counts.reshape(counts.shape + (1,) * (means.ndim - counts.ndim))
+    mean = (means * w).sum(axis=0) / total
+    var = ((per_ep["std"] ** 2 + (means - mean) ** 2) * w).sum(axis=0) / total
+    out = {"min": per_ep["min"].min(axis=0), "max": per_ep["max"].max(axis=0), "mean": mean, "std": np.sqrt(var),
+           "count": per_ep["count"].sum(axis=0)}
+    for q in (k for k in per_ep if k.startswith("q") and k[1:].isdigit()):
+        out[q] = (per_ep[q] * w).sum(axis=0) / total
+    return out
 
 
 def _aggregate_feature(rows: list[dict]) -> dict[str, np.ndarray]:
-    """LeRobot 0.6's `aggregate_feature_stats`: count-weighted mean, pooled variance, min, max,
-    count-weighted quantiles."""
-    counts = np.stack([r["count"] for r in rows]).astype(np.float64)
-    total = counts.sum(axis=0)
-    means = np.stack([r["mean"] for r in rows])
-    w = counts.reshape(counts.shape + (1,) * (means.ndim - counts.ndim))
-    mean = (means * w).sum(axis=0) / total
-    var = ((np.stack([r["std"] for r in rows]) ** 2 + (means - mean) ** 2) * w).sum(axis=0) / total
-    out = {"min": np.min(np.stack([r["min"] for r in rows]), axis=0), "max": np.max(np.stack([r["max"] for r in rows]), axis=0),
-           "mean": mean, "std": np.sqrt(var), "count": np.stack([r["count"] for r in rows]).sum(axis=0)}
-    for q in (k for k in rows[0] if k.startswith("q") and k[1:].isdigit()):
-        out[q] = (np.stack([r[q] for r in rows]) * w).sum(axis=0) / total
-    return out
+    """`_aggregate_rows` over a list of stats dicts."""
+    return _aggregate_rows({k: np.stack([r[k] for r in rows]) for k in rows[0]})
 
 
 def _aggregate(stats_list: list[dict]) -> dict:

@@ -18,10 +18,9 @@ import numpy as np
 
 from kaoffline.annotate.core import AnnotateConfig, annotate_episodes, annotation_features, key_action_accuracy
 from kaoffline.data.convert import load_episodes
-from kaoffline.data.lerobot_io import LeRobotWriter
+from kaoffline.data.lerobot_io import LeRobotWriter, dataset_fingerprint
 from kaoffline.data.schema import DataError
 from kaoffline.predictor import episodes_by_index, load_predictor, model_inputs
-from kaoffline.predictor.run import dataset_fingerprint
 
 BATCH = 2000  # episodes per written file
 
@@ -60,12 +59,10 @@ def annotate_dataset(src: str, predictor: str, out: str, cfg: AnnotateConfig) ->
     columns, summary = annotate_episodes(ep, tables, cfg)
     horizon = model.cfg.horizon
     all_features = {**features, **annotation_features(horizon)}
-    source_fp = dataset_fingerprint(src_path) if src_path.is_dir() and (src_path / "meta").exists() else \
-        hashlib.sha256(b"".join(p.read_bytes() for p in sorted([src_path] if src_path.is_file() else src_path.glob("*.mcap")))).hexdigest()
     annotation_meta = {
         **asdict(cfg), "horizon": horizon, "variants": ["orig", "final"],
         "predictor": {"path": str(pred_path), "sha256": hashlib.sha256((pred_path / "model.safetensors").read_bytes()).hexdigest()},
-        "source": {"path": str(src_path), "fingerprint": source_fp},
+        "source": {"path": str(src_path), "fingerprint": dataset_fingerprint(src_path)},
         "successful_episode": "at least one success reward under the variant's goal",
     }
     new_meta = {**meta, "kind": "annotated", "annotation": annotation_meta}

@@ -327,6 +327,25 @@ def read_frames(root: Path, columns: list[str] | None = None) -> dict[str, np.nd
     return out
 
 
+def dataset_fingerprint(root: Path) -> str:
+    """sha256 over a dataset's files, names and bytes: a LeRobot folder's parquet and JSON files
+    (not a `mcap/` copy inside it), a folder of MCAP files, or one file."""
+    import hashlib
+
+    root = Path(root)
+    if root.is_file():
+        files, base = [root], root.parent
+    elif (root / "meta").exists():
+        files, base = [f for f in sorted(root.rglob("*")) if f.suffix in (".parquet", ".json") and "mcap" not in f.parts], root
+    else:
+        files, base = sorted(root.glob("*.mcap")), root
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.relative_to(base).as_posix().encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
 def split_episodes(frames: dict[str, np.ndarray], keys) -> list[dict[str, np.ndarray]]:
     """Frames (N, ...) with `episode_index` -> one dict of arrays per episode."""
     ep = frames["episode_index"]

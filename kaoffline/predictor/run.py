@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from dataclasses import asdict
@@ -14,20 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from kaoffline.data.lerobot_io import read_frames, read_info, read_provenance
+from kaoffline.data.lerobot_io import dataset_fingerprint, read_frames, read_info, read_provenance
 from kaoffline.data.schema import DataError
 from kaoffline.predictor.model import PredictorConfig, save_predictor
 from kaoffline.predictor.train import NEEDED, TrainConfig, episodes_by_index, fit, offset_metrics, split_episodes, training_examples
-
-
-def dataset_fingerprint(root: Path) -> str:
-    """sha256 over the dataset's data and metadata files (names and bytes)."""
-    h = hashlib.sha256()
-    for f in sorted(Path(root).rglob("*")):
-        if f.is_file() and (f.suffix in (".parquet", ".json")) and "/mcap/" not in f.as_posix():
-            h.update(f.relative_to(root).as_posix().encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()
 
 
 def load_training_episodes(datasets: list[str]) -> tuple[dict[str, np.ndarray], dict]:

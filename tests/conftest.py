@@ -31,3 +31,18 @@ def load_lerobot(root: Path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     return LeRobotDataset("kaoffline/test", root=root)
+
+
+def tiny_dataset(root: Path, mutate=lambda episode, features: None, obs_dim: int = 25, env_id: str = "FetchPush-v4") -> None:
+    """A one-episode LeRobot dataset of random values (real format), after `mutate(episode, features)`."""
+    import numpy as np
+
+    from kaoffline.data import LeRobotWriter, collect_features
+
+    features = collect_features(obs_dim)
+    rng = np.random.default_rng(0)
+    episode = {k: (np.zeros((50, 1), bool) if v["dtype"] == "bool" else rng.random((50, *v["shape"])).astype(np.float32))
+               for k, v in features.items()}
+    episode["next.reward"] = -np.ones((50, 1), np.float32)
+    mutate(episode, features)
+    LeRobotWriter(root, features, "t/x", meta={"env_id": env_id}).append([episode])

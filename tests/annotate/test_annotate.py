@@ -3,12 +3,11 @@ import json
 import numpy as np
 import pytest
 
-from conftest import ka, load_lerobot, tree_bytes
+from conftest import ka, load_lerobot, tiny_dataset, tree_bytes
 from kaoffline.annotate import AnnotateConfig, annotate_episodes, key_action_accuracy
 from kaoffline.collect import CollectConfig, collect
 from kaoffline.credit import assign_ca1, detect_key_action
-from kaoffline.data import LeRobotWriter, collect_features, read_frames
-from kaoffline.predictor import episodes_by_index
+from kaoffline.data import read_frames
 
 
 @pytest.fixture(scope="module")
@@ -79,16 +78,6 @@ def test_key_action_accuracy():
     assert acc["within_contact_span"] == 1  # episode 0: key 6 in [1, 6]; episode 1: key 3 not in [6, 8]
 
 
-def _tiny_dataset(root, mutate=lambda ep, f: None, obs_dim=25):
-    feats = collect_features(obs_dim)
-    rng = np.random.default_rng(0)
-    ep = {k: (np.zeros((50, 1), bool) if v["dtype"] == "bool" else rng.random((50, *v["shape"])).astype(np.float32))
-          for k, v in feats.items()}
-    ep["next.reward"] = -np.ones((50, 1), np.float32)
-    mutate(ep, feats)
-    LeRobotWriter(root, feats, "t/x", meta={"env_id": "FetchSlide-v4"}).append([ep])
-
-
 @pytest.mark.parametrize("name, mutate, obs_dim, words", [
     ("size", lambda ep, f: None, 10, ["config.json", "observation.state", "10"]),
     ("columns", lambda ep, f: (f.pop("next.reward"), ep.pop("next.reward")), 25, ["next.reward"]),
@@ -96,7 +85,7 @@ def _tiny_dataset(root, mutate=lambda ep, f: None, obs_dim=25):
     ("nan", lambda ep, f: ep["action"].__setitem__((3, 1), np.nan), 25, ["action", "NaN"]),
 ])
 def test_bad_inputs_give_one_line_errors_and_write_nothing(slide, tmp_path, name, mutate, obs_dim, words):
-    _tiny_dataset(tmp_path / name, mutate, obs_dim)
+    tiny_dataset(tmp_path / name, mutate, obs_dim, env_id="FetchSlide-v4")
     r = ka("annotate", "--dataset", tmp_path / name, "--predictor", slide / "pred", "--strategy", "ca1",
            "--out", tmp_path / "out", check=False)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr

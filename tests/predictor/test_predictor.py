@@ -3,10 +3,10 @@ import json
 import numpy as np
 import pytest
 
-from conftest import ka
+from conftest import ka, tiny_dataset
 from kaoffline.collect import CollectConfig, collect
-from kaoffline.data import LeRobotWriter, collect_features, read_frames
-from kaoffline.predictor import TrainConfig, episodes_by_index, load_predictor, model_inputs, training_examples
+from kaoffline.data import read_frames
+from kaoffline.predictor import episodes_by_index, load_predictor, model_inputs, training_examples
 from kaoffline.predictor.train import auroc
 
 
@@ -50,23 +50,13 @@ def test_auroc():
     assert np.isnan(auroc(np.array([0.1, 0.2]), np.array([1, 1])))
 
 
-def _write(root, mutate):
-    feats = collect_features(25)
-    rng = np.random.default_rng(0)
-    ep = {k: (np.zeros((50, 1), bool) if v["dtype"] == "bool" else rng.random((50, *v["shape"])).astype(np.float32))
-          for k, v in feats.items()}
-    ep["next.reward"] = -np.ones((50, 1), np.float32)
-    mutate(ep, feats)
-    LeRobotWriter(root, feats, "t/x", meta={"env_id": "FetchPush-v4"}).append([ep])
-
-
 @pytest.mark.parametrize("mutate, words", [
     (lambda ep, f: ep["next.reward"].__setitem__(slice(0, 3), 0.5), ["next.reward", "two values"]),
     (lambda ep, f: ep["observation.state"].__setitem__((4, 2), np.nan), ["observation.state", "NaN"]),
     (lambda ep, f: (f.pop("action"), ep.pop("action")), ["action"]),
 ])
 def test_bad_training_data_gives_one_line_errors(tmp_path, mutate, words):
-    _write(tmp_path / "bad", mutate)
+    tiny_dataset(tmp_path / "bad", mutate)
     r = ka("train", "predictor", "--dataset", tmp_path / "bad", "--out", tmp_path / "p", "--no-progress", check=False)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     for w in words + [str(tmp_path / "bad")]:

@@ -60,6 +60,8 @@ class CollectConfig:
             raise CollectError(f"--format {self.format}: expected one of {', '.join(FORMATS)}")
         if self.policy == "scripted" and not self.env_id.startswith(("FetchPush", "FetchSlide")):
             raise CollectError(f"--policy scripted: no scripted expert for {self.env_id} (FetchPush-v4, FetchSlide-v4 have one)")
+        if self.policy == "scripted-strike" and not self.env_id.startswith("FetchSlide"):
+            raise CollectError(f"--policy scripted-strike: only FetchSlide-v4 has a striking expert, not {self.env_id}")
 
 
 # -- workers ------------------------------------------------------------------------------------

@@ -66,13 +66,14 @@ def load_policy(path: str | Path, env_id: str) -> Policy:
 
 
 def make_policy(spec: str, env_id: str, noise_std: float = 0.0, random_eps: float = 0.0) -> Policy:
-    """`random`, `scripted` (the env's expert) or a checkpoint path, wrapped with exploration."""
+    """`random`, `scripted` (the env's expert), `scripted-strike` (FetchSlide: one hit) or a
+    checkpoint path, wrapped with exploration."""
     from kaoffline.policies.scripted import scripted_policy
 
     if spec == "random":
         base: Policy = RandomPolicy()
-    elif spec == "scripted":
-        base = scripted_policy(env_id)
+    elif spec in ("scripted", "scripted-strike"):
+        base = scripted_policy(env_id, spec)
     else:
         base = load_policy(spec, env_id)
     if noise_std or random_eps:

@@ -82,6 +82,7 @@ class SlideExpert:
     BOUNCE = 1.3
     START_TOL_M = 0.0015    # the puck's heading is set at first contact: line up to ~1 mm
     RELEASE_FRACTION = 0.95
+    STRIKE = False          # SlideStriker: one hit from a run-up instead of a steady push
     STEER_GAIN = 0.01       # contact offset (m) per unit heading error (sine) per step
     # push direction (deg from +x) -> sideways contact offset (m, toward the right-hand normal)
     # at which the puck leaves straight along the push, measured
@@ -127,7 +128,8 @@ class SlideExpert:
             if along > -0.03 or abs(cross - self.offset) > 0.02:
                 # the puck slipped off or bounced ahead: let it coast if it is moving, else re-align
                 self.phase = "coast" if np.linalg.norm(puck_v) > 0.005 else "approach"
-            elif (speed > 0.003 and speed >= self.RELEASE_FRACTION * self.coast_speed(dist)) or grip[0] > reach_x(grip[1]) - self.REACH_MARGIN_M:
+            elif (speed > 0.003 and (self.STRIKE or speed >= self.RELEASE_FRACTION * self.coast_speed(dist))) \
+                    or grip[0] > reach_x(grip[1]) - self.REACH_MARGIN_M:
                 self.phase, self.v_cmd = "coast", 0.0
                 action[:2] = -u * 0.5
             else:
@@ -139,7 +141,8 @@ class SlideExpert:
                     self.offset = float(np.clip(self.offset + self.STEER_GAIN * heading_err, -0.02, 0.02))
                 target = obj[:2] - u * (self.PUCK_RADIUS_M + 0.015) + normal * self.offset
                 err = target - grip[:2]
-                v = u * (self.v_cmd + 0.5 * max(float(err @ u), 0.0)) + normal * 0.5 * float(err @ normal)
+                close_gap = 0.0 if self.STRIKE else 0.5 * max(float(err @ u), 0.0)
+                v = u * (self.v_cmd + close_gap) + normal * 0.5 * float(err @ normal)
                 action[:2] = v / self.GRIPPER_M_PER_ACTION
         if self.phase == "approach":
             normal = np.array([u[1], -u[0]])
@@ -157,9 +160,20 @@ class SlideExpert:
         return np.clip(action, -1, 1).astype(np.float32)
 
 
-def scripted_policy(env_id: str):
-    if env_id.startswith("FetchPush"):
+class SlideStriker(SlideExpert):
+    """The Slide expert's line-up, then a single hit from a run-up (the paper's Fig. 9 shows a
+    policy that hits the puck): contact lasts about one step, so "the" key moment is sharp."""
+
+    name = "scripted-slide-strike"
+    STRIKE = True
+    START_M = 0.09
+    ACCEL = 1.0
+
+
+def scripted_policy(env_id: str, variant: str = "scripted"):
+    if env_id.startswith("FetchPush") and variant == "scripted":
         return PushExpert()
     if env_id.startswith("FetchSlide"):
-        return SlideExpert()
-    raise PolicyError(f"no scripted expert for {env_id}: scripted policies exist for FetchPush-v4 and FetchSlide-v4")
+        return SlideStriker() if variant == "scripted-strike" else SlideExpert()
+    raise PolicyError(f"no {variant} expert for {env_id}: scripted exists for FetchPush-v4 and FetchSlide-v4, "
+                      "scripted-strike for FetchSlide-v4")

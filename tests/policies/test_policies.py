@@ -1,0 +1,35 @@
+import numpy as np
+import pytest
+
+from kaoffline.collect import CollectConfig, CollectError, episode_seeds, rollout
+from kaoffline.envs import make_env
+from kaoffline.policies import ExplorationWrapper, RandomPolicy, make_policy
+from kaoffline.policies.base import PolicyError
+
+
+def test_random_and_exploration_stay_in_the_action_box():
+    rng = np.random.default_rng(0)
+    obs = make_env("FetchPush-v4").reset(seed=0)
+    acts = np.array([RandomPolicy().act(obs, rng) for _ in range(500)])
+    assert acts.dtype == np.float32 and acts.min() >= -1 and acts.max() <= 1 and acts.std() > 0.5
+    noisy = ExplorationWrapper(make_policy("scripted", "FetchPush-v4"), noise_std=5.0)
+    assert np.abs(noisy.act(obs, rng)).max() <= 1.0
+
+
+def test_scripted_push_expert_succeeds_on_most_episodes():
+    env, policy = make_env("FetchPush-v4"), make_policy("scripted", "FetchPush-v4")
+    wins = [rollout(env, policy, *episode_seeds(0, i))["next.success"][-1, 0] for i in range(10)]
+    assert np.mean(wins) >= 0.7
+
+
+def test_slide_striker_hits_once():
+    env, policy = make_env("FetchSlide-v4"), make_policy("scripted-strike", "FetchSlide-v4")
+    contacts = [rollout(env, policy, *episode_seeds(0, i))["complementary_info.contact"].sum() for i in range(8)]
+    assert 0 < np.median(contacts) <= 3
+
+
+def test_unknown_scripted_variants_are_refused():
+    with pytest.raises(PolicyError, match="scripted-strike"):
+        make_policy("scripted-strike", "FetchPush-v4")
+    with pytest.raises(CollectError, match="scripted-strike"):
+        CollectConfig(env_id="FetchPush-v4", out="x", episodes=1, policy="scripted-strike").validate()

@@ -83,6 +83,7 @@ class SlideExpert:
     START_TOL_M = 0.0015    # the puck's heading is set at first contact: line up to ~1 mm
     RELEASE_FRACTION = 0.95
     STRIKE = False          # SlideStriker: one hit from a run-up instead of a steady push
+    RETREAT = 0.5           # action magnitude backing away after the release
     STEER_GAIN = 0.01       # contact offset (m) per unit heading error (sine) per step
     # push direction (deg from +x) -> sideways contact offset (m, toward the right-hand normal)
     # at which the puck leaves straight along the push, measured
@@ -119,7 +120,7 @@ class SlideExpert:
             if np.linalg.norm(puck_v) < 1e-3 and dist > 0.02:
                 self.phase = "approach"  # stopped short (or long): line up and push again
             elif np.linalg.norm(rel) < 0.12:
-                action[:2] = -self.push_dir * 0.5
+                action[:2] = -self.push_dir * self.RETREAT
         if self.phase == "push":
             u = self.push_dir
             normal = np.array([u[1], -u[0]])
@@ -131,7 +132,7 @@ class SlideExpert:
             elif (speed > 0.003 and (self.STRIKE or speed >= self.RELEASE_FRACTION * self.coast_speed(dist))) \
                     or grip[0] > reach_x(grip[1]) - self.REACH_MARGIN_M:
                 self.phase, self.v_cmd = "coast", 0.0
-                action[:2] = -u * 0.5
+                action[:2] = -u * self.RETREAT
             else:
                 # the fingers bounce the puck ahead of them: it leaves ~BOUNCE x the gripper's speed
                 self.v_cmd = min(self.v_cmd + self.ACCEL, self.coast_speed(dist) / self.BOUNCE, self.GRIPPER_M_PER_ACTION)
@@ -166,6 +167,7 @@ class SlideStriker(SlideExpert):
 
     name = "scripted-slide-strike"
     STRIKE = True
+    RETREAT = 1.0           # back off at full speed: a second touch would blur the hit
     START_M = 0.09
     ACCEL = 1.0
 

@@ -45,10 +45,12 @@ def run(args) -> int:
     print(f"annotated {r['episodes']} episodes ({r['frames']} frames) with {args.strategy}: {r['out']}")
     for v in ("orig", "final"):
         s = r[v]
-        line = f"  {v:5s} goal: {s['successful_episodes']} successful episodes, {s['key_actions']} key actions"
+        line = (f"  {v:5s} goal: {s['successful_episodes']} successful episodes ({s['successful_from_start']} from the "
+                f"first step), {s['key_actions']} key actions")
         acc = s.get("key_action_accuracy")
         if acc and acc["episodes"]:
-            line += (f"; key action within +-{acc['tolerance_steps']} step of the last contact in "
+            line += (f"; of {acc['episodes']} that reach the goal and touch the object, key action within "
+                     f"+-{acc['tolerance_steps']} step of the last contact in "
                      f"{acc['within_tolerance']}/{acc['episodes']} ({acc['accuracy']:.1%}), inside the contact span "
                      f"in {acc['within_contact_span']} ({acc['span_accuracy']:.1%})")
         print(line)

@@ -83,7 +83,7 @@ def annotate_episodes(ep: dict[str, np.ndarray], predict_tables, cfg: AnnotateCo
         out[f"annotation.{v}.credited"] = credited[..., None]
         out[f"annotation.{v}.reward"] = new_rewards[..., None]
         summary[v] = {"successful_episodes": int(successful.sum()), "key_actions": int((keys >= 0).sum()),
-                      "keys": keys, "successful": successful}
+                      "keys": keys, "successful": successful, "successful_from_start": r01[:, 0] == 1}
     return out, summary
 
 

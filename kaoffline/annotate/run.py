@@ -82,9 +82,11 @@ def annotate_dataset(src: str, predictor: str, out: str, cfg: AnnotateConfig) ->
     tmp.rename(out_path)
     result = {"out": str(out_path), "episodes": n, "frames": n * t_len}
     for v, s in summary.items():
-        entry = {"successful_episodes": s["successful_episodes"], "key_actions": s["key_actions"]}
+        entry = {"successful_episodes": s["successful_episodes"], "key_actions": s["key_actions"],
+                 "successful_from_start": int((s["successful"] & s["successful_from_start"]).sum())}
         if "complementary_info.contact" in frames:
             contact = frames["complementary_info.contact"].reshape(n, t_len)
-            entry["key_action_accuracy"] = key_action_accuracy(s["keys"], contact, s["successful"])
+            # an episode whose goal holds from its first step has no success to credit: not counted
+            entry["key_action_accuracy"] = key_action_accuracy(s["keys"], contact, s["successful"] & ~s["successful_from_start"])
         result[v] = entry
     return result

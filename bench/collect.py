@@ -133,7 +133,7 @@ def main() -> None:
 
     datasets.disable_progress_bars()
     from kaoffline.collect import episode_seeds
-    from kaoffline.data import read_frames, split_episodes
+    from kaoffline.data import collect_features, read_frames, split_episodes
     from kaoffline.data.lerobot_io import LeRobotWriter
 
     n, steps = args.episodes, args.episodes * 50
@@ -161,8 +161,7 @@ def main() -> None:
         frames = read_frames(tmp / "w1-0")
         episodes = split_episodes(frames, [k for k in frames if "." in k or k == "action"])[: args.native_episodes]
         t_native = lerobot_native_write(episodes, tmp / "native")
-        writer = LeRobotWriter(tmp / "bulk", {k: v for k, v in __import__("kaoffline.data.schema", fromlist=["x"]).collect_features(25).items()},
-                               "bench/bulk", meta={})
+        writer = LeRobotWriter(tmp / "bulk", collect_features(25), "bench/bulk", meta={})
         t = time.perf_counter()
         writer.append(episodes)
         t_bulk = time.perf_counter() - t

@@ -52,11 +52,7 @@ def annotate_dataset(src: str, predictor: str, out: str, cfg: AnnotateConfig) ->
     if model.cfg.env_id and meta.get("env_id") and model.cfg.env_id != meta["env_id"]:
         raise DataError(f"{pred_path / 'config.json'}: env_id is {model.cfg.env_id!r}, but {src_path} was collected in {meta['env_id']!r}")
 
-    def tables(states, goals, actions):
-        x = model_inputs({"observation.state": states, "observation.desired_goal": goals, "action": actions})
-        return model.predict_table(x)
-
-    columns, summary = annotate_episodes(ep, tables, cfg)
+    columns, summary = annotate_episodes(ep, lambda s, g, a: model.predict_table(model_inputs(s, g, a)), cfg)
     horizon = model.cfg.horizon
     all_features = {**features, **annotation_features(horizon)}
     annotation_meta = {

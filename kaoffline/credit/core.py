@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from kaoffline.envs.zones import goal_zone
+
 R_SUCCESS, R_FAILURE = 0.0, -1.0
 
 
@@ -24,10 +26,12 @@ def reward_labels(rewards01, horizon: int) -> np.ndarray:
     """Training labels of the rewards-prediction model (Fig. 4).
 
     Row t = (r01_t, ..., r01_{t+horizon-1}); past the episode end the last reward is repeated.
+    (T,) -> (T, horizon); leading dimensions, e.g. episodes (E, T), are kept.
     """
     r = np.asarray(rewards01, dtype=np.float32)
-    idx = np.minimum(np.arange(len(r))[:, None] + np.arange(horizon)[None, :], len(r) - 1)
-    return r[idx]
+    t_len = r.shape[-1]
+    idx = np.minimum(np.arange(t_len)[:, None] + np.arange(horizon)[None, :], t_len - 1)
+    return r[..., idx]
 
 
 def differential_table(table) -> np.ndarray:
@@ -106,8 +110,6 @@ def assign_zone(rewards, key: int, goal, distribution_length: int, offset_length
                 r_s: float = R_SUCCESS, r_f: float = R_FAILURE) -> np.ndarray:
     """The paper's guideline as one strategy (section IV-B-5): CA_1 for a goal the arm can reach
     (near zone, `kaoffline.envs.reach_x`), CA_2 for a goal beyond its reach (far zone)."""
-    from kaoffline.envs.zones import goal_zone
-
     if goal_zone(np.asarray(goal)) == "near":
         return assign_ca1(rewards, key, distribution_length, r_s, r_f)
     return assign_ca2(rewards, key, offset_length, r_s)

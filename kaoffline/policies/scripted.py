@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from kaoffline.envs.zones import reach_x
 from kaoffline.policies.base import PolicyError
 
 STEP_M = 0.05  # metres of gripper target per unit action
@@ -108,8 +109,6 @@ class SlideExpert:
         return float(np.interp(np.degrees(np.arctan2(u[1], u[0])), self.ANGLES, self.OFFSET_BY_ANGLE))
 
     def act(self, obs, rng=None) -> np.ndarray:
-        from kaoffline.envs.zones import reach_x
-
         o, goal = obs["observation"], obs["desired_goal"]
         grip, obj = o[0:3], o[3:6]
         puck_v = o[14:16] + o[20:22]  # absolute object velocity * dt

@@ -61,9 +61,9 @@ class RewardPredictor(nn.Module):
         return out.reshape(*x.shape[:-1], self.cfg.horizon).numpy()
 
 
-def model_inputs(frames: dict[str, np.ndarray], goal_key: str = "observation.desired_goal") -> np.ndarray:
-    """concat(s_t, g, a_t) from dataset columns (N, ...)."""
-    return np.concatenate([frames["observation.state"], frames[goal_key], frames["action"]], axis=-1).astype(np.float32)
+def model_inputs(state: np.ndarray, goal: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """concat(s_t, g, a_t), float32, over any leading dimensions."""
+    return np.concatenate([state, goal, action], axis=-1).astype(np.float32)
 
 
 def save_predictor(model: RewardPredictor, out: Path, extra: dict | None = None) -> None:

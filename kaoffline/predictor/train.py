@@ -63,9 +63,8 @@ def training_examples(ep: dict[str, np.ndarray], horizon: int, hindsight: bool, 
         rewards.append(compute_reward(ep["next.observation.achieved_goal"], final, threshold))
     xs, ys = [], []
     for goal, reward in zip(goals, rewards):
-        x = model_inputs({"observation.state": ep["observation.state"], "g": goal, "action": ep["action"]}, goal_key="g")
-        r01 = converted_rewards(reward)
-        y = np.stack([reward_labels(r, horizon) for r in r01])
+        x = model_inputs(ep["observation.state"], goal, ep["action"])
+        y = reward_labels(converted_rewards(reward), horizon)
         xs.append(x.reshape(-1, x.shape[-1]))
         ys.append(y.reshape(-1, horizon))
     return np.concatenate(xs), np.concatenate(ys)

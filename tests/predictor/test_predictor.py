@@ -38,7 +38,8 @@ def test_train_save_load_and_metrics(push_small, tmp_path):
     metrics = json.loads((tmp_path / "p" / "metrics.json").read_text())
     assert len(metrics["held_out"]["brier"]) == 8 and len(metrics["history"]["train_loss"]) == 2
     assert (tmp_path / "p" / "loss.png").stat().st_size > 1000
-    x = model_inputs(read_frames(push_small))[:5]
+    f = read_frames(push_small)
+    x = model_inputs(f["observation.state"], f["observation.desired_goal"], f["action"])[:5]
     again = load_predictor(tmp_path / "p").predict_table(x)
     np.testing.assert_array_equal(model.predict_table(x), again)
     assert again.shape == (5, 8) and (again > 0).all() and (again < 1).all()

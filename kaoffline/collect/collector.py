@@ -58,10 +58,13 @@ class CollectConfig:
             raise CollectError(f"--workers {self.workers}: expected at least 1")
         if self.format not in FORMATS:
             raise CollectError(f"--format {self.format}: expected one of {', '.join(FORMATS)}")
-        if self.policy == "scripted" and not self.env_id.startswith(("FetchPush", "FetchSlide")):
-            raise CollectError(f"--policy scripted: no scripted expert for {self.env_id} (FetchPush-v4, FetchSlide-v4 have one)")
-        if self.policy == "scripted-strike" and not self.env_id.startswith("FetchSlide"):
-            raise CollectError(f"--policy scripted-strike: only FetchSlide-v4 has a striking expert, not {self.env_id}")
+        if self.policy.startswith("scripted"):  # refuse before any worker starts
+            from kaoffline.policies import PolicyError, scripted_policy
+
+            try:
+                scripted_policy(self.env_id, self.policy)
+            except PolicyError as e:
+                raise CollectError(f"--policy {self.policy}: {e}") from None
 
 
 # -- workers ------------------------------------------------------------------------------------
@@ -86,7 +89,7 @@ def _run_episodes(indices: list[int]) -> list[dict[str, np.ndarray]]:
     return out
 
 
-def iter_episodes(cfg: CollectConfig, start: int, stop: int, pool=None):
+def iter_episodes(start: int, stop: int, pool=None):
     """Yield (index, episode) for indices start..stop-1, in order, from `pool` or this process."""
     chunk = 4
     batches = [list(range(i, min(i + chunk, stop))) for i in range(start, stop, chunk)]
@@ -125,11 +128,11 @@ def _collect(cfg: CollectConfig, out: Path, worker_cfg: dict, pool, progress: bo
     start_time = time.perf_counter()
     n_new, n_success = 0, 0
     buffer: list[dict] = []
-    bar = _progress(progress, cfg, done)
+    bar = _progress(progress, cfg)
     try:
         with bar:
             task = bar.add_task("collect", total=cfg.episodes, completed=done, rate="", success="")
-            for index, episode in iter_episodes(cfg, done, cfg.episodes, pool):
+            for index, episode in iter_episodes(done, cfg.episodes, pool):
                 buffer.append(episode)
                 n_new += 1
                 n_success += bool(episode["next.success"][-1, 0])
@@ -154,24 +157,9 @@ def _collect(cfg: CollectConfig, out: Path, worker_cfg: dict, pool, progress: bo
     }
 
 
-class _NoBar:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    def add_task(self, *a, **k):
-        return 0
-
-    def update(self, *a, **k):
-        pass
-
-
-def _progress(enabled: bool, cfg: CollectConfig, done: int):
-    if not enabled:
-        return _NoBar()
+def _progress(enabled: bool, cfg: CollectConfig):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     return Progress(TextColumn(f"{cfg.env_id} {cfg.policy}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[success]}"), TimeRemainingColumn())
+                    TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[success]}"), TimeRemainingColumn(),
+                    disable=not enabled)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from kaoffline.data.lerobot_io import PROVENANCE, LeRobotWriter, read_info, read_provenance
-from kaoffline.data.mcap_io import mcap_files, read_mcap, write_mcap
+from kaoffline.data.mcap_io import read_mcap, write_mcap
 from kaoffline.data.schema import DataError, collect_features
 
 SCHEMA_VERSION = "kaoffline.collect/1"
@@ -139,4 +139,4 @@ def open_sinks(out: Path, fmt: str, meta: dict, obs_dim: int, repo_id: str) -> l
     return sinks
 
 
-__all__ = ["LeRobotSink", "McapSink", "OutputError", "Sink", "mcap_files", "open_sinks", "provenance_for"]
+__all__ = ["LeRobotSink", "McapSink", "OutputError", "Sink", "open_sinks", "provenance_for"]

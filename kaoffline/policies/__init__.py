@@ -4,10 +4,10 @@ A policy is any object with `act(obs, rng) -> float32 (4,)` in [-1, 1] and `rese
 episodes; `obs` is the env's dict (`observation`, `achieved_goal`, `desired_goal`).
 """
 
-from kaoffline.policies.base import ExplorationWrapper, Policy, RandomPolicy, load_policy, make_policy
+from kaoffline.policies.base import ExplorationWrapper, Policy, PolicyError, RandomPolicy, load_policy, make_policy
 from kaoffline.policies.scripted import PushExpert, SlideExpert, scripted_policy
 
 __all__ = [
-    "ExplorationWrapper", "Policy", "PushExpert", "RandomPolicy", "SlideExpert", "load_policy",
+    "ExplorationWrapper", "Policy", "PolicyError", "PushExpert", "RandomPolicy", "SlideExpert", "load_policy",
     "make_policy", "scripted_policy",
 ]

@@ -72,7 +72,7 @@ def make_policy(spec: str, env_id: str, noise_std: float = 0.0, random_eps: floa
 
     if spec == "random":
         base: Policy = RandomPolicy()
-    elif spec in ("scripted", "scripted-strike"):
+    elif spec.startswith("scripted"):
         base = scripted_policy(env_id, spec)
     else:
         base = load_policy(spec, env_id)

@@ -172,9 +172,10 @@ class SlideStriker(SlideExpert):
 
 
 def scripted_policy(env_id: str, variant: str = "scripted"):
-    if env_id.startswith("FetchPush") and variant == "scripted":
-        return PushExpert()
-    if env_id.startswith("FetchSlide"):
-        return SlideStriker() if variant == "scripted-strike" else SlideExpert()
+    experts = {("FetchPush", "scripted"): PushExpert, ("FetchSlide", "scripted"): SlideExpert,
+               ("FetchSlide", "scripted-strike"): SlideStriker}
+    expert = experts.get((env_id.split("-")[0], variant))
+    if expert is not None:
+        return expert()
     raise PolicyError(f"no {variant} expert for {env_id}: scripted exists for FetchPush-v4 and FetchSlide-v4, "
                       "scripted-strike for FetchSlide-v4")

@@ -14,10 +14,8 @@ import shutil
 from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
-
 from kaoffline.annotate.core import AnnotateConfig, annotate_episodes, annotation_features, key_action_accuracy
-from kaoffline.data.convert import load_episodes
+from kaoffline.data.convert import load_frames
 from kaoffline.data.lerobot_io import LeRobotWriter, dataset_fingerprint
 from kaoffline.data.schema import DataError
 from kaoffline.predictor import episodes_by_index, load_predictor, model_inputs
@@ -25,26 +23,14 @@ from kaoffline.predictor import episodes_by_index, load_predictor, model_inputs
 BATCH = 2000  # episodes per written file
 
 
-def _stack(episodes: list[dict], where: str) -> dict[str, np.ndarray]:
-    lengths = {len(e["action"]) for e in episodes}
-    if len(lengths) != 1:
-        raise DataError(f"{where}: episodes have different lengths {sorted(lengths)}; expected one length")
-    frames = {k: np.concatenate([e[k] for e in episodes]) for k in episodes[0]}
-    frames["episode_index"] = np.repeat(np.arange(len(episodes)), lengths.pop())
-    return frames
-
-
 def annotate_dataset(src: str, predictor: str, out: str, cfg: AnnotateConfig) -> dict:
     src_path, out_path, pred_path = Path(src), Path(out), Path(predictor)
     if out_path.exists():
         raise DataError(f"{out_path}: already exists; refusing to overwrite (choose another --out)")
     model = load_predictor(pred_path)
-    episodes, meta, features = load_episodes(src_path)
-    if not episodes:
-        raise DataError(f"{src_path}: holds no episodes")
+    frames, meta, features = load_frames(src_path)
     features = {k: v for k, v in features.items() if not k.startswith("annotation.")}  # re-annotation replaces
-    frames = _stack(episodes, str(src_path))
-    ep = episodes_by_index(frames, where=str(src_path))  # checks fields, two-valued rewards, NaN
+    ep = episodes_by_index(frames, where=str(src_path))  # checks fields, one length, two-valued rewards, NaN
     obs_dim = ep["observation.state"].shape[-1]
     if model.cfg.obs_dim != obs_dim:
         raise DataError(f"{pred_path / 'config.json'}: obs_dim is {model.cfg.obs_dim}, but {src_path} field "
@@ -64,24 +50,18 @@ def annotate_dataset(src: str, predictor: str, out: str, cfg: AnnotateConfig) ->
     new_meta = {**meta, "kind": "annotated", "annotation": annotation_meta}
     tmp = out_path.with_name(f".{out_path.name}.annotating")
     shutil.rmtree(tmp, ignore_errors=True)
-    t_len = ep["action"].shape[1]
+    n, t_len = ep["action"].shape[:2]
+    by_episode = {**{k: frames[k].reshape(n, t_len, *frames[k].shape[1:]) for k in features}, **columns}
     writer = LeRobotWriter(tmp, all_features, repo_id=f"kaoffline/{out_path.name}", meta=new_meta)
-    n = len(episodes)
     for start in range(0, n, BATCH):
-        stop = min(start + BATCH, n)
-        batch = []
-        for e in range(start, stop):
-            row = {k: episodes[e][k] for k in features}
-            row.update({k: columns[k][e] for k in columns})
-            batch.append(row)
-        writer.append(batch)
+        writer.append([{k: v[e] for k, v in by_episode.items()} for e in range(start, min(start + BATCH, n))])
     tmp.rename(out_path)
     result = {"out": str(out_path), "episodes": n, "frames": n * t_len}
     for v, s in summary.items():
         entry = {"successful_episodes": s["successful_episodes"], "key_actions": s["key_actions"],
                  "successful_from_start": int((s["successful"] & s["successful_from_start"]).sum())}
         if "complementary_info.contact" in frames:
-            contact = frames["complementary_info.contact"].reshape(n, t_len)
+            contact = by_episode["complementary_info.contact"][..., 0]
             # an episode whose goal holds from its first step has no success to credit: not counted
             entry["key_action_accuracy"] = key_action_accuracy(s["keys"], contact, s["successful"] & ~s["successful_from_start"])
         result[v] = entry

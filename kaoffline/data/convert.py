@@ -4,7 +4,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from kaoffline.data.lerobot_io import LeRobotWriter, read_frames, read_info, read_provenance, split_episodes
+import numpy as np
+
+from kaoffline.data.lerobot_io import (
+    DEFAULT_FEATURES,
+    LeRobotWriter,
+    read_frames,
+    read_info,
+    read_provenance,
+    split_episodes,
+    stack_episodes,
+)
 from kaoffline.data.mcap_io import read_mcap, write_mcap
 from kaoffline.data.schema import DataError
 
@@ -14,18 +24,36 @@ def is_mcap(path: Path) -> bool:
     return path.suffix == ".mcap" or (path.is_dir() and any(path.glob("*.mcap")) and not (path / "meta/info.json").exists())
 
 
-def load_episodes(src: Path) -> tuple[list[dict], dict, dict]:
-    """(episodes, provenance, features) of a LeRobot dataset or an MCAP recording."""
+def _check_exists(src: Path) -> Path:
     src = Path(src)
     if not src.exists():
         raise DataError(f"{src}: no such file or folder")
+    return src
+
+
+def _lerobot_frames(src: Path) -> tuple[dict, dict, dict]:
+    info = read_info(src)
+    features = {k: {**v, "shape": tuple(v["shape"])} for k, v in info["features"].items() if k not in DEFAULT_FEATURES}
+    return read_frames(src), read_provenance(src), features
+
+
+def load_frames(src: Path) -> tuple[dict[str, np.ndarray], dict, dict]:
+    """(frames (N, ...) with `episode_index`, provenance, features) of a LeRobot dataset or an
+    MCAP recording."""
+    src = _check_exists(src)
+    if is_mcap(src):
+        episodes, meta, features = read_mcap(src)
+        return stack_episodes(episodes), meta, features
+    return _lerobot_frames(src)
+
+
+def load_episodes(src: Path) -> tuple[list[dict], dict, dict]:
+    """(episodes, provenance, features) of a LeRobot dataset or an MCAP recording."""
+    src = _check_exists(src)
     if is_mcap(src):
         return read_mcap(src)
-    info = read_info(src)
-    features = {k: {**v, "shape": tuple(v["shape"])} for k, v in info["features"].items()
-                if k not in ("timestamp", "frame_index", "episode_index", "index", "task_index")}
-    frames = read_frames(src)
-    return split_episodes(frames, features), read_provenance(src), features
+    frames, meta, features = _lerobot_frames(src)
+    return split_episodes(frames, features), meta, features
 
 
 def convert(src: Path, dst: Path, batch: int = 100) -> dict:

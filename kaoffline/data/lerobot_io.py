@@ -314,7 +314,8 @@ def read_frames(root: Path, columns: list[str] | None = None) -> dict[str, np.nd
     if not files:
         raise DataError(f"{root / 'data'}: no parquet files (expected data/chunk-*/file-*.parquet)")
     table = pa.concat_tables([pq.read_table(f, columns=columns and [*columns, "index", "episode_index"]) for f in files])
-    table = table.sort_by("index").filter(pa.compute.less(table.sort_by("index")["episode_index"], info["total_episodes"]))
+    table = table.sort_by("index")
+    table = table.filter(pa.compute.less(table["episode_index"], info["total_episodes"]))
     out = {}
     for name in table.column_names:
         col = table.column(name).combine_chunks()
@@ -352,3 +353,10 @@ def split_episodes(frames: dict[str, np.ndarray], keys) -> list[dict[str, np.nda
     bounds = np.flatnonzero(np.diff(ep)) + 1
     idx = np.split(np.arange(len(ep)), bounds)
     return [{k: frames[k][i] for k in keys} for i in idx]
+
+
+def stack_episodes(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The inverse of `split_episodes`: frames (N, ...) with `episode_index` 0..E-1."""
+    frames = {k: np.concatenate([e[k] for e in episodes]) for k in episodes[0]}
+    frames["episode_index"] = np.repeat(np.arange(len(episodes)), [len(next(iter(e.values()))) for e in episodes])
+    return frames

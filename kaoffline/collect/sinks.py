@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from kaoffline.data.lerobot_io import PROVENANCE, LeRobotWriter, read_info, read_provenance
-from kaoffline.data.mcap_io import read_mcap, write_mcap
+from kaoffline.data.mcap_io import mcap_summary, write_mcap
 from kaoffline.data.schema import DataError, collect_features
 
 SCHEMA_VERSION = "kaoffline.collect/1"
@@ -114,9 +114,8 @@ class McapSink(Sink):
                 raise OutputError(f"{path}: exists and holds no kaoffline MCAP recording; refusing to overwrite")
             for tmp in path.glob(".*.tmp"):
                 tmp.unlink()
-            episodes, existing, _ = read_mcap(path)
+            existing, self.n_episodes = mcap_summary(path)
             _check_resumable(path, existing, meta)
-            self.n_episodes = len(episodes)
 
     def append(self, episodes):
         if episodes:

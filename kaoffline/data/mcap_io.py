@@ -24,6 +24,7 @@ TRANSITION_TOPIC = "/kaoffline/transition"
 SCENE_TOPICS = {"/scene/goal": "observation.desired_goal", "/scene/object": "next.observation.achieved_goal"}
 GRIPPER_TOPIC = "/scene/gripper"
 FRAME_NS = 1_000_000_000 // FPS
+BATCH_RECORD = "kaoffline.batch"  # metadata: which episodes a file holds, so counting reads no messages
 
 _POSE_SCHEMA = {
     "title": "foxglove.PoseInFrame", "type": "object",
@@ -78,6 +79,7 @@ def write_mcap(path: Path, episodes: list[dict[str, np.ndarray]], first_episode:
                 w.add_message(pchans[GRIPPER_TOPIC], log_time=ns, publish_time=ns,
                               data=_pose(ns, columns["next.observation.state"][t][:3]))
         w.add_metadata("kaoffline", {k: json.dumps(v) for k, v in meta.items()})
+        w.add_metadata(BATCH_RECORD, {"first_episode": str(first_episode), "episodes": str(len(episodes))})
         w.finish()
     os.replace(tmp, path)
 
@@ -90,6 +92,24 @@ def mcap_files(src: Path) -> list[Path]:
     if not files:
         raise DataError(f"{src}: no .mcap files (expected an MCAP recording)")
     return files
+
+
+def mcap_summary(src: Path) -> tuple[dict, int]:
+    """(provenance, number of episodes) of a recording, from its metadata records only."""
+    from mcap.reader import make_reader
+
+    meta, n = {}, 0
+    for path in mcap_files(src):
+        try:
+            with open(path, "rb") as f:
+                records = {r.name: r.metadata for r in make_reader(f).iter_metadata()}
+        except Exception as e:  # the mcap reader raises many kinds on damaged files
+            raise DataError(f"{path}: not a readable MCAP file ({type(e).__name__}: {e})") from None
+        if BATCH_RECORD not in records or "kaoffline" not in records:
+            raise DataError(f"{path}: no {BATCH_RECORD!r} metadata record (not a kaoffline recording)")
+        meta = {k: json.loads(v) for k, v in records["kaoffline"].items()}
+        n += int(records[BATCH_RECORD]["episodes"])
+    return meta, n
 
 
 def read_mcap(src: Path) -> tuple[list[dict[str, np.ndarray]], dict, dict]:

@@ -67,6 +67,22 @@ def test_resume_continues_to_the_requested_count(tmp_path):
         np.testing.assert_array_equal(r[key], full[key], err_msg=key)
 
 
+def test_mcap_only_recording_resumes_to_the_requested_count(tmp_path):
+    from kaoffline.data import read_mcap
+    from kaoffline.data.mcap_io import mcap_summary
+
+    kw = dict(env_id="FetchPush-v4", policy="random", seed=1, flush_every=3, format="mcap")
+    collect(CollectConfig(out=str(tmp_path / "r"), episodes=5, **kw), progress=False)
+    collect(CollectConfig(out=str(tmp_path / "r"), episodes=9, **kw), progress=False)
+    collect(CollectConfig(out=str(tmp_path / "full"), episodes=9, **kw), progress=False)
+    assert mcap_summary(tmp_path / "r")[1] == 9
+    resumed, full = read_mcap(tmp_path / "r")[0], read_mcap(tmp_path / "full")[0]
+    assert len(resumed) == len(full) == 9
+    for a, b in zip(resumed, full):
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
 def test_kill_9_then_resume_gives_exactly_n_whole_episodes(tmp_path):
     out = tmp_path / "killed"
     args = ["collect", "--env", "FetchPush-v4", "--episodes", "60", "--seed", "2", "--out", out,

@@ -15,35 +15,45 @@ def episode_seeds(seed: int, episode_index: int) -> tuple[int, np.random.Generat
 
 
 def rollout(env: FetchEnv, policy, reset_seed: int, rng: np.random.Generator, horizon: int = EPISODE_LENGTH) -> dict[str, np.ndarray]:
-    """Run one episode; return it in the dataset contract (float32 / bool arrays, T rows)."""
-    obs = env.reset(seed=reset_seed)
+    """Run one episode of `policy` (`act(obs, rng)`); return it in the dataset contract."""
     policy.reset()
-    d = env.obs_dim
-    states = np.empty((horizon + 1, d), np.float32)
-    achieved = np.empty((horizon + 1, 3), np.float32)
-    actions = np.empty((horizon, 4), np.float32)
-    rewards = np.empty((horizon, 1), np.float32)
-    success = np.empty((horizon, 1), bool)
-    contact = np.empty((horizon, 1), bool)
-    states[0], achieved[0] = obs["observation"], obs["achieved_goal"]
+    return rollout_batch([env], lambda obs, rngs: policy.act(obs[0], rngs[0])[None], [reset_seed], [rng], horizon)[0]
+
+
+def rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs: list[np.random.Generator],
+                  horizon: int = EPISODE_LENGTH) -> list[dict[str, np.ndarray]]:
+    """Run one episode in each env in lockstep, actions for all from one `act_batch(obs list, rngs)
+    -> (n, 4)` call per step (a trained policy then does one matrix product per layer, not n);
+    return the episodes in the dataset contract (float32 / bool arrays, T rows each)."""
+    n, d = len(envs), envs[0].obs_dim
+    obs = [env.reset(seed=s) for env, s in zip(envs, reset_seeds)]
+    states = np.empty((n, horizon + 1, d), np.float32)
+    achieved = np.empty((n, horizon + 1, 3), np.float32)
+    actions = np.empty((n, horizon, 4), np.float32)
+    rewards = np.empty((n, horizon, 1), np.float32)
+    success = np.empty((n, horizon, 1), bool)
+    contact = np.empty((n, horizon, 1), bool)
+    for i, o in enumerate(obs):
+        states[i, 0], achieved[i, 0] = o["observation"], o["achieved_goal"]
     for t in range(horizon):
-        action = np.asarray(policy.act(obs, rng), dtype=np.float32)
-        step = env.step(action)
-        obs = step.obs
-        actions[t] = action
-        states[t + 1], achieved[t + 1] = obs["observation"], obs["achieved_goal"]
-        rewards[t], success[t], contact[t] = step.reward, step.success, step.contact
+        u = np.asarray(act_batch(obs, rngs), dtype=np.float32)
+        for i, env in enumerate(envs):
+            step = env.step(u[i])
+            obs[i] = step.obs
+            actions[i, t] = u[i]
+            states[i, t + 1], achieved[i, t + 1] = step.obs["observation"], step.obs["achieved_goal"]
+            rewards[i, t], success[i, t], contact[i, t] = step.reward, step.success, step.contact
     done = np.zeros((horizon, 1), bool)
     done[-1] = True
-    return {
-        "observation.state": states[:-1],
-        "observation.achieved_goal": achieved[:-1],
+    return [{
+        "observation.state": states[i, :-1],
+        "observation.achieved_goal": achieved[i, :-1],
         "observation.desired_goal": np.repeat(env.goal[None].astype(np.float32), horizon, axis=0),
-        "action": actions,
-        "next.observation.state": states[1:],
-        "next.observation.achieved_goal": achieved[1:],
-        "next.reward": rewards,
-        "next.success": success,
-        "next.done": done,
-        "complementary_info.contact": contact,
-    }
+        "action": actions[i],
+        "next.observation.state": states[i, 1:],
+        "next.observation.achieved_goal": achieved[i, 1:],
+        "next.reward": rewards[i],
+        "next.success": success[i],
+        "next.done": done.copy(),
+        "complementary_info.contact": contact[i],
+    } for i, env in enumerate(envs)]

@@ -58,11 +58,13 @@ class ExplorationWrapper:
 
 
 def load_policy(path: str | Path, env_id: str) -> Policy:
-    """A trained policy from a checkpoint folder (written by `ka train policy`)."""
+    """A trained policy from a `ka train policy` run directory (its best checkpoint) or checkpoint folder."""
+    from kaoffline.policies.trained import read_policy
+
     path = Path(path)
     if not path.exists():
         raise PolicyError(f"{path}: no such policy checkpoint (expected random, scripted or a checkpoint folder)")
-    raise PolicyError(f"{path}: loading trained policies arrives with `ka train policy` (not built yet)")
+    return read_policy(path, env_id)
 
 
 def make_policy(spec: str, env_id: str, noise_std: float = 0.0, random_eps: float = 0.0) -> Policy:

@@ -1,0 +1,162 @@
+"""DDPG as in the reference DDPG+HER (baselines `her/ddpg.py`), in PyTorch.
+
+Actor: 3 x 256 ReLU, tanh output scaled by max_u. Critic: 3 x 256 ReLU on (o, g, u / max_u).
+Target y = r + gamma * Q'(o2, g, pi'(o2)) clipped to [-1/(1-gamma), 0], never masked at the
+time limit (Fetch episodes are truncations). Actor loss -Q + action_l2 * mean((pi/max_u)^2).
+Both gradients are taken at the same parameters, then both Adam steps; polyak averaging of the
+targets once per cycle (`update_targets`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from kaoffline.rl.normalizer import Normalizer
+
+
+@dataclass
+class DDPGConfig:
+    obs_dim: int = 25
+    goal_dim: int = 3
+    action_dim: int = 4
+    hidden: int = 256
+    layers: int = 3
+    gamma: float = 0.98
+    polyak: float = 0.95
+    lr_actor: float = 1e-3
+    lr_critic: float = 1e-3
+    action_l2: float = 1.0
+    max_u: float = 1.0
+    clip_obs: float = 200.0
+    clip_norm: float = 5.0
+    norm_eps: float = 0.01
+    clip_return: bool = True    # clip the target to [-1/(1-gamma), 0]
+    precision: str = "fp32"     # fp32 | bf16 (autocast matmuls; Adam and normalisers stay fp32)
+
+
+def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
+    mods: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        mods.append(nn.Linear(a, b))
+        if i < len(sizes) - 2:
+            mods.append(nn.ReLU())
+    if out_act is not None:
+        mods.append(out_act)
+    return nn.Sequential(*mods)
+
+
+class Actor(nn.Module):
+    def __init__(self, cfg: DDPGConfig):
+        super().__init__()
+        self.max_u = cfg.max_u
+        self.net = mlp([cfg.obs_dim + cfg.goal_dim] + [cfg.hidden] * cfg.layers + [cfg.action_dim], nn.Tanh())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.max_u * self.net(x)
+
+
+class Critic(nn.Module):
+    def __init__(self, cfg: DDPGConfig):
+        super().__init__()
+        self.max_u = cfg.max_u
+        self.net = mlp([cfg.obs_dim + cfg.goal_dim + cfg.action_dim] + [cfg.hidden] * cfg.layers + [1])
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([x, u / self.max_u], dim=-1))[..., 0]
+
+
+def target_q(reward: torch.Tensor, q_next: torch.Tensor, gamma: float, clip_return: bool = True) -> torch.Tensor:
+    """y = r + gamma * Q'(s', pi'(s')), clipped to [-1/(1-gamma), 0]; no done mask (time-limit truncation)."""
+    y = reward + gamma * q_next
+    return torch.clamp(y, -1.0 / (1.0 - gamma), 0.0) if clip_return else y
+
+
+class DDPG:
+    """Networks, targets, optimisers and normalisers of one DDPG+HER agent."""
+
+    def __init__(self, cfg: DDPGConfig, seed: int = 0):
+        self.cfg = cfg
+        torch.manual_seed(seed)
+        self.actor, self.critic = Actor(cfg), Critic(cfg)
+        self.actor_target, self.critic_target = Actor(cfg), Critic(cfg)
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
+            p.requires_grad_(False)
+        # fused Adam: one kernel per step instead of ~10 per parameter (a third of the update's time otherwise)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor, fused=True)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, fused=True)
+        self.o_norm = Normalizer(cfg.obs_dim, cfg.norm_eps, cfg.clip_obs, cfg.clip_norm)
+        self.g_norm = Normalizer(cfg.goal_dim, cfg.norm_eps, cfg.clip_obs, cfg.clip_norm)
+
+    def inputs(self, o: np.ndarray, g: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.concatenate([self.o_norm.normalize(o), self.g_norm.normalize(g)], axis=-1))
+
+    def update(self, batch: dict[str, np.ndarray], loss_scale: float = 1.0) -> tuple[float, float]:
+        """One optimisation step on a HER (+CA) minibatch; returns (critic loss, actor loss).
+
+        `loss_scale` = N sums the gradients of N worker batches of equal size concatenated in `batch`.
+        """
+        cfg = self.cfg
+        x, x2 = self.inputs(batch["o"], batch["g"]), self.inputs(batch["o2"], batch["g"])
+        u = torch.from_numpy(np.ascontiguousarray(batch["u"], np.float32))
+        r = torch.from_numpy(np.ascontiguousarray(batch["r"], np.float32))
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.precision == "bf16"):
+            with torch.no_grad():
+                y = target_q(r, self.critic_target(x2, self.actor_target(x2)).float(), cfg.gamma, cfg.clip_return)
+            critic_loss = torch.mean(torch.square(y - self.critic(x, u).float()))
+            self.critic_opt.zero_grad(set_to_none=True)
+            (loss_scale * critic_loss).backward()
+
+            pi = self.actor(x)
+            for p in self.critic.parameters():   # the actor's gradient only: critic weights stay as they are
+                p.requires_grad_(False)
+            pi32 = pi.float()
+            actor_loss = -torch.mean(self.critic(x, pi).float()) + cfg.action_l2 * torch.mean(torch.square(pi32 / cfg.max_u))
+            self.actor_opt.zero_grad(set_to_none=True)
+            (loss_scale * actor_loss).backward()
+            for p in self.critic.parameters():
+                p.requires_grad_(True)
+        self.critic_opt.step()
+        self.actor_opt.step()
+        return float(critic_loss.detach()), float(actor_loss.detach())
+
+    @torch.no_grad()
+    def update_targets(self) -> None:
+        """Polyak averaging: target = polyak * target + (1 - polyak) * main."""
+        for net, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
+            for p, tp in zip(net.parameters(), target.parameters()):
+                tp.mul_(self.cfg.polyak).add_(p, alpha=1.0 - self.cfg.polyak)
+
+    @torch.no_grad()
+    def q_values(self, o: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """Q(o, g, pi(o, g)) for rows of o and g (the mean Q of the paper's Fig. 11)."""
+        x = self.inputs(o, g)
+        return self.critic(x, self.actor(x)).numpy()
+
+    # -- checkpoints --------------------------------------------------------------------------
+    def policy_tensors(self) -> dict[str, np.ndarray]:
+        """The actor in the format `kaoffline.policies.trained` reads."""
+        linears = [m for m in self.actor.net if isinstance(m, nn.Linear)]
+        out = {}
+        for i, lin in enumerate(linears):
+            out[f"actor.{i}.weight"] = lin.weight.detach().numpy().copy()
+            out[f"actor.{i}.bias"] = lin.bias.detach().numpy().copy()
+        out.update(o_mean=self.o_norm.mean, o_std=self.o_norm.std, g_mean=self.g_norm.mean, g_std=self.g_norm.std)
+        return out
+
+    def state_dict(self) -> dict:
+        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+                "actor_target": self.actor_target.state_dict(), "critic_target": self.critic_target.state_dict(),
+                "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
+                "o_norm": self.o_norm.state_dict(), "g_norm": self.g_norm.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
+            getattr(self, name).load_state_dict(state[name])
+        self.o_norm.load_state_dict(state["o_norm"])
+        self.g_norm.load_state_dict(state["g_norm"])

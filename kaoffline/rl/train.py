@@ -1,0 +1,398 @@
+"""DDPG+HER with rewards-prediction credit assignment: the paper's Algorithm 1, fed by datasets.
+
+    from kaoffline.rl import PolicyTrainConfig, train_policy
+    summary = train_policy(PolicyTrainConfig(env_id="FetchPush-v4", out="runs/push", epochs=10))
+
+One epoch = `cycles` x (collect `episodes_per_worker` x `workers` episodes, store them, `batches`
+optimisation steps on HER (+CA) minibatches of `batch_size` x `workers`, polyak the targets),
+then `test_episodes` x `workers` deterministic test episodes. Every epoch ends with a checkpoint
+(`checkpoints/last`), `progress.csv` and `curves.png`; the best test success is kept in
+`checkpoints/best`. Running the same command on the same run directory continues from the last
+checkpoint.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from kaoffline.annotate.core import AnnotateConfig
+from kaoffline.collect.rollout import rollout_batch
+from kaoffline.data.lerobot_io import write_json_atomic
+from kaoffline.data.schema import DataError
+from kaoffline.envs import compute_reward, make_env
+from kaoffline.policies.trained import POLICY_CONFIG, POLICY_WEIGHTS, TrainedPolicy
+from kaoffline.rl.datasets import load_replay_dataset
+from kaoffline.rl.ddpg import DDPG, DDPGConfig
+from kaoffline.rl.her import HER_STRATEGIES, relabel_probability, sample_her_transitions
+from kaoffline.rl.minibatch_credit import lookup_rewards, predicted_rewards, variant_rewards
+from kaoffline.rl.replay import EpisodeReplay, contract_to_rows
+
+CA_STRATEGIES = ("none", "ca1", "ca2", "zone")
+MODES = ("online", "offline")
+PROGRESS_COLUMNS = ("epoch", "test_success_rate", "train_success_rate", "mean_q", "actor_loss", "critic_loss",
+                    "env_steps", "wall_time_s", "episodes_stored", "credited_share")
+# a change in any of these makes a run directory a different run: refuse to continue it
+RESUME_KEYS = ("env_id", "zone", "ca", "her", "mode", "workers", "seed", "datasets", "predictor", "cycles",
+               "episodes_per_worker", "batches", "batch_size", "replay_k", "precision")
+
+
+class TrainError(DataError):
+    """A bad `ka train policy` request."""
+
+
+@dataclass
+class PolicyTrainConfig:
+    env_id: str
+    out: str
+    zone: str = "all"
+    datasets: list[str] = field(default_factory=list)
+    predictor: str | None = None
+    ca: str = "none"                 # none | ca1 | ca2 | zone
+    her: str = "future"              # future | final | none (the paper's experiments: final)
+    epochs: int = 50
+    workers: int = 1                 # the paper's MPI workers: 1 (Push), 4 (Slide)
+    mode: str = "online"             # online: Algorithm 1; offline: the datasets only
+    record: str | None = None
+    seed: int = 0
+    cycles: int = 50
+    episodes_per_worker: int = 2
+    batches: int = 40
+    batch_size: int = 256
+    test_episodes: int = 10          # per worker
+    replay_k: int = 4                # relabel probability 1 - 1/(1+k) = 0.8
+    buffer_size: int = 1_000_000
+    noise_eps: float = 0.2
+    random_eps: float = 0.3
+    precision: str = "fp32"
+    distribution_length: int = 5     # D of CA_1 (the paper's Push setting)
+    offset_length: int | None = None  # O of CA_2; None: every action up to the first success (the paper)
+    min_nominations: int = 2
+
+    def validate(self) -> None:
+        from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
+
+        checks = [
+            (self.env_id in FETCH_ENV_IDS, f"--env {self.env_id}: expected one of {', '.join(FETCH_ENV_IDS)}"),
+            (self.zone in ZONES, f"--zone {self.zone}: expected one of {', '.join(ZONES)}"),
+            (self.zone == "all" or self.env_id in ZONED_ENV_IDS, f"--zone {self.zone}: {self.env_id} has no goal zones"),
+            (self.ca in CA_STRATEGIES, f"--ca {self.ca}: expected one of {', '.join(CA_STRATEGIES)}"),
+            (self.her in HER_STRATEGIES, f"--her {self.her}: expected one of {', '.join(HER_STRATEGIES)}"),
+            (self.mode in MODES, f"--mode {self.mode}: expected one of {', '.join(MODES)}"),
+            (self.epochs > 0 and self.workers > 0 and self.cycles > 0 and self.batch_size > 0,
+             "--epochs, --workers, --cycles and --batch-size must be positive"),
+            (self.mode == "online" or self.datasets, "--mode offline trains from datasets alone: give at least one --dataset"),
+            (self.precision in ("fp32", "bf16"), f"--precision {self.precision}: expected fp32 or bf16"),
+            (self.ca == "none" or self.her != "none", "--ca needs HER goals: use --her future or --her final"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise TrainError(message)
+        needs_predictor = self.ca != "none" and (self.mode == "online" or self.her == "future")
+        if needs_predictor and not self.predictor:
+            why = "episodes collected during training" if self.mode == "online" else "HER future goals"
+            raise TrainError(f"--ca {self.ca}: {why} are credited by the frozen predictor: give --predictor DIR "
+                             f"(from `ka train predictor`)")
+
+
+# -- run directory ------------------------------------------------------------------------------
+def _atomic_dir(final: Path, write) -> None:
+    """Write a folder as a whole: build it beside, swap it in; `final` is always whole or absent
+    with `.old` whole."""
+    tmp, old = final.with_name(f".{final.name}.tmp"), final.with_name(f".{final.name}.old")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    write(tmp)
+    if final.exists():
+        shutil.rmtree(old, ignore_errors=True)
+        final.rename(old)
+    tmp.rename(final)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _checkpoint_dir(run: Path, name: str) -> Path | None:
+    for p in (run / "checkpoints" / name, run / "checkpoints" / f".{name}.old"):
+        if (p / "trainer.pt").exists() or (p / POLICY_WEIGHTS).exists():
+            return p
+    return None
+
+
+def write_policy(folder: Path, agent: DDPG, cfg: PolicyTrainConfig, extra: dict) -> None:
+    from safetensors.numpy import save_file
+
+    save_file(agent.policy_tensors(), str(folder / POLICY_WEIGHTS))
+    d = agent.cfg
+    (folder / POLICY_CONFIG).write_text(json.dumps({
+        "env_id": cfg.env_id, "zone": cfg.zone, "obs_dim": d.obs_dim, "goal_dim": d.goal_dim, "action_dim": d.action_dim,
+        "hidden": d.hidden, "layers": d.layers, "max_u": d.max_u, "clip_obs": d.clip_obs, "clip_norm": d.clip_norm,
+        "noise_eps": cfg.noise_eps, "random_eps": cfg.random_eps, "train_config": asdict(cfg), **extra}, indent=2) + "\n")
+
+
+def write_progress(run: Path, history: list[dict]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=PROGRESS_COLUMNS, extrasaction="ignore")
+    w.writeheader()
+    w.writerows(history)
+    tmp = run / ".progress.csv.tmp"
+    tmp.write_text(buf.getvalue())
+    tmp.replace(run / "progress.csv")
+
+
+def plot_curves(history: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = [h["epoch"] for h in history]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    a.plot(epochs, [h["test_success_rate"] for h in history], marker=".", label="test")
+    a.plot(epochs, [h["train_success_rate"] for h in history], marker=".", alpha=0.6, label="train (exploring)")
+    a.set(xlabel="epoch", ylabel="success rate", ylim=(-0.02, 1.02), title=title)
+    a.legend()
+    b.plot(epochs, [h["mean_q"] for h in history], marker=".", color="C2")
+    b.set(xlabel="epoch", ylabel="mean Q (test episodes)", title="mean Q")
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+# -- the trainer --------------------------------------------------------------------------------
+class Trainer:
+    """Holds the state of one run; `train_policy` drives it epoch by epoch."""
+
+    def __init__(self, cfg: PolicyTrainConfig):
+        cfg.validate()
+        self.cfg, self.run = cfg, Path(cfg.out)
+        torch.set_num_threads(1)   # one learner thread: eager kernels this small lose to threading overhead
+        n_envs = cfg.workers * max(cfg.episodes_per_worker, cfg.test_episodes)
+        self.envs = [make_env(cfg.env_id, zone=cfg.zone) for _ in range(n_envs)]
+        self.obs_dim = self.envs[0].obs_dim
+        self.threshold = self.envs[0].distance_threshold
+        self.reward_fn = lambda ag, g: compute_reward(ag, g, self.threshold)
+        self.agent = DDPG(DDPGConfig(obs_dim=self.obs_dim, precision=cfg.precision), seed=cfg.seed)
+        self.replay = EpisodeReplay(self.obs_dim, capacity=cfg.buffer_size)
+        self.acfg = AnnotateConfig(strategy=cfg.ca if cfg.ca != "none" else "ca1", distribution_length=cfg.distribution_length,
+                                   offset_length=cfg.offset_length, min_nominations=cfg.min_nominations,
+                                   threshold=self.threshold)
+        self.predict_tables = self._load_predictor() if cfg.predictor else None
+        self.rng = np.random.default_rng([cfg.seed, 2])
+        self.relabel_p = relabel_probability(cfg.replay_k)
+        self.epoch, self.env_steps, self.rollouts, self.history, self.best = 0, 0, 0, [], -1.0
+        self.wall = 0.0
+        self.recorder = None
+
+    def _load_predictor(self):
+        from kaoffline.predictor import load_predictor, model_inputs
+
+        path = Path(self.cfg.predictor)
+        model = load_predictor(path)
+        if model.cfg.obs_dim != self.obs_dim:
+            raise TrainError(f"{path / 'config.json'}: obs_dim is {model.cfg.obs_dim}, {self.cfg.env_id} observations have {self.obs_dim}")
+        if model.cfg.env_id and model.cfg.env_id != self.cfg.env_id:
+            raise TrainError(f"{path / 'config.json'}: env_id is {model.cfg.env_id!r}, but this run trains on {self.cfg.env_id!r}")
+        return lambda s, g, a: model.predict_table(model_inputs(s, g, a))
+
+    # -- filling the buffer -----------------------------------------------------------------------
+    def store(self, episodes: dict[str, np.ndarray], rows: dict[str, np.ndarray] | None = None) -> None:
+        """Store (E, T, ...) contract episodes; credit the two goal variants; update the normalisers
+        from HER-relabelled samples of these episodes (the reference's `_update_normalizer`)."""
+        rows = rows if rows is not None else contract_to_rows(episodes)
+        if self.cfg.ca != "none" and "r_orig" not in rows:
+            rows["r_orig"], rows["r_final"] = variant_rewards(episodes, self.predict_tables, self.acfg)
+        self.replay.store(rows)
+        n = len(rows["u"]) * rows["u"].shape[1]
+        sample = sample_her_transitions(rows, n, self.rng, self.reward_fn, self.cfg.her, self.relabel_p)
+        self.agent.o_norm.update(sample["o"])
+        self.agent.g_norm.update(sample["g"])
+
+    def load_datasets(self) -> None:
+        need = self.cfg.ca if (self.cfg.ca != "none" and self.cfg.her == "final") else None
+        for path in self.cfg.datasets:
+            episodes, rows, _ = load_replay_dataset(path, self.cfg.env_id, self.obs_dim, need_annotation=need)
+            for start in range(0, len(rows["u"]), 1000):   # normaliser updates in rollout-sized pieces
+                part = slice(start, start + 1000)
+                self.store({k: v[part] for k, v in episodes.items()}, {k: v[part] for k, v in rows.items()})
+
+    # -- one minibatch --------------------------------------------------------------------------
+    def sample(self) -> dict[str, np.ndarray]:
+        cfg = self.cfg
+        episodes = self.replay.episodes()
+        batch = sample_her_transitions(episodes, cfg.batch_size * cfg.workers, self.rng, self.reward_fn, cfg.her, self.relabel_p)
+        batch["r_her"] = batch["r"]
+        if cfg.ca != "none":
+            if cfg.her == "final":
+                batch["r"] = lookup_rewards(batch, episodes)
+            else:
+                batch["r"] = predicted_rewards(batch, episodes, self.predict_tables, self.acfg, self.reward_fn)
+        return batch
+
+    # -- rollouts -------------------------------------------------------------------------------
+    def policy(self, explore: bool) -> TrainedPolicy:
+        p = TrainedPolicy(self.agent.policy_tensors(), {"clip_obs": self.agent.cfg.clip_obs, "clip_norm": self.agent.cfg.clip_norm,
+                                                        "max_u": self.agent.cfg.max_u})
+        if explore:
+            p.noise_std, p.random_eps = self.cfg.noise_eps, self.cfg.random_eps
+        return p
+
+    def collect_episodes(self, n: int, explore: bool, first_index: int, stream: int) -> list[dict]:
+        from kaoffline.collect.rollout import episode_seeds
+
+        seeds = [episode_seeds(self.cfg.seed + stream, first_index + i) for i in range(n)]
+        policy = self.policy(explore)
+        return rollout_batch(self.envs[:n], policy.act_batch, [s for s, _ in seeds], [r for _, r in seeds])
+
+    # -- one epoch ------------------------------------------------------------------------------
+    def run_epoch(self, on_cycle=None) -> dict:
+        cfg = self.cfg
+        start = time.perf_counter()
+        losses, train_success, recorded, credited = [], [], [], []
+        n_collect = cfg.workers * cfg.episodes_per_worker
+        for cycle in range(cfg.cycles):
+            if cfg.mode == "online":
+                eps = self.collect_episodes(n_collect, explore=True, first_index=self.rollouts, stream=0)
+                self.rollouts += len(eps)
+                self.env_steps += sum(len(e["action"]) for e in eps)
+                train_success += [bool(e["next.success"][-1, 0]) for e in eps]
+                recorded += eps
+                self.store({k: np.stack([e[k] for e in eps]) for k in eps[0]})
+            for _ in range(cfg.batches):
+                batch = self.sample()
+                credited.append(float(np.mean(batch["r"] != batch["r_her"])))
+                losses.append(self.agent.update(batch, loss_scale=cfg.workers))
+            self.agent.update_targets()
+            if on_cycle:
+                on_cycle(cycle + 1, np.mean(train_success) if train_success else float("nan"))
+        test = self.collect_episodes(cfg.workers * cfg.test_episodes, explore=False, first_index=self.epoch * cfg.workers * cfg.test_episodes,
+                             stream=1_000_003)
+        self.env_steps += sum(len(e["action"]) for e in test)
+        o = np.concatenate([e["observation.state"] for e in test])
+        g = np.concatenate([e["observation.desired_goal"] for e in test])
+        self.epoch += 1
+        self.wall += time.perf_counter() - start
+        loss = np.asarray(losses) if losses else np.full((1, 2), np.nan)
+        row = {"epoch": self.epoch, "test_success_rate": float(np.mean([e["next.success"][-1, 0] for e in test])),
+               "train_success_rate": float(np.mean(train_success)) if train_success else float("nan"),
+               "mean_q": float(np.mean(self.agent.q_values(o, g))), "actor_loss": float(loss[:, 1].mean()),
+               "critic_loss": float(loss[:, 0].mean()), "env_steps": self.env_steps, "wall_time_s": round(self.wall, 2),
+               "episodes_stored": self.replay.stored, "credited_share": float(np.mean(credited)) if credited else 0.0}
+        self.history.append(row)
+        self._recorded = recorded
+        return row
+
+    # -- checkpoints ----------------------------------------------------------------------------
+    def save(self) -> None:
+        """Record the epoch's rollouts, then the best policy, then `last` (the commit point of a resume)."""
+        row = self.history[-1]
+        if self.recorder is not None:
+            self.record(self._recorded)
+        extra = {"epoch": self.epoch, "test_success_rate": row["test_success_rate"]}
+        if row["test_success_rate"] > self.best:
+            self.best = row["test_success_rate"]
+            _atomic_dir(self.run / "checkpoints" / "best", lambda f: write_policy(f, self.agent, self.cfg, extra))
+        state = {"agent": _to_torch(self.agent.state_dict()), "epoch": self.epoch, "env_steps": self.env_steps,
+                 "rollouts": self.rollouts, "best": self.best, "wall": self.wall,
+                 "rng": json.dumps(self.rng.bit_generator.state), "history": json.dumps(self.history)}
+
+        def write_last(folder: Path) -> None:
+            torch.save(state, folder / "trainer.pt")
+            np.savez(folder / "replay.npz", **self.replay.state_dict())
+            write_policy(folder, self.agent, self.cfg, extra)
+
+        _atomic_dir(self.run / "checkpoints" / "last", write_last)
+        write_progress(self.run, self.history)
+        plot_curves(self.history, self.run / "curves.png", f"{self.cfg.env_id} ca={self.cfg.ca} her={self.cfg.her}")
+
+    def restore(self, folder: Path) -> None:
+        state = torch.load(folder / "trainer.pt", weights_only=False)
+        self.agent.load_state_dict(_to_numpy_norms(state["agent"]))
+        self.epoch, self.env_steps, self.rollouts = state["epoch"], state["env_steps"], state["rollouts"]
+        self.best, self.wall = state["best"], state["wall"]
+        self.rng.bit_generator.state = json.loads(state["rng"])
+        self.history = json.loads(state["history"])
+        with np.load(folder / "replay.npz") as z:
+            self.replay.load_state_dict(dict(z))
+
+    # -- recording ------------------------------------------------------------------------------
+    def open_recorder(self) -> None:
+        from kaoffline.collect.sinks import LeRobotSink, package_versions
+        from kaoffline.data.schema import collect_features
+
+        cfg = self.cfg
+        meta = {"schema": "kaoffline.collect/1", "kind": "collected", "env_id": cfg.env_id, "zone": cfg.zone,
+                "env_version": cfg.env_id.rsplit("-", 1)[-1], "distance_threshold": self.threshold,
+                "behaviour_policy": {"spec": "ka train policy", "name": "ddpg-her exploration", "noise_std": cfg.noise_eps,
+                                     "random_eps": cfg.random_eps, "run": str(self.run)},
+                "seed": cfg.seed, "observation_dim": self.obs_dim, "episode_length": 50,
+                "contact": "gripper (link + fingers) / object contact in any of the 20 substeps", "packages": package_versions()}
+        record = Path(cfg.record)
+        self.recorder = LeRobotSink(record, meta, collect_features(self.obs_dim), repo_id=f"kaoffline/{record.name}")
+
+    def record(self, episodes: list[dict]) -> None:
+        # a run interrupted after recording an epoch but before its checkpoint redoes that epoch:
+        # the episodes already recorded are not written twice
+        skip = max(0, self.recorder.n_episodes - (self.rollouts - len(episodes)))
+        if episodes[skip:]:
+            self.recorder.append(episodes[skip:])
+
+
+def _to_torch(state):
+    if isinstance(state, dict):
+        return {k: _to_torch(v) for k, v in state.items()}
+    if isinstance(state, np.ndarray):
+        return torch.from_numpy(state.copy())
+    return state
+
+
+def _to_numpy_norms(state: dict) -> dict:
+    for k in ("o_norm", "g_norm"):
+        state[k] = {n: v.numpy() for n, v in state[k].items()}
+    return state
+
+
+def _check_resumable(run: Path, cfg: PolicyTrainConfig) -> None:
+    saved = json.loads((run / "config.json").read_text())
+    for key in RESUME_KEYS:
+        if saved.get(key) != asdict(cfg).get(key):
+            raise TrainError(f"{run / 'config.json'}: this run directory holds a run with {key}={json.dumps(saved.get(key))}, "
+                             f"the command has {key}={json.dumps(asdict(cfg).get(key))}; choose another --out")
+
+
+def train_policy(cfg: PolicyTrainConfig, on_epoch=None, on_cycle=None) -> dict:
+    """Train (or continue) the run in `cfg.out` up to `cfg.epochs` epochs."""
+    trainer = Trainer(cfg)
+    run = trainer.run
+    last = _checkpoint_dir(run, "last") if run.exists() else None
+    if last is not None and (last / "trainer.pt").exists():
+        _check_resumable(run, cfg)
+        trainer.restore(last)
+        resumed = trainer.epoch
+    else:
+        if run.exists() and any(p.name not in ("checkpoints",) for p in run.iterdir()) and not (run / "config.json").exists():
+            raise TrainError(f"{run}: exists and is not a `ka train policy` run directory; choose another --out")
+        run.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(run / "config.json", asdict(cfg))
+        trainer.load_datasets()
+        resumed = 0
+    if cfg.record:
+        trainer.open_recorder()
+    if cfg.mode == "offline" and trainer.replay.size == 0:
+        raise TrainError("--mode offline: the datasets hold no episodes")
+    while trainer.epoch < cfg.epochs:
+        row = trainer.run_epoch(on_cycle)
+        trainer.save()
+        if on_epoch:
+            on_epoch(row)
+    best = max((h["test_success_rate"] for h in trainer.history), default=None)
+    return {"out": str(run), "epochs": trainer.epoch, "resumed_from_epoch": resumed, "history": trainer.history,
+            "best_test_success_rate": best, "replay_episodes": trainer.replay.size}

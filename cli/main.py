@@ -3,6 +3,9 @@
     ka collect --env FetchPush-v4 --policy scripted --episodes 100 --seed 0 --out datasets/push
     ka convert datasets/push datasets/push-mcap        # LeRobot -> MCAP (and back)
     ka train predictor --dataset datasets/push --out runs/predictor
+    ka annotate --dataset datasets/push --predictor runs/predictor --strategy ca1 --out datasets/push-ca1
+    ka train policy --env FetchPush-v4 --out runs/push --dataset datasets/push-ca1 --predictor runs/predictor --ca ca1 --her final
+    ka eval --policy runs/push --env FetchPush-v4 --episodes 1000 --out runs/push/eval
 
 Every command exits non-zero with one line naming what was wrong on bad input.
 """
@@ -15,9 +18,9 @@ import os
 import sys
 import warnings
 
-from kaoffline.cli import annotate_cmd, collect_cmd, convert_cmd, train_cmd
+from kaoffline.cli import annotate_cmd, collect_cmd, convert_cmd, eval_cmd, train_cmd
 
-COMMANDS = {"collect": collect_cmd, "convert": convert_cmd, "train": train_cmd, "annotate": annotate_cmd}
+COMMANDS = {"collect": collect_cmd, "convert": convert_cmd, "train": train_cmd, "annotate": annotate_cmd, "eval": eval_cmd}
 
 
 def quiet_third_party() -> None:

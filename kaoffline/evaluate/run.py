@@ -1,0 +1,70 @@
+"""`ka eval`: deterministic episodes of a trained policy -> eval.json, dot maps, histogram.
+
+    from kaoffline.evaluate import evaluate_policy
+    summary = evaluate_policy("runs/push", "FetchPush-v4", out="runs/push/eval", episodes=1000)
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from kaoffline.collect.rollout import episode_seeds, rollout_batch
+from kaoffline.data.lerobot_io import write_json_atomic
+from kaoffline.envs import make_env
+from kaoffline.evaluate.core import episode_outcomes, success_summary
+from kaoffline.evaluate.plots import save_distance_histogram, save_dot_maps
+from kaoffline.policies.trained import policy_checkpoint, read_policy
+
+EVAL_STREAM = 2_000_003  # seed offset: evaluation goals differ from training and test goals of the same seed
+
+
+def evaluate_policy(policy: str, env_id: str, out: str, episodes: int = 1000, zone: str = "all", seed: int = 0,
+                    record: str | None = None, batch: int = 25, progress=None) -> dict:
+    pi = read_policy(policy, env_id)
+    envs = [make_env(env_id, zone=zone) for _ in range(min(batch, episodes))]
+    out_path = Path(out)
+    out_path.mkdir(parents=True, exist_ok=True)
+    recorder = _recorder(record, env_id, zone, seed, envs[0], policy) if record else None
+    done: list[dict] = []
+    while len(done) < episodes:
+        n = min(len(envs), episodes - len(done))
+        seeds = [episode_seeds(seed + EVAL_STREAM, len(done) + i) for i in range(n)]
+        eps = rollout_batch(envs[:n], pi.act_batch, [s for s, _ in seeds], [r for _, r in seeds])
+        if recorder is not None:
+            recorder.append(eps)
+        done += [{k: e[k] for k in ("next.success", "observation.desired_goal", "next.observation.achieved_goal")} for e in eps]
+        if progress:
+            progress(len(done), float(np.mean([e["next.success"][-1, 0] for e in done])))
+    success, goals, final_distance = episode_outcomes(done)
+    summary = {"policy": str(policy_checkpoint(policy)), "env_id": env_id, "zone": zone, "seed": seed,
+               **success_summary(success, goals, final_distance)}
+    title = f"{env_id}"
+    save_dot_maps(goals, success, out_path / "dot_maps.png", title)
+    save_distance_histogram(final_distance, success, out_path / "failure_distance.png", title)
+    np.savez(out_path / "episodes.npz", goal=goals, success=success, final_distance=final_distance)
+    write_json_atomic(out_path / "eval.json", summary)
+    return {**summary, "out": str(out_path)}
+
+
+def _recorder(record: str, env_id: str, zone: str, seed: int, env, policy: str):
+    from kaoffline.collect.sinks import LeRobotSink, package_versions
+    from kaoffline.data.schema import collect_features
+
+    meta = {"schema": "kaoffline.collect/1", "kind": "collected", "env_id": env_id, "zone": zone,
+            "env_version": env_id.rsplit("-", 1)[-1], "distance_threshold": env.distance_threshold,
+            "behaviour_policy": {"spec": str(policy), "name": "ddpg-her deterministic", "noise_std": 0.0, "random_eps": 0.0},
+            "seed": seed, "observation_dim": env.obs_dim, "episode_length": 50,
+            "contact": "gripper (link + fingers) / object contact in any of the 20 substeps", "packages": package_versions()}
+    sink = LeRobotSink(Path(record), meta, collect_features(env.obs_dim), repo_id=f"kaoffline/{Path(record).name}")
+    if sink.n_episodes:
+        from kaoffline.data.schema import DataError
+
+        raise DataError(f"{record}: already holds {sink.n_episodes} episodes; --record wants a new folder")
+    return sink
+
+
+def read_eval(path: str | Path) -> dict:
+    return json.loads((Path(path) / "eval.json").read_text())

@@ -18,14 +18,17 @@ import os
 import sys
 import warnings
 
-from kaoffline.cli import annotate_cmd, collect_cmd, convert_cmd, eval_cmd, train_cmd
+from kaoffline.cli import annotate_cmd, collect_cmd, convert_cmd, eval_cmd, share_cmd, train_cmd
 
-COMMANDS = {"collect": collect_cmd, "convert": convert_cmd, "train": train_cmd, "annotate": annotate_cmd, "eval": eval_cmd}
+COMMANDS = {"collect": collect_cmd, "convert": convert_cmd, "train": train_cmd, "annotate": annotate_cmd, "eval": eval_cmd,
+            "card": share_cmd, "push": share_cmd, "info": share_cmd}
 
 
-def quiet_third_party() -> None:
-    """No video is used: silence torchcodec's FFmpeg warning and the gymnasium-robotics banner."""
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+def quiet_third_party(command: str | None) -> None:
+    """No video is used: silence torchcodec's FFmpeg warning and the gymnasium-robotics banner.
+    Nothing but `ka push` needs the network: the others read datasets offline."""
+    if command != "push":
+        os.environ.setdefault("HF_HUB_OFFLINE", "1")
     logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
     warnings.filterwarnings("ignore", message=".*torchcodec.*")
     warnings.filterwarnings("ignore", module="gymnasium_robotics.*")
@@ -34,13 +37,14 @@ def quiet_third_party() -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ka", description="Rewards-prediction credit assignment, dataset-first.")
     sub = parser.add_subparsers(dest="command", required=True)
-    for module in COMMANDS.values():
-        module.add_parser(sub)
+    for module in dict.fromkeys(COMMANDS.values()):
+        module.add_parsers(sub) if hasattr(module, "add_parsers") else module.add_parser(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    quiet_third_party()
+    argv = sys.argv[1:] if argv is None else argv
+    quiet_third_party(argv[0] if argv else None)
     args = build_parser().parse_args(argv)
     from kaoffline.errors import KaError
 

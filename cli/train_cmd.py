@@ -39,7 +39,7 @@ def add_parser(sub) -> None:
 
 
 def add_policy_parser(what) -> None:
-    from kaoffline.rl.train import CA_STRATEGIES, MODES, PolicyTrainConfig
+    from kaoffline.rl.config import CA_STRATEGIES, MODES, PolicyTrainConfig
 
     d = PolicyTrainConfig(env_id="", out="")
     po = what.add_parser("policy", help="train DDPG+HER (+ credit assignment)", description=__doc__,

@@ -3,21 +3,39 @@
 The pipeline, stage by stage (each a subpackage; each imports only the ones above it):
 
     envs       make_env, compute_reward, goal zones (reach_x), contact ground truth
-    data       the dataset contract, LeRobot v3 / MCAP writers and readers, convert
-    policies   random, scripted experts, make_policy
-    collect    rollout (the one rollout loop), collect -> datasets
+    data       the dataset contract, LeRobot v3 / MCAP writers and readers, convert, dataset cards
+    credit     the paper's formulas: reward_labels, differential_table, detect_key_action, assign_ca1/ca2/zone
+    policies   random, scripted experts, trained checkpoints: make_policy
+    predictor  the rewards-prediction model and its offline training: train_predictor
+    collect    rollout / rollout_batch (the one rollout loop), collect -> datasets
+    annotate   dataset -> annotated dataset: annotate_dataset
+    rl         DDPG+HER with credit assignment in the minibatch: train_policy
+    evaluate   success statistics and the paper's pictures: evaluate_policy
 
-Still to come (open issues): credit (the paper's formulas), predictor, annotate, rl, evaluate.
+The names below load on first use (torch only comes in with the stages that need it).
 """
 
-from kaoffline.collect import CollectConfig, collect, rollout
-from kaoffline.data import LeRobotWriter, collect_features, convert, read_frames, read_mcap
-from kaoffline.envs import compute_reward, make_env, reach_x
-from kaoffline.policies import make_policy
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "CollectConfig", "LeRobotWriter", "collect", "collect_features", "compute_reward", "convert", "make_env",
-    "make_policy", "reach_x", "read_frames", "read_mcap", "rollout",
-]
+_WHERE = {
+    "make_env": "envs", "compute_reward": "envs", "reach_x": "envs", "goal_zone": "envs",
+    "LeRobotWriter": "data", "collect_features": "data", "convert": "data", "read_frames": "data", "read_mcap": "data",
+    "reward_labels": "credit", "differential_table": "credit", "key_action_candidates": "credit",
+    "detect_key_action": "credit", "assign_ca1": "credit", "assign_ca2": "credit", "assign_zone": "credit",
+    "make_policy": "policies",
+    "train_predictor": "predictor.run", "load_predictor": "predictor",
+    "CollectConfig": "collect", "rollout": "collect", "rollout_batch": "collect",  # and kaoffline.collect.collect
+    "AnnotateConfig": "annotate", "annotate_dataset": "annotate",
+    "PolicyTrainConfig": "rl", "train_policy": "rl",
+    "evaluate_policy": "evaluate",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module 'kaoffline' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"kaoffline.{_WHERE[name]}"), name)

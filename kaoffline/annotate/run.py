@@ -14,6 +14,8 @@ import shutil
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
+
 from kaoffline.annotate.core import AnnotateConfig, annotate_episodes, annotation_features, key_action_accuracy
 from kaoffline.data.convert import load_frames
 from kaoffline.data.lerobot_io import LeRobotWriter, dataset_fingerprint
@@ -47,16 +49,9 @@ def annotate_dataset(src: str, predictor: str, out: str, cfg: AnnotateConfig) ->
         "source": {"path": str(src_path), "fingerprint": dataset_fingerprint(src_path)},
         "successful_episode": "at least one success reward under the variant's goal",
     }
-    new_meta = {**meta, "kind": "annotated", "annotation": annotation_meta}
-    tmp = out_path.with_name(f".{out_path.name}.annotating")
-    shutil.rmtree(tmp, ignore_errors=True)
     n, t_len = ep["action"].shape[:2]
     by_episode = {**{k: frames[k].reshape(n, t_len, *frames[k].shape[1:]) for k in features}, **columns}
-    writer = LeRobotWriter(tmp, all_features, repo_id=f"kaoffline/{out_path.name}", meta=new_meta)
-    for start in range(0, n, BATCH):
-        writer.append([{k: v[e] for k, v in by_episode.items()} for e in range(start, min(start + BATCH, n))])
-    tmp.rename(out_path)
-    result = {"out": str(out_path), "episodes": n, "frames": n * t_len}
+    variant_summary = {}
     for v, s in summary.items():
         entry = {"successful_episodes": s["successful_episodes"], "key_actions": s["key_actions"],
                  "successful_from_start": int((s["successful"] & s["successful_from_start"]).sum())}
@@ -64,5 +59,21 @@ def annotate_dataset(src: str, predictor: str, out: str, cfg: AnnotateConfig) ->
             contact = by_episode["complementary_info.contact"][..., 0]
             # an episode whose goal holds from its first step has no success to credit: not counted
             entry["key_action_accuracy"] = key_action_accuracy(s["keys"], contact, s["successful"] & ~s["successful_from_start"])
-        result[v] = entry
-    return result
+        variant_summary[v] = entry
+    annotation_meta["summary"] = _jsonable(variant_summary)   # the dataset card shows it
+    new_meta = {**meta, "kind": "annotated", "annotation": annotation_meta}
+    tmp = out_path.with_name(f".{out_path.name}.annotating")
+    shutil.rmtree(tmp, ignore_errors=True)
+    writer = LeRobotWriter(tmp, all_features, repo_id=f"kaoffline/{out_path.name}", meta=new_meta)
+    for start in range(0, n, BATCH):
+        writer.append([{k: v[e] for k, v in by_episode.items()} for e in range(start, min(start + BATCH, n))])
+    tmp.rename(out_path)
+    return {"out": str(out_path), "episodes": n, "frames": n * t_len, **variant_summary}
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, np.generic):
+        return x.item()
+    return x

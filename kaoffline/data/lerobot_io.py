@@ -173,6 +173,9 @@ class LeRobotWriter:
             write_json_atomic(target / PROVENANCE, self.meta)
         write_json_atomic(target / "meta/info.json", self._info())  # the commit point of this append
         write_json_atomic(target / "meta/stats.json", _serialise(self.stats))
+        from kaoffline.data.card import write_card
+
+        write_card(target, self.repo_id)  # the card follows every write
         if first_write:
             if self.root.exists():
                 self.root.rmdir()  # an empty folder the user made; anything else was refused earlier

@@ -1,15 +1,24 @@
 """DDPG+HER with credit assignment in the minibatch (Algorithm 1): normaliser, HER sampler,
-episode replay, DDPG, and the training loop behind `ka train policy`."""
+episode replay, DDPG, and the training loop behind `ka train policy`.
 
-from kaoffline.rl.ddpg import DDPG, DDPGConfig, target_q
-from kaoffline.rl.her import relabel_probability, sample_her_transitions
-from kaoffline.rl.minibatch_credit import lookup_rewards, predicted_rewards, variant_rewards
-from kaoffline.rl.normalizer import Normalizer
-from kaoffline.rl.replay import EpisodeReplay, contract_to_rows
-from kaoffline.rl.train import PolicyTrainConfig, TrainError, Trainer, train_policy
+Names load on first use, so that `kaoffline.rl.config` (the command line's defaults) does not
+pull in torch.
+"""
 
-__all__ = [
-    "DDPG", "DDPGConfig", "EpisodeReplay", "Normalizer", "PolicyTrainConfig", "TrainError", "Trainer", "contract_to_rows",
-    "lookup_rewards", "predicted_rewards", "relabel_probability", "sample_her_transitions", "target_q", "train_policy",
-    "variant_rewards",
-]
+import importlib
+
+_WHERE = {
+    "DDPG": "ddpg", "DDPGConfig": "ddpg", "target_q": "ddpg",
+    "relabel_probability": "her", "sample_her_transitions": "her",
+    "lookup_rewards": "minibatch_credit", "predicted_rewards": "minibatch_credit", "variant_rewards": "minibatch_credit",
+    "Normalizer": "normalizer", "EpisodeReplay": "replay", "contract_to_rows": "replay",
+    "PolicyTrainConfig": "config", "TrainError": "config", "Trainer": "train", "train_policy": "train",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module 'kaoffline.rl' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"kaoffline.rl.{_WHERE[name]}"), name)

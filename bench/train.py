@@ -1,0 +1,117 @@
+"""Epoch time of `ka train policy` against Stable-Baselines3's DDPG+HER, measured in the same run.
+
+    .venv/bin/python bench/train.py --cycles 50          # needs: uv sync --group bench
+
+The paper's FetchPush configuration, 1 worker: an epoch is `cycles` x (2 episodes + 40 batches of
+256) and 10 deterministic test episodes; both sides use 3 x 256 ReLU actor and critic, Adam 1e-3,
+gamma 0.98, HER `future` with k = 4, one learner thread. SB3 runs `learn(cycles x 100 steps)` with
+train_freq = 2 episodes and gradient_steps = 40, then 10 test episodes. SB3 has no once-per-cycle
+polyak (it averages after every gradient step, tau = 0.05): that costs it 40x more target updates,
+which is part of what it is.
+
+Also timed: credit assignment in the loop (`--ca ca1`: `final` goals look the reassigned rewards
+up; `future` goals run the frozen predictor on every sampled episode) against no CA, and the
+bf16 update path. CPU seconds of this process (the machine's speed wanders; a busy second core
+does not count against a one-thread run); wall seconds printed beside them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def timed(fn):
+    c, w = time.process_time(), time.perf_counter()
+    out = fn()
+    return time.process_time() - c, time.perf_counter() - w, out
+
+
+def sb3_epoch(cycles: int, seed: int) -> tuple[float, float]:
+    from kaoffline.envs.fetch import register_fetch_envs
+
+    register_fetch_envs()
+    import gymnasium as gym
+    from stable_baselines3 import DDPG, HerReplayBuffer
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        env = gym.make("FetchPush-v4")
+        model = DDPG("MultiInputPolicy", env, learning_rate=1e-3, buffer_size=1_000_000, learning_starts=100, batch_size=256,
+                     tau=0.05, gamma=0.98, train_freq=(2, "episode"), gradient_steps=40,
+                     action_noise=NormalActionNoise(np.zeros(4), 0.2 * np.ones(4)), replay_buffer_class=HerReplayBuffer,
+                     replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
+                     policy_kwargs=dict(net_arch=[256, 256, 256]), seed=seed, device="cpu", verbose=0)
+
+        def epoch():
+            model.learn(total_timesteps=cycles * 100)
+            evaluate_policy(model, env, n_eval_episodes=10, deterministic=True)
+
+        cpu, wall, _ = timed(epoch)
+    return cpu, wall
+
+
+def our_epoch(cycles: int, seed: int, work: Path, **kw) -> tuple[float, float]:
+    from kaoffline.rl import PolicyTrainConfig, Trainer
+
+    out = work / f"run-{len(list(work.iterdir()))}"
+    trainer = Trainer(PolicyTrainConfig(env_id="FetchPush-v4", out=str(out), cycles=cycles, seed=seed, **kw))
+    cpu, wall, _ = timed(trainer.run_epoch)
+    return cpu, wall
+
+
+def make_predictor(work: Path) -> str:
+    from kaoffline.collect import CollectConfig, collect
+    from kaoffline.predictor.run import train_predictor
+    from kaoffline.predictor.train import TrainConfig
+
+    collect(CollectConfig(env_id="FetchPush-v4", policy="scripted", episodes=60, seed=1, out=str(work / "d")), progress=False)
+    train_predictor([str(work / "d")], str(work / "pred"), TrainConfig(epochs=2, lr=1e-3))
+    return str(work / "pred")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cycles", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--skip-sb3", action="store_true")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    work = Path(tempfile.mkdtemp(prefix="kaoffline-bench-train-"))
+    (work / "runs").mkdir()
+    runs = work / "runs"
+    try:
+        pred = make_predictor(work)
+        rows = {}
+        rows["ours fp32, future, no CA"] = our_epoch(args.cycles, args.seed, runs, her="future")
+        if not args.skip_sb3:
+            rows["SB3 DDPG+HER, future"] = sb3_epoch(args.cycles, args.seed)
+        rows["ours bf16, future, no CA"] = our_epoch(args.cycles, args.seed, runs, her="future", precision="bf16")
+        rows["ours fp32, final, no CA"] = our_epoch(args.cycles, args.seed, runs, her="final")
+        rows["ours fp32, final, CA_1"] = our_epoch(args.cycles, args.seed, runs, her="final", ca="ca1", predictor=pred)
+        rows["ours fp32, future, CA_1"] = our_epoch(args.cycles, args.seed, runs, her="future", ca="ca1", predictor=pred)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    print(f"FetchPush-v4, 1 worker, one epoch of {args.cycles} cycles x (2 episodes + 40 x 256) + 10 test episodes")
+    for name, (cpu, wall) in rows.items():
+        print(f"  {name:28s} {cpu:7.1f} CPU s  {wall:7.1f} wall s")
+    base = rows["ours fp32, future, no CA"][0]
+    if "SB3 DDPG+HER, future" in rows:
+        sb3 = rows["SB3 DDPG+HER, future"][0]
+        print(f"ours fp32 / SB3: {base / sb3:.2f} (target <= 0.33)   ours bf16 / SB3: {rows['ours bf16, future, no CA'][0] / sb3:.2f}")
+    print(f"CA_1 in the loop, final goals (lookup):      +{rows['ours fp32, final, CA_1'][0] / rows['ours fp32, final, no CA'][0] - 1:.0%} "
+          f"epoch time (target <= 15%)")
+    print(f"CA_1 in the loop, future goals (predictor):  +{rows['ours fp32, future, CA_1'][0] / base - 1:.0%} epoch time")
+
+
+if __name__ == "__main__":
+    main()

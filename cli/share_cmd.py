@@ -1,0 +1,47 @@
+"""`ka card`, `ka push`, `ka info`: make datasets something people can hand to each other.
+
+    ka card datasets/push-ca1                      # (re)write README.md, the dataset card
+    ka push datasets/push-ca1 --repo-id me/push-ca1  # LeRobot's hub upload, card included
+    ka info datasets/push-ca1                      # also: run directories, predictors, eval outputs
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parsers(sub) -> None:
+    fmt = argparse.RawDescriptionHelpFormatter
+    c = sub.add_parser("card", help="write the dataset card (README.md)", description=__doc__, formatter_class=fmt)
+    c.add_argument("dataset")
+    c.add_argument("--repo-id", help="the name the card shows (default kaoffline/<folder name>)")
+    p = sub.add_parser("push", help="publish a dataset on the Hugging Face Hub", description=__doc__, formatter_class=fmt)
+    p.add_argument("dataset")
+    p.add_argument("--repo-id", required=True)
+    p.add_argument("--private", action="store_true")
+    p.add_argument("--branch")
+    i = sub.add_parser("info", help="summarise a dataset, run directory, predictor or eval output", description=__doc__,
+                       formatter_class=fmt)
+    i.add_argument("path")
+
+
+def run(args) -> int:
+    if args.command == "card":
+        from kaoffline.data.card import write_card
+        from kaoffline.evaluate.info import kind_of
+
+        if kind_of(args.dataset) != "dataset":
+            from kaoffline.data.schema import DataError
+
+            raise DataError(f"{args.dataset}: not a kaoffline LeRobot dataset (ka card writes dataset cards)")
+        print(write_card(args.dataset, args.repo_id))
+    elif args.command == "push":
+        from kaoffline.data.hub import push_dataset
+
+        push_dataset(args.dataset, args.repo_id, private=args.private or None, branch=args.branch)
+        print(f"pushed {args.dataset} to https://huggingface.co/datasets/{args.repo_id}")
+    else:
+        from kaoffline.evaluate.info import describe
+
+        print(describe(args.path))
+    return 0

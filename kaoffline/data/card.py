@@ -1,0 +1,109 @@
+"""Dataset cards: `README.md` in a dataset's root, made from the data and its provenance.
+
+`LeRobotWriter` rewrites the card after every append, so it never goes stale; `ka card DIR`
+makes it again by hand. The card holds no timestamps: the same data gives the same card bytes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+CARD = "README.md"
+
+
+def dataset_counts(root: Path) -> dict:
+    """Episodes, frames and success counts (last step / any step), per goal variant for annotations."""
+    from kaoffline.data.lerobot_io import read_frames, read_info
+
+    info = read_info(root)
+    names = set(info["features"])
+    cols = [c for c in ("next.success", "annotation.orig.key_action", "annotation.final.key_action",
+                        "complementary_info.contact") if c in names]
+    frames = read_frames(root, columns=cols)
+    ep = frames["episode_index"]
+    n = int(info["total_episodes"])
+    out = {"episodes": n, "frames": int(info["total_frames"])}
+    if "next.success" in frames and len(ep):
+        s = frames["next.success"][:, 0].astype(bool)
+        last = np.r_[ep[1:] != ep[:-1], True]
+        out["success_last_step"] = int(s[last].sum())
+        out["success_any_step"] = int(len(np.unique(ep[s])))
+    for v in ("orig", "final"):
+        key = f"annotation.{v}.key_action"
+        if key in frames:
+            out[f"key_actions_{v}"] = int(frames[key][:, 0].sum())
+    if "complementary_info.contact" in frames:
+        out["episodes_with_contact"] = int(len(np.unique(ep[frames["complementary_info.contact"][:, 0].astype(bool)])))
+    return out
+
+
+def _pct(k: int, n: int) -> str:
+    return f"{k} ({k / n:.1%})" if n else str(k)
+
+
+def dataset_card(root: Path, repo_id: str | None = None) -> str:
+    from kaoffline.data.lerobot_io import read_info, read_provenance
+
+    root = Path(root)
+    info, meta = read_info(root), read_provenance(root)
+    counts = dataset_counts(root)
+    repo_id = repo_id or meta.get("repo_id") or f"kaoffline/{root.name}"
+    n = counts["episodes"]
+    kind = meta.get("kind", "collected")
+    policy = meta.get("behaviour_policy", {})
+    lines = [
+        f"# {repo_id}", "",
+        f"A kaoffline {kind} dataset of **{meta.get('env_id', '?')}** transitions in the LeRobot v3.0 format "
+        f"(one frame = one transition (s_t, g, a_t, r_t, s_t+1), {info.get('fps')} fps, sparse rewards -1 / 0).", "",
+        "```python",
+        "from lerobot.datasets.lerobot_dataset import LeRobotDataset",
+        f"ds = LeRobotDataset({repo_id!r})   # or LeRobotDataset({repo_id!r}, root=PATH) for a local copy",
+        "```", "",
+        "## Contents", "",
+        f"- env: `{meta.get('env_id', '?')}`, goal zone: `{meta.get('zone', 'all')}`, distance threshold "
+        f"{meta.get('distance_threshold', '?')} m",
+        f"- behaviour policy: `{policy.get('spec', '?')}` ({policy.get('name', '?')}), Gaussian noise "
+        f"{policy.get('noise_std', 0)}, random-action probability {policy.get('random_eps', 0)}, seed {meta.get('seed', '?')}",
+        f"- episodes: {n}, frames: {counts['frames']}",
+    ]
+    if "success_last_step" in counts:
+        lines += [f"- successful at the last step: {_pct(counts['success_last_step'], n)}; "
+                  f"reaching the goal at some step: {_pct(counts['success_any_step'], n)}"]
+    if "episodes_with_contact" in counts:
+        lines += [f"- episodes with gripper-object contact: {_pct(counts['episodes_with_contact'], n)}"]
+    ann = meta.get("annotation")
+    if ann:
+        pred = ann.get("predictor", {})
+        lines += ["", "## Annotation (rewards-prediction credit assignment)", "",
+                  f"- predictor: `{pred.get('path', '?')}` (sha256 `{pred.get('sha256', '?')[:16]}...`), "
+                  f"prediction length p = {ann.get('horizon')}",
+                  f"- strategy: `{ann.get('strategy')}`, distribution length D = {ann.get('distribution_length')}, "
+                  f"offset length O = {ann.get('offset_length') or 'auto (up to the first success)'}, "
+                  f"minimum nominations = {ann.get('min_nominations')}, r_s = {ann.get('r_s')}, r_f = {ann.get('r_f')}",
+                  f"- source dataset fingerprint: `{ann.get('source', {}).get('fingerprint', '?')[:16]}...`"]
+        for v in ("orig", "final"):
+            s = ann.get("summary", {}).get(v)
+            if not s:
+                continue
+            line = (f"- goal variant `{v}`: {s['successful_episodes']} successful episodes, "
+                    f"{counts.get(f'key_actions_{v}', s['key_actions'])} key actions")
+            acc = s.get("key_action_accuracy")
+            if acc and acc.get("accuracy") is not None:
+                line += (f"; key action within +-{acc['tolerance_steps']} step of the last contact in "
+                         f"{acc['accuracy']:.1%} of {acc['episodes']} episodes (inside the contact span: {acc['span_accuracy']:.1%})")
+            lines.append(line)
+    lines += ["", "## Features", "", "| feature | dtype | shape |", "| --- | --- | --- |"]
+    lines += [f"| `{k}` | {v['dtype']} | {tuple(v['shape'])} |" for k, v in info["features"].items()]
+    lines += ["", "Provenance (package versions, reach threshold, annotation settings): `meta/kaoffline.json`.", ""]
+    return "\n".join(lines)
+
+
+def write_card(root: Path, repo_id: str | None = None) -> Path:
+    root = Path(root)
+    path = root / CARD
+    tmp = root / f".{CARD}.tmp"
+    tmp.write_text(dataset_card(root, repo_id))
+    tmp.replace(path)
+    return path

@@ -1,0 +1,75 @@
+"""`ka train policy` settings: defaults from the paper's Appendix A (no torch here, so the
+command line parses fast)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from kaoffline.data.schema import DataError
+from kaoffline.rl.her import HER_STRATEGIES
+
+CA_STRATEGIES = ("none", "ca1", "ca2", "zone")
+MODES = ("online", "offline")
+PROGRESS_COLUMNS = ("epoch", "test_success_rate", "train_success_rate", "mean_q", "actor_loss", "critic_loss",
+                    "env_steps", "wall_time_s", "episodes_stored", "credited_share")
+# a change in any of these makes a run directory a different run: refuse to continue it
+RESUME_KEYS = ("env_id", "zone", "ca", "her", "mode", "workers", "seed", "datasets", "predictor", "cycles",
+               "episodes_per_worker", "batches", "batch_size", "replay_k", "precision")
+
+
+class TrainError(DataError):
+    """A bad `ka train policy` request."""
+
+
+@dataclass
+class PolicyTrainConfig:
+    env_id: str
+    out: str
+    zone: str = "all"
+    datasets: list[str] = field(default_factory=list)
+    predictor: str | None = None
+    ca: str = "none"                 # none | ca1 | ca2 | zone
+    her: str = "future"              # future | final | none (the paper's experiments: final)
+    epochs: int = 50
+    workers: int = 1                 # the paper's MPI workers: 1 (Push), 4 (Slide)
+    mode: str = "online"             # online: Algorithm 1; offline: the datasets only
+    record: str | None = None
+    seed: int = 0
+    cycles: int = 50
+    episodes_per_worker: int = 2
+    batches: int = 40
+    batch_size: int = 256
+    test_episodes: int = 10          # per worker
+    replay_k: int = 4                # relabel probability 1 - 1/(1+k) = 0.8
+    buffer_size: int = 1_000_000
+    noise_eps: float = 0.2
+    random_eps: float = 0.3
+    precision: str = "fp32"
+    distribution_length: int = 5     # D of CA_1 (the paper's Push setting)
+    offset_length: int | None = None  # O of CA_2; None: every action up to the first success (the paper)
+    min_nominations: int = 2
+
+    def validate(self) -> None:
+        from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
+
+        checks = [
+            (self.env_id in FETCH_ENV_IDS, f"--env {self.env_id}: expected one of {', '.join(FETCH_ENV_IDS)}"),
+            (self.zone in ZONES, f"--zone {self.zone}: expected one of {', '.join(ZONES)}"),
+            (self.zone == "all" or self.env_id in ZONED_ENV_IDS, f"--zone {self.zone}: {self.env_id} has no goal zones"),
+            (self.ca in CA_STRATEGIES, f"--ca {self.ca}: expected one of {', '.join(CA_STRATEGIES)}"),
+            (self.her in HER_STRATEGIES, f"--her {self.her}: expected one of {', '.join(HER_STRATEGIES)}"),
+            (self.mode in MODES, f"--mode {self.mode}: expected one of {', '.join(MODES)}"),
+            (self.epochs > 0 and self.workers > 0 and self.cycles > 0 and self.batch_size > 0,
+             "--epochs, --workers, --cycles and --batch-size must be positive"),
+            (self.mode == "online" or self.datasets, "--mode offline trains from datasets alone: give at least one --dataset"),
+            (self.precision in ("fp32", "bf16"), f"--precision {self.precision}: expected fp32 or bf16"),
+            (self.ca == "none" or self.her != "none", "--ca needs HER goals: use --her future or --her final"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise TrainError(message)
+        needs_predictor = self.ca != "none" and (self.mode == "online" or self.her == "future")
+        if needs_predictor and not self.predictor:
+            why = "episodes collected during training" if self.mode == "online" else "HER future goals"
+            raise TrainError(f"--ca {self.ca}: {why} are credited by the frozen predictor: give --predictor DIR "
+                             f"(from `ka train predictor`)")

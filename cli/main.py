@@ -21,7 +21,7 @@ import warnings
 from kaoffline.cli import annotate_cmd, collect_cmd, convert_cmd, eval_cmd, share_cmd, train_cmd
 
 COMMANDS = {"collect": collect_cmd, "convert": convert_cmd, "train": train_cmd, "annotate": annotate_cmd, "eval": eval_cmd,
-            "card": share_cmd, "push": share_cmd, "info": share_cmd}
+            "card": share_cmd, "push": share_cmd, "info": share_cmd, "report": share_cmd}
 
 
 def quiet_third_party(command: str | None) -> None:

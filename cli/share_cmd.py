@@ -3,6 +3,7 @@
     ka card datasets/push-ca1                      # (re)write README.md, the dataset card
     ka push datasets/push-ca1 --repo-id me/push-ca1  # LeRobot's hub upload, card included
     ka info datasets/push-ca1                      # also: run directories, predictors, eval outputs
+    ka report --run none=runs/none --eval none=runs/none/eval --dataset datasets/push-ca1 --out report
 """
 
 from __future__ import annotations
@@ -23,6 +24,13 @@ def add_parsers(sub) -> None:
     i = sub.add_parser("info", help="summarise a dataset, run directory, predictor or eval output", description=__doc__,
                        formatter_class=fmt)
     i.add_argument("path")
+    r = sub.add_parser("report", help="write a markdown report of runs, evaluations and an annotated dataset",
+                       description=__doc__, formatter_class=fmt)
+    r.add_argument("--run", action="append", default=[], help="NAME=RUN_DIR (repeatable)")
+    r.add_argument("--eval", action="append", default=[], help="NAME=EVAL_DIR (repeatable)")
+    r.add_argument("--dataset", help="an annotated dataset: one predicted-reward heatmap")
+    r.add_argument("--budget", default="", help="the budget, stated in the report")
+    r.add_argument("--out", required=True)
 
 
 def run(args) -> int:
@@ -40,6 +48,10 @@ def run(args) -> int:
 
         push_dataset(args.dataset, args.repo_id, private=args.private or None, branch=args.branch)
         print(f"pushed {args.dataset} to https://huggingface.co/datasets/{args.repo_id}")
+    elif args.command == "report":
+        from kaoffline.evaluate.report import parse_named, write_report
+
+        print(write_report(args.out, parse_named(args.run, "--run"), parse_named(args.eval, "--eval"), args.dataset, args.budget))
     else:
         from kaoffline.evaluate.info import describe
 

@@ -1,19 +1,45 @@
 #!/usr/bin/env bash
-# The README's first command: install, then run the pipeline end to end on a small budget.
-# Today: collect 50 scripted + 50 random FetchPush-v4 episodes (LeRobot + MCAP), train the
-# rewards predictor (5 epochs), annotate the scripted episodes with CA_1. Re-running starts from
-# scratch (the folder is removed first).
+# The README's first command: install, then run the whole pipeline on a small budget and write a
+# report. Budget (defaults): 50 scripted (noisy) + 50 random FetchPush-v4 episodes; predictor 5
+# epochs; CA_1 annotation; DDPG+HER 3 epochs with and without CA_1 (HER final, seed 0, 1 worker,
+# 50 cycles each); 200 evaluation episodes per policy. About 5 minutes on 2 cores after install.
+# Smaller budgets for tests: EPISODES, PRED_EPOCHS, RL_EPOCHS, CYCLES, EVAL_EPISODES.
+# Re-running starts from scratch (the folder is removed first).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-python3 -m pip install -q uv
-python3 -m uv sync --frozen
+if [ -z "${KA_SKIP_INSTALL:-}" ]; then
+    python3 -m pip install -q uv
+    python3 -m uv sync --frozen
+fi
 export HF_HUB_OFFLINE=1 MUJOCO_GL=egl
 OUT=${OUT:-out/quickstart}
+EPISODES=${EPISODES:-50} PRED_EPOCHS=${PRED_EPOCHS:-5} RL_EPOCHS=${RL_EPOCHS:-3} CYCLES=${CYCLES:-50}
+EVAL_EPISODES=${EVAL_EPISODES:-200}
+KA=.venv/bin/ka
 rm -rf "$OUT"
-.venv/bin/ka collect --env FetchPush-v4 --policy scripted --noise-std 0.1 --episodes 50 --seed 0 --workers 2 --format both --out "$OUT/push-scripted"
-.venv/bin/ka collect --env FetchPush-v4 --policy random --episodes 50 --seed 1 --workers 2 --out "$OUT/push-random"
-.venv/bin/ka train predictor --dataset "$OUT/push-scripted" --dataset "$OUT/push-random" --out "$OUT/predictor" \
-    --epochs 5 --lr 1e-3 --seed 0
-.venv/bin/ka annotate --dataset "$OUT/push-scripted" --predictor "$OUT/predictor" --strategy ca1 \
+$KA collect --env FetchPush-v4 --policy scripted --noise-std 0.1 --episodes "$EPISODES" --seed 0 --workers 2 --format both --out "$OUT/push-scripted"
+$KA collect --env FetchPush-v4 --policy random --episodes "$EPISODES" --seed 1 --workers 2 --out "$OUT/push-random"
+$KA train predictor --dataset "$OUT/push-scripted" --dataset "$OUT/push-random" --out "$OUT/predictor" \
+    --epochs "$PRED_EPOCHS" --lr 1e-3 --seed 0
+$KA annotate --dataset "$OUT/push-scripted" --predictor "$OUT/predictor" --strategy ca1 \
     --distribution-length 5 --out "$OUT/push-scripted-ca1"
-echo "quickstart artefacts under $OUT/: push-scripted (LeRobot + mcap/), push-random, predictor/ (loss.png, metrics.json), push-scripted-ca1"
+for CA in none ca1; do
+    $KA train policy --env FetchPush-v4 --out "$OUT/runs/$CA" --dataset "$OUT/push-scripted-ca1" --predictor "$OUT/predictor" \
+        --ca "$CA" --her final --epochs "$RL_EPOCHS" --cycles "$CYCLES" --seed 0 --no-progress
+    $KA eval --policy "$OUT/runs/$CA" --env FetchPush-v4 --episodes "$EVAL_EPISODES" --out "$OUT/eval/$CA" --seed 0 --no-progress
+done
+BUDGET="collect ${EPISODES} scripted + ${EPISODES} random FetchPush-v4 episodes; predictor ${PRED_EPOCHS} epochs (lr 1e-3);"
+BUDGET="$BUDGET DDPG+HER ${RL_EPOCHS} epochs x ${CYCLES} cycles (1 worker, HER final, seed 0, replay starts with the annotated scripted episodes);"
+BUDGET="$BUDGET ${EVAL_EPISODES} evaluation episodes per policy"
+$KA report --run none="$OUT/runs/none" --run ca1="$OUT/runs/ca1" --eval none="$OUT/eval/none" --eval ca1="$OUT/eval/ca1" \
+    --dataset "$OUT/push-scripted-ca1" --budget "$BUDGET" --out "$OUT/report"
+cat <<DONE
+
+quickstart artefacts under $OUT/:
+  push-scripted/ (LeRobot + mcap/), push-random/      collected datasets (README.md = dataset card)
+  predictor/ (loss.png, metrics.json)                  rewards predictor
+  push-scripted-ca1/                                   annotated dataset (CA_1)
+  runs/none, runs/ca1 (progress.csv, curves.png)       DDPG+HER without / with CA_1
+  eval/none, eval/ca1 (eval.json, dot_maps.png)        evaluation of the best policies
+  report/report.md                                     the report: numbers, curves, dot maps, a predicted-reward heatmap
+DONE

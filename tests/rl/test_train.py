@@ -78,6 +78,8 @@ def test_cli_train_and_eval(tmp_path):
     for png in ("dot_maps.png", "failure_distance.png"):
         assert (tmp_path / "ev" / png).stat().st_size > 1000
     assert load_lerobot(tmp_path / "evrec").num_episodes == 30
+    assert "run directory" in ka("info", tmp_path / "run").stdout
+    assert "30 episodes: success" in ka("info", tmp_path / "ev").stdout
 
 
 # -- bad inputs ---------------------------------------------------------------------------------

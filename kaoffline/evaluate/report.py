@@ -1,0 +1,106 @@
+"""The quickstart's report: one markdown file with the pipeline's numbers and pictures.
+
+    ka report --run none=out/runs/none --run ca1=out/runs/ca1 --eval none=out/eval/none \
+        --eval ca1=out/eval/ca1 --dataset out/push-ca1 --out out/report
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+
+
+def _progress(run: Path) -> list[dict]:
+    return [{k: float(v) for k, v in r.items()} for r in csv.DictReader((run / "progress.csv").open())]
+
+
+def plot_runs(runs: dict[str, Path], path: Path) -> None:
+    from kaoffline.evaluate.figures import _plt
+
+    plt = _plt()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for name, run in runs.items():
+        h = _progress(run)
+        a.plot([r["epoch"] for r in h], [r["test_success_rate"] for r in h], marker="o", label=name)
+        b.plot([r["epoch"] for r in h], [r["mean_q"] for r in h], marker="o", label=name)
+    a.set(xlabel="epoch", ylabel="test success rate", ylim=(-0.02, 1.02), title="success per epoch")
+    b.set(xlabel="epoch", ylabel="mean Q", title="mean Q per epoch (Fig. 11)")
+    a.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], dataset: str | None = None,
+                 budget: str = "") -> Path:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs_p = {k: Path(v) for k, v in runs.items()}
+    lines = ["# kaoffline quickstart report", ""]
+    if budget:
+        lines += [f"Budget: {budget}. The numbers are what this budget gives; they are not the paper's.", ""]
+    if dataset:
+        from kaoffline.data.card import dataset_counts
+        from kaoffline.evaluate import figures
+
+        ds = figures.load_annotated(dataset)
+        counts = dataset_counts(Path(dataset))
+        lines += ["## Annotated dataset", "", f"`{dataset}`: {counts['episodes']} episodes, strategy "
+                  f"`{ds['annotation']['strategy']}`, key actions: {counts.get('key_actions_orig', 0)} (episode goal), "
+                  f"{counts.get('key_actions_final', 0)} (final goal)."]
+        acc = ds["annotation"].get("summary", {}).get("orig", {}).get("key_action_accuracy")
+        if acc and acc.get("accuracy") is not None:
+            lines += [f"Key action within +-1 step of the last gripper-object contact: {acc['accuracy']:.1%} of "
+                      f"{acc['episodes']} successful episodes (inside the contact span: {acc['span_accuracy']:.1%})."]
+        keyed = figures.successful_episodes(ds)
+        if len(keyed):
+            plt = figures._plt()
+            view = figures.episode_view(ds, int(keyed[0]))
+            fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
+            figures.plot_tables(view, axes=axes)
+            fig.tight_layout()
+            fig.savefig(out / "predicted_rewards.png", dpi=100)
+            plt.close(fig)
+            lines += ["", f"Predicted-reward table and differential table of episode {int(keyed[0])}:", "",
+                      "![predicted rewards](predicted_rewards.png)"]
+        lines.append("")
+    if runs_p:
+        plot_runs(runs_p, out / "curves.png")
+        lines += ["## Training (DDPG+HER)", "", "| run | epochs | best test success | last test success | last mean Q | wall s |",
+                  "| --- | --- | --- | --- | --- | --- |"]
+        for name, run in runs_p.items():
+            h = _progress(run)
+            cfg = json.loads((run / "config.json").read_text())
+            lines.append(f"| {name} (ca={cfg['ca']}, her={cfg['her']}) | {len(h)} | {max(r['test_success_rate'] for r in h):.0%} | "
+                         f"{h[-1]['test_success_rate']:.0%} | {h[-1]['mean_q']:.2f} | {h[-1]['wall_time_s']:.0f} |")
+        lines += ["", "Test success is over 10 deterministic episodes per epoch.", "", "![curves](curves.png)", ""]
+    if evals:
+        lines += ["## Evaluation of the best policies", "", "| run | episodes | success | 95% CI |", "| --- | --- | --- | --- |"]
+        for name, path in evals.items():
+            e = json.loads((Path(path) / "eval.json").read_text())
+            lines.append(f"| {name} | {e['n_episodes']} | {e['success_rate']:.1%} | {e['ci95'][0]:.1%} - {e['ci95'][1]:.1%} |")
+            shutil.copy(Path(path) / "dot_maps.png", out / f"dot_maps_{name}.png")
+        lines.append("")
+        lines += [f"![dot maps {name}](dot_maps_{name}.png)" for name in evals]
+        lines.append("")
+    report = out / "report.md"
+    report.write_text("\n".join(lines))
+    return report
+
+
+def parse_named(values: list[str], flag: str) -> dict[str, str]:
+    from kaoffline.data.schema import DataError
+
+    out = {}
+    for v in values:
+        if "=" not in v:
+            raise DataError(f"{flag} {v}: expected NAME=PATH")
+        name, path = v.split("=", 1)
+        out[name] = path
+    return out
+
+
+__all__ = ["parse_named", "plot_runs", "write_report"]

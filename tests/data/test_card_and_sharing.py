@@ -1,0 +1,75 @@
+import shutil
+
+import numpy as np
+
+from conftest import ka, load_lerobot
+from kaoffline.data import read_frames
+
+
+def collect(out, n, policy="scripted", seed=0):
+    ka("collect", "--env", "FetchPush-v4", "--policy", policy, "--episodes", n, "--seed", seed, "--out", out)
+
+
+def test_card_reflects_the_data_and_follows_every_write(tmp_path):
+    d = tmp_path / "push"
+    collect(d, 4)
+    card = (d / "README.md").read_text()
+    frames = read_frames(d, columns=["next.success"])
+    last = np.r_[frames["episode_index"][1:] != frames["episode_index"][:-1], True]
+    k = int(frames["next.success"][last, 0].sum())
+    assert "episodes: 4, frames: 200" in card and f"successful at the last step: {k} (" in card
+    assert "`FetchPush-v4`" in card and "`scripted`" in card
+    collect(d, 7)                                            # continue: the card follows
+    assert "episodes: 7, frames: 350" in (d / "README.md").read_text()
+    before = (d / "README.md").read_bytes()
+    ka("card", d)
+    assert (d / "README.md").read_bytes() == before          # same data, same card bytes
+    assert load_lerobot(d).num_episodes == 7                 # the card does not disturb LeRobot
+
+
+def test_copied_dataset_loads_and_reannotates(tmp_path):
+    d = tmp_path / "made-here"
+    collect(d, 6)
+    ka("train", "predictor", "--dataset", d, "--out", tmp_path / "pred", "--epochs", "1", "--no-progress")
+    ka("annotate", "--dataset", d, "--predictor", tmp_path / "pred", "--strategy", "ca1", "--out", tmp_path / "ann")
+    elsewhere = tmp_path / "other-machine" / "copy"
+    shutil.copytree(tmp_path / "ann", elsewhere)
+    shutil.rmtree(d)                                         # nothing may point back at the source
+    shutil.rmtree(tmp_path / "ann")
+    assert load_lerobot(elsewhere).num_episodes == 6
+    ka("annotate", "--dataset", elsewhere, "--predictor", tmp_path / "pred", "--strategy", "ca2", "--out", tmp_path / "re")
+    card = (tmp_path / "re/README.md").read_text()
+    assert "strategy: `ca2`" in card and "episodes: 6" in card
+    assert load_lerobot(tmp_path / "re").num_episodes == 6
+
+
+def test_push_goes_through_lerobot_up_to_the_upload(tmp_path, monkeypatch):
+    import huggingface_hub
+    from huggingface_hub import DatasetCard
+
+    collect(tmp_path / "d", 3)
+    calls = []
+    for name in ("create_repo", "upload_folder", "create_tag", "delete_tag", "create_branch"):
+        monkeypatch.setattr(huggingface_hub.HfApi, name, lambda self, *a, _n=name, **kw: calls.append((_n, kw)))
+    monkeypatch.setattr(DatasetCard, "push_to_hub", lambda self, *a, **kw: calls.append(("card", {"text": str(self)})))
+    from kaoffline.data.hub import push_dataset
+
+    push_dataset(tmp_path / "d", "someone/push-sample")
+    names = [c[0] for c in calls]
+    assert names[:2] == ["create_repo", "upload_folder"] and "card" in names
+    upload = dict(calls)["upload_folder"]
+    assert upload["repo_id"] == "someone/push-sample" and str(upload["folder_path"]) == str(tmp_path / "d")
+    assert "# someone/push-sample" in (tmp_path / "d/README.md").read_text()
+    card = dict(calls)["card"]["text"]
+    assert "kaoffline" in card and "episodes: 3" in card       # our card inside LeRobot's
+
+
+def test_info_on_datasets_runs_and_other_things(tmp_path):
+    collect(tmp_path / "d", 2)
+    r = ka("info", tmp_path / "d")
+    assert "episodes: 2" in r.stdout
+    (tmp_path / "junk").mkdir()
+    r = ka("info", tmp_path / "junk", check=False)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "not a kaoffline" in r.stderr
+    r = ka("card", tmp_path / "junk", check=False)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1

@@ -48,10 +48,12 @@ def test_rewards_and_transitions_are_consistent(push_dataset):
 
 def test_same_seed_same_bytes_whatever_the_workers(tmp_path):
     kw = dict(env_id="FetchPush-v4", episodes=10, policy="random", seed=7, flush_every=4, format="both")
-    collect(CollectConfig(out=str(tmp_path / "a"), workers=1, **kw), progress=False)
-    collect(CollectConfig(out=str(tmp_path / "b"), workers=2, **kw), progress=False)
-    collect(CollectConfig(out=str(tmp_path / "c"), workers=1, **{**kw, "seed": 8}), progress=False)
-    a, b, c = (tree_bytes(tmp_path / x) for x in "abc")
+    # one folder name (the dataset card is titled by it), three parents
+    collect(CollectConfig(out=str(tmp_path / "a/ds"), workers=1, **kw), progress=False)
+    collect(CollectConfig(out=str(tmp_path / "b/ds"), workers=2, **kw), progress=False)
+    collect(CollectConfig(out=str(tmp_path / "c/ds"), workers=1, **{**kw, "seed": 8}), progress=False)
+    a, b, c = (tree_bytes(tmp_path / x / "ds") for x in "abc")
+    assert "README.md" in a
     assert a == b
     assert "mcap/episodes-000004.mcap" in a  # the MCAP recording is byte-identical too
     assert a["data/chunk-000/file-000.parquet"] != c["data/chunk-000/file-000.parquet"]

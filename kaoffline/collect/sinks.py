@@ -53,6 +53,20 @@ def provenance_for(cfg, env, policy) -> dict:
     }
 
 
+def rollout_provenance(env_id: str, zone: str, seed: int, env, policy: dict) -> dict:
+    """Provenance of rollouts recorded by training or evaluation (`--record`): the collection
+    contract's fields, with `policy` as the behaviour policy."""
+    return {"schema": SCHEMA_VERSION, "kind": "collected", "env_id": env_id, "zone": zone,
+            "env_version": env_id.rsplit("-", 1)[-1], "distance_threshold": env.distance_threshold,
+            "behaviour_policy": policy, "seed": seed, "observation_dim": env.obs_dim, "episode_length": 50,
+            "contact": "gripper (link + fingers) / object contact in any of the 20 substeps", "packages": package_versions()}
+
+
+def open_recording(path: str | Path, meta: dict, obs_dim: int) -> "LeRobotSink":
+    path = Path(path)
+    return LeRobotSink(path, meta, collect_features(obs_dim), repo_id=f"kaoffline/{path.name}")
+
+
 def _check_resumable(path: Path, existing: dict, meta: dict) -> None:
     for key in RESUME_KEYS:
         if existing.get(key) != meta.get(key):
@@ -138,4 +152,5 @@ def open_sinks(out: Path, fmt: str, meta: dict, obs_dim: int, repo_id: str) -> l
     return sinks
 
 
-__all__ = ["LeRobotSink", "McapSink", "OutputError", "Sink", "open_sinks", "provenance_for"]
+__all__ = ["LeRobotSink", "McapSink", "OutputError", "Sink", "open_recording", "open_sinks", "provenance_for",
+           "rollout_provenance"]

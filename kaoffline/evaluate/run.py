@@ -50,18 +50,12 @@ def evaluate_policy(policy: str, env_id: str, out: str, episodes: int = 1000, zo
 
 
 def _recorder(record: str, env_id: str, zone: str, seed: int, env, policy: str):
-    from kaoffline.collect.sinks import LeRobotSink, package_versions
-    from kaoffline.data.schema import collect_features
+    from kaoffline.collect.sinks import open_recording, rollout_provenance
+    from kaoffline.data.schema import DataError
 
-    meta = {"schema": "kaoffline.collect/1", "kind": "collected", "env_id": env_id, "zone": zone,
-            "env_version": env_id.rsplit("-", 1)[-1], "distance_threshold": env.distance_threshold,
-            "behaviour_policy": {"spec": str(policy), "name": "ddpg-her deterministic", "noise_std": 0.0, "random_eps": 0.0},
-            "seed": seed, "observation_dim": env.obs_dim, "episode_length": 50,
-            "contact": "gripper (link + fingers) / object contact in any of the 20 substeps", "packages": package_versions()}
-    sink = LeRobotSink(Path(record), meta, collect_features(env.obs_dim), repo_id=f"kaoffline/{Path(record).name}")
+    spec = {"spec": str(policy), "name": "ddpg-her deterministic", "noise_std": 0.0, "random_eps": 0.0}
+    sink = open_recording(record, rollout_provenance(env_id, zone, seed, env, spec), env.obs_dim)
     if sink.n_episodes:
-        from kaoffline.data.schema import DataError
-
         raise DataError(f"{record}: already holds {sink.n_episodes} episodes; --record wants a new folder")
     return sink
 

@@ -258,18 +258,13 @@ class Trainer:
 
     # -- recording ------------------------------------------------------------------------------
     def open_recorder(self) -> None:
-        from kaoffline.collect.sinks import LeRobotSink, package_versions
-        from kaoffline.data.schema import collect_features
+        from kaoffline.collect.sinks import open_recording, rollout_provenance
 
         cfg = self.cfg
-        meta = {"schema": "kaoffline.collect/1", "kind": "collected", "env_id": cfg.env_id, "zone": cfg.zone,
-                "env_version": cfg.env_id.rsplit("-", 1)[-1], "distance_threshold": self.threshold,
-                "behaviour_policy": {"spec": "ka train policy", "name": "ddpg-her exploration", "noise_std": cfg.noise_eps,
-                                     "random_eps": cfg.random_eps, "run": str(self.run)},
-                "seed": cfg.seed, "observation_dim": self.obs_dim, "episode_length": 50,
-                "contact": "gripper (link + fingers) / object contact in any of the 20 substeps", "packages": package_versions()}
-        record = Path(cfg.record)
-        self.recorder = LeRobotSink(record, meta, collect_features(self.obs_dim), repo_id=f"kaoffline/{record.name}")
+        policy = {"spec": "ka train policy", "name": "ddpg-her exploration", "noise_std": cfg.noise_eps,
+                  "random_eps": cfg.random_eps, "run": str(self.run)}
+        self.recorder = open_recording(cfg.record, rollout_provenance(cfg.env_id, cfg.zone, cfg.seed, self.envs[0], policy),
+                                       self.obs_dim)
 
     def record(self, episodes: list[dict]) -> None:
         # a run interrupted after recording an epoch but before its checkpoint redoes that epoch:

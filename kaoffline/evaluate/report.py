@@ -39,7 +39,7 @@ def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], d
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs_p = {k: Path(v) for k, v in runs.items()}
-    lines = ["# kaoffline quickstart report", ""]
+    lines = ["# kaoffline report", ""]
     if budget:
         lines += [f"Budget: {budget}. The numbers are what this budget gives; they are not the paper's.", ""]
     if dataset:

@@ -358,6 +358,16 @@ def split_episodes(frames: dict[str, np.ndarray], keys) -> list[dict[str, np.nda
     return [{k: frames[k][i] for k in keys} for i in idx]
 
 
+def episodes_array(frames: dict[str, np.ndarray], where: str = "dataset") -> dict[str, np.ndarray]:
+    """Frames (N, ...) sorted by episode -> (E, T, ...) arrays; every episode must have one length."""
+    counts = np.bincount(frames["episode_index"] - frames["episode_index"].min())
+    counts = counts[counts > 0]
+    if len(set(counts.tolist())) != 1:
+        raise DataError(f"{where}: episodes have different lengths {sorted(set(counts.tolist()))}; expected one length")
+    t_len = int(counts[0])
+    return {k: v.reshape(len(v) // t_len, t_len, *v.shape[1:]) for k, v in frames.items()}
+
+
 def stack_episodes(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """The inverse of `split_episodes`: frames (N, ...) with `episode_index` 0..E-1."""
     frames = {k: np.concatenate([e[k] for e in episodes]) for k in episodes[0]}

@@ -22,8 +22,7 @@ from kaoffline.envs.zones import goal_zone, reach_x
 
 def load_annotated(root: str | Path) -> dict:
     """Episodes (E, T, ...) of an annotated dataset and its annotation settings."""
-    from kaoffline.data.lerobot_io import read_frames, read_provenance
-    from kaoffline.rl.datasets import by_episode
+    from kaoffline.data.lerobot_io import episodes_array, read_frames, read_provenance
 
     root = Path(root)
     meta = read_provenance(root)
@@ -31,7 +30,7 @@ def load_annotated(root: str | Path) -> dict:
         from kaoffline.data.schema import DataError
 
         raise DataError(f"{root / 'meta/kaoffline.json'}: no 'annotation' (expected a dataset written by `ka annotate`)")
-    return {"episodes": by_episode(read_frames(root), str(root)), "annotation": meta["annotation"], "meta": meta,
+    return {"episodes": episodes_array(read_frames(root), str(root)), "annotation": meta["annotation"], "meta": meta,
             "root": str(root)}
 
 

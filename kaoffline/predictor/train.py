@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from kaoffline.credit import converted_rewards, reward_labels
+from kaoffline.data.lerobot_io import episodes_array
 from kaoffline.data.schema import DataError
 from kaoffline.envs import compute_reward
 from kaoffline.predictor.model import PredictorConfig, RewardPredictor, model_inputs
@@ -38,12 +39,7 @@ def episodes_by_index(frames: dict[str, np.ndarray], where: str = "dataset") -> 
     for key in NEEDED:
         if key not in frames:
             raise DataError(f"{where}: missing field {key!r} (needed to train the predictor)")
-    counts = np.bincount(frames["episode_index"] - frames["episode_index"].min())
-    counts = counts[counts > 0]
-    if len(set(counts.tolist())) != 1:
-        raise DataError(f"{where}: episodes have different lengths {sorted(set(counts.tolist()))}; expected one length")
-    t_len = int(counts[0])
-    out = {k: v.reshape(len(v) // t_len, t_len, *v.shape[1:]) for k, v in frames.items()}
+    out = episodes_array(frames, where)
     rewards = np.unique(out["next.reward"])
     if not set(rewards.tolist()) <= {0.0, -1.0}:
         raise DataError(f"{where}: field 'next.reward' holds {rewards[:5].tolist()}..., expected the two values -1 and 0")

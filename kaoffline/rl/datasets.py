@@ -8,22 +8,13 @@ from pathlib import Path
 import numpy as np
 
 from kaoffline.data.convert import load_frames
+from kaoffline.data.lerobot_io import episodes_array
 from kaoffline.data.schema import DataError
 from kaoffline.rl.replay import contract_to_rows
 
 REPLAY_FIELDS = ("observation.state", "observation.achieved_goal", "observation.desired_goal", "action",
                  "next.observation.state", "next.observation.achieved_goal", "next.reward", "episode_index")
 ANNOTATION_REWARDS = ("annotation.orig.reward", "annotation.final.reward")
-
-
-def by_episode(frames: dict[str, np.ndarray], where: str) -> dict[str, np.ndarray]:
-    """Frames (N, ...) sorted by episode -> (E, T, ...); every episode must have one length."""
-    counts = np.bincount(frames["episode_index"] - frames["episode_index"].min())
-    counts = counts[counts > 0]
-    if len(set(counts.tolist())) != 1:
-        raise DataError(f"{where}: episodes have different lengths {sorted(set(counts.tolist()))}; expected one length")
-    t_len = int(counts[0])
-    return {k: v.reshape(len(v) // t_len, t_len, *v.shape[1:]) for k, v in frames.items()}
 
 
 def load_replay_dataset(path: str | Path, env_id: str, obs_dim: int, need_annotation: str | None = None,
@@ -47,7 +38,7 @@ def load_replay_dataset(path: str | Path, env_id: str, obs_dim: int, need_annota
     for key in ("observation.state", "observation.desired_goal", "action", "next.observation.achieved_goal"):
         if not np.isfinite(frames[key]).all():
             raise DataError(f"{where}: field {key!r} holds NaN or inf values")
-    ep = by_episode(frames, where)
+    ep = episodes_array(frames, where)
     if ep["action"].shape[1] != horizon:
         raise DataError(f"{where}: episodes are {ep['action'].shape[1]} steps long, the replay buffer holds {horizon}-step episodes")
     rows = contract_to_rows(ep)

@@ -1,6 +1,6 @@
 """The one rollout loop and `ka collect`: env rollouts into LeRobot v3 / MCAP datasets."""
 
 from kaoffline.collect.collector import CollectConfig, CollectError, collect
-from kaoffline.collect.rollout import episode_seeds, rollout, rollout_batch
+from kaoffline.collect.rollout import episode_seeds, rollout, rollout_batch, rollout_episodes
 
-__all__ = ["CollectConfig", "CollectError", "collect", "episode_seeds", "rollout", "rollout_batch"]
+__all__ = ["CollectConfig", "CollectError", "collect", "episode_seeds", "rollout", "rollout_batch", "rollout_episodes"]

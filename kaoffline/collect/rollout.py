@@ -20,6 +20,13 @@ def rollout(env: FetchEnv, policy, reset_seed: int, rng: np.random.Generator, ho
     return rollout_batch([env], lambda obs, rngs: policy.act(obs[0], rngs[0])[None], [reset_seed], [rng], horizon)[0]
 
 
+def rollout_episodes(envs: list[FetchEnv], act_batch, seed: int, first_index: int) -> list[dict[str, np.ndarray]]:
+    """Episodes first_index .. first_index + len(envs) - 1 of the run seeded `seed`, one per env,
+    each seeded by `episode_seeds` (so an episode does not depend on which batch it ran in)."""
+    seeds = [episode_seeds(seed, first_index + i) for i in range(len(envs))]
+    return rollout_batch(envs, act_batch, [s for s, _ in seeds], [r for _, r in seeds])
+
+
 def rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs: list[np.random.Generator],
                   horizon: int = EPISODE_LENGTH) -> list[dict[str, np.ndarray]]:
     """Run one episode in each env in lockstep, actions for all from one `act_batch(obs list, rngs)

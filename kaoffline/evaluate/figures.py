@@ -16,6 +16,7 @@ import numpy as np
 
 from kaoffline.credit import assign_ca1, assign_ca2, differential_table, key_action_candidates
 from kaoffline.envs.zones import goal_zone, reach_x
+from kaoffline.plotting import pyplot as _plt
 
 # -- annotated datasets -------------------------------------------------------------------------
 
@@ -75,16 +76,6 @@ def by_reward_index(table: np.ndarray) -> np.ndarray:
         n = min(p, t_len - t)
         out[t, t:t + n] = table[t, :n]
     return out
-
-
-def _plt():
-    import matplotlib
-
-    if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def plot_tables(view: dict, axes=None):

@@ -8,15 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from kaoffline.envs.zones import REACH_Y, reach_x
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+from kaoffline.plotting import pyplot as _plt
 
 
 def draw_boundary(ax) -> None:

@@ -11,27 +11,13 @@ import json
 import shutil
 from pathlib import Path
 
+from kaoffline.plotting import pyplot
+from kaoffline.rl.train import plot_curves
+
 
 
 def _progress(run: Path) -> list[dict]:
     return [{k: float(v) for k, v in r.items()} for r in csv.DictReader((run / "progress.csv").open())]
-
-
-def plot_runs(runs: dict[str, Path], path: Path) -> None:
-    from kaoffline.evaluate.figures import _plt
-
-    plt = _plt()
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
-    for name, run in runs.items():
-        h = _progress(run)
-        a.plot([r["epoch"] for r in h], [r["test_success_rate"] for r in h], marker="o", label=name)
-        b.plot([r["epoch"] for r in h], [r["mean_q"] for r in h], marker="o", label=name)
-    a.set(xlabel="epoch", ylabel="test success rate", ylim=(-0.02, 1.02), title="success per epoch")
-    b.set(xlabel="epoch", ylabel="mean Q", title="mean Q per epoch (Fig. 11)")
-    a.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], dataset: str | None = None,
@@ -57,7 +43,7 @@ def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], d
                       f"{acc['episodes']} successful episodes (inside the contact span: {acc['span_accuracy']:.1%})."]
         keyed = figures.successful_episodes(ds)
         if len(keyed):
-            plt = figures._plt()
+            plt = pyplot()
             view = figures.episode_view(ds, int(keyed[0]))
             fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
             figures.plot_tables(view, axes=axes)
@@ -68,7 +54,7 @@ def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], d
                       "![predicted rewards](predicted_rewards.png)"]
         lines.append("")
     if runs_p:
-        plot_runs(runs_p, out / "curves.png")
+        plot_curves({name: _progress(run) for name, run in runs_p.items()}, out / "curves.png", "test success per epoch")
         lines += ["## Training (DDPG+HER)", "", "| run | epochs | best test success | last test success | last mean Q | wall s |",
                   "| --- | --- | --- | --- | --- | --- |"]
         for name, run in runs_p.items():
@@ -103,4 +89,4 @@ def parse_named(values: list[str], flag: str) -> dict[str, str]:
     return out
 
 
-__all__ = ["parse_named", "plot_runs", "write_report"]
+__all__ = ["parse_named", "write_report"]

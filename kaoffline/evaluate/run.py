@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kaoffline.collect.rollout import episode_seeds, rollout_batch
+from kaoffline.collect.rollout import rollout_episodes
 from kaoffline.data.lerobot_io import write_json_atomic
 from kaoffline.envs import make_env
 from kaoffline.evaluate.core import episode_outcomes, success_summary
@@ -31,8 +31,7 @@ def evaluate_policy(policy: str, env_id: str, out: str, episodes: int = 1000, zo
     done: list[dict] = []
     while len(done) < episodes:
         n = min(len(envs), episodes - len(done))
-        seeds = [episode_seeds(seed + EVAL_STREAM, len(done) + i) for i in range(n)]
-        eps = rollout_batch(envs[:n], pi.act_batch, [s for s, _ in seeds], [r for _, r in seeds])
+        eps = rollout_episodes(envs[:n], pi.act_batch, seed + EVAL_STREAM, len(done))
         if recorder is not None:
             recorder.append(eps)
         done += [{k: e[k] for k in ("next.success", "observation.desired_goal", "next.observation.achieved_goal")} for e in eps]

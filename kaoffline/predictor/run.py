@@ -43,11 +43,9 @@ def load_training_episodes(datasets: list[str]) -> tuple[dict[str, np.ndarray], 
 
 
 def plot_losses(history: dict, path: Path) -> None:
-    import matplotlib
+    from kaoffline.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot(history["epoch"], history["train_loss"], label="train")
     ax.plot(history["epoch"], history["val_loss"], label="held-out")

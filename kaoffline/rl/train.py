@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from kaoffline.annotate.core import AnnotateConfig
-from kaoffline.collect.rollout import rollout_batch
+from kaoffline.collect.rollout import rollout_episodes
 from kaoffline.data.lerobot_io import write_json_atomic
 from kaoffline.envs import compute_reward, make_env
 from kaoffline.policies.trained import POLICY_CONFIG, POLICY_WEIGHTS, TrainedPolicy
@@ -51,9 +51,10 @@ def _atomic_dir(final: Path, write) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def _checkpoint_dir(run: Path, name: str) -> Path | None:
-    for p in (run / "checkpoints" / name, run / "checkpoints" / f".{name}.old"):
-        if (p / "trainer.pt").exists() or (p / POLICY_WEIGHTS).exists():
+def _last_checkpoint(run: Path) -> Path | None:
+    """`checkpoints/last`, or the whole previous one when a swap was interrupted (see `_atomic_dir`)."""
+    for p in (run / "checkpoints" / "last", run / "checkpoints" / ".last.old"):
+        if (p / "trainer.pt").exists():
             return p
     return None
 
@@ -79,19 +80,22 @@ def write_progress(run: Path, history: list[dict]) -> None:
     tmp.replace(run / "progress.csv")
 
 
-def plot_curves(history: list[dict], path: Path, title: str) -> None:
-    import matplotlib
+def plot_curves(histories: dict[str, list[dict]], path: Path, title: str) -> None:
+    """Success and mean Q per epoch (the paper's Figs. 10-11) of one run (test and exploring train
+    success) or of several runs on one plot (test success of each)."""
+    from kaoffline.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    epochs = [h["epoch"] for h in history]
+    plt = pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
-    a.plot(epochs, [h["test_success_rate"] for h in history], marker=".", label="test")
-    a.plot(epochs, [h["train_success_rate"] for h in history], marker=".", alpha=0.6, label="train (exploring)")
+    for name, history in histories.items():
+        epochs = [h["epoch"] for h in history]
+        label = "test" if len(histories) == 1 else name
+        a.plot(epochs, [h["test_success_rate"] for h in history], marker=".", label=label)
+        if len(histories) == 1:
+            a.plot(epochs, [h["train_success_rate"] for h in history], marker=".", alpha=0.6, label="train (exploring)")
+        b.plot(epochs, [h["mean_q"] for h in history], marker=".", label=label)
     a.set(xlabel="epoch", ylabel="success rate", ylim=(-0.02, 1.02), title=title)
     a.legend()
-    b.plot(epochs, [h["mean_q"] for h in history], marker=".", color="C2")
     b.set(xlabel="epoch", ylabel="mean Q (test episodes)", title="mean Q")
     fig.tight_layout()
     tmp = path.with_name(f".{path.name}.tmp.png")
@@ -179,11 +183,7 @@ class Trainer:
         return p
 
     def collect_episodes(self, n: int, explore: bool, first_index: int, stream: int) -> list[dict]:
-        from kaoffline.collect.rollout import episode_seeds
-
-        seeds = [episode_seeds(self.cfg.seed + stream, first_index + i) for i in range(n)]
-        policy = self.policy(explore)
-        return rollout_batch(self.envs[:n], policy.act_batch, [s for s, _ in seeds], [r for _, r in seeds])
+        return rollout_episodes(self.envs[:n], self.policy(explore).act_batch, self.cfg.seed + stream, first_index)
 
     # -- one epoch ------------------------------------------------------------------------------
     def run_epoch(self, on_cycle=None) -> dict:
@@ -197,7 +197,8 @@ class Trainer:
                 self.rollouts += len(eps)
                 self.env_steps += sum(len(e["action"]) for e in eps)
                 train_success += [bool(e["next.success"][-1, 0]) for e in eps]
-                recorded += eps
+                if self.recorder is not None:
+                    recorded += eps
                 self.store({k: np.stack([e[k] for e in eps]) for k in eps[0]})
             for _ in range(cfg.batches):
                 batch = self.sample()
@@ -244,7 +245,7 @@ class Trainer:
 
         _atomic_dir(self.run / "checkpoints" / "last", write_last)
         write_progress(self.run, self.history)
-        plot_curves(self.history, self.run / "curves.png", f"{self.cfg.env_id} ca={self.cfg.ca} her={self.cfg.her}")
+        plot_curves({"run": self.history}, self.run / "curves.png", f"{self.cfg.env_id} ca={self.cfg.ca} her={self.cfg.her}")
 
     def restore(self, folder: Path) -> None:
         state = torch.load(folder / "trainer.pt", weights_only=False)
@@ -300,8 +301,8 @@ def train_policy(cfg: PolicyTrainConfig, on_epoch=None, on_cycle=None) -> dict:
     """Train (or continue) the run in `cfg.out` up to `cfg.epochs` epochs."""
     trainer = Trainer(cfg)
     run = trainer.run
-    last = _checkpoint_dir(run, "last") if run.exists() else None
-    if last is not None and (last / "trainer.pt").exists():
+    last = _last_checkpoint(run)
+    if last is not None:
         _check_resumable(run, cfg)
         trainer.restore(last)
         resumed = trainer.epoch

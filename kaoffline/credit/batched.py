@@ -6,8 +6,6 @@ single-episode reference functions (tests/credit).
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 
 from kaoffline.credit.core import R_FAILURE, R_SUCCESS
@@ -20,24 +18,33 @@ def differential_tables(tables: np.ndarray) -> np.ndarray:
     return d
 
 
-@lru_cache(maxsize=8)
-def _by_reward_index(t_len: int, p: int) -> np.ndarray:
-    """Flat indices into a (T * p + 1)-long row that lay dP out as [i, t'] with t = T-1-t'
-    (inputs latest first, so argmax's first maximum is the latest t); T*p points at -inf, used
-    where input t does not predict reward index i (i < t or i - t >= p)."""
-    i = np.arange(t_len)[:, None]
-    t = t_len - 1 - np.arange(t_len)[None, :]
-    j = i - t
-    return np.where((j >= 0) & (j < p), t * p + j, t_len * p)
+def _by_reward_index(d_out: np.ndarray, t_len: int, p: int) -> np.ndarray:
+    """A writable (n, T, p) view into `d_out` (n, (T + p) * T), filled with -inf, such that
+    view[e, t, j] lands at [e, i = t + j, t' = T - 1 - t] of `d_out` read as (n, T + p, T): dP laid
+    out by reward index with the inputs latest first, so argmax's first maximum is the latest t.
+    Places never written (input t does not predict index i) stay -inf."""
+    s = d_out.itemsize
+    return np.lib.stride_tricks.as_strided(d_out[:, t_len - 1:], (len(d_out), t_len, p),
+                                           (d_out.strides[0], (t_len - 1) * s, t_len * s))
 
 
-def key_action_candidates_batch(tables: np.ndarray, rewards01: np.ndarray) -> np.ndarray:
-    """(E, T) candidate input t for every reward index i; -1 where r01_i != 1 (Fig. 6)."""
-    d = differential_tables(tables)
-    e, t_len, p = d.shape
-    flat = np.concatenate([d.reshape(e, t_len * p), np.full((e, 1), -np.inf, d.dtype)], axis=1)
-    by_i = flat[:, _by_reward_index(t_len, p)]                    # (E, i, t latest first)
-    cand = t_len - 1 - np.argmax(by_i, axis=2)                     # ties: the later t
+def key_action_candidates_batch(tables: np.ndarray, rewards01: np.ndarray, chunk: int = 128) -> np.ndarray:
+    """(E, T) candidate input t for every reward index i; -1 where r01_i != 1 (Fig. 6).
+
+    eq. 1 is written straight into the reward-index layout (no gather), `chunk` episodes at a
+    time so the working set stays in cache."""
+    e, t_len, p = tables.shape
+    dtype = np.result_type(tables.dtype, np.float32)
+    cand = np.empty((e, t_len), dtype=np.int64)
+    for lo in range(0, e, chunk):
+        tab = tables[lo:lo + chunk]
+        by_i = np.full((len(tab), (t_len + p) * t_len), -np.inf, dtype)
+        d = _by_reward_index(by_i, t_len, p)
+        d[:, 0] = 0                      # dP = 0 where P_{t-1, i} does not exist
+        d[:, 1:, -1] = 0
+        np.subtract(tab[:, 1:, :-1], tab[:, :-1, 1:], out=d[:, 1:, :-1])
+        latest_first = by_i.reshape(len(tab), t_len + p, t_len)[:, :t_len]
+        cand[lo:lo + chunk] = t_len - 1 - np.argmax(latest_first, axis=2)   # ties: the later t
     return np.where(rewards01 == 1, cand, -1)
 
 
@@ -45,10 +52,9 @@ def detect_key_actions(tables: np.ndarray, rewards01: np.ndarray, min_nomination
     """(E,) key action per episode (most nominated, ties later), -1 below `min_nominations`."""
     cand = key_action_candidates_batch(tables, rewards01)
     e, t_len = cand.shape
-    rows = np.broadcast_to(np.arange(e)[:, None], cand.shape)
-    counts = np.zeros((e, t_len), dtype=np.int64)
     hit = cand >= 0
-    np.add.at(counts, (rows[hit], cand[hit]), 1)
+    rows = np.broadcast_to(np.arange(e)[:, None], cand.shape)[hit]
+    counts = np.bincount(rows * t_len + cand[hit], minlength=e * t_len).reshape(e, t_len)
     key = t_len - 1 - np.argmax(counts[:, ::-1], axis=1)
     return np.where(counts[np.arange(e), key] >= min_nominations, key, -1)
 

@@ -129,11 +129,13 @@ def test_zone_strategy_uses_ca1_near_and_ca2_far():
     assert assign_zone(r, 2, far, 3).tolist() == assign_ca2(r, 2).tolist()
 
 
-@pytest.mark.parametrize("p", [50, 7])
-def test_batched_equals_the_reference(p):
+@pytest.mark.parametrize("p,levels", [(50, None), (7, None), (60, None), (50, 3)])
+def test_batched_equals_the_reference(p, levels):
     rng = np.random.default_rng(p)
-    e, t_len = 200, 50
+    e, t_len = 300, 50
     tables = rng.random((e, t_len, p))
+    if levels:  # few distinct values: many ties among candidates and among nomination counts
+        tables = np.round(tables * levels) / levels
     first = rng.integers(5, 60, e)  # some episodes never succeed
     rewards = np.where(np.arange(t_len)[None] >= first[:, None], 0.0, -1.0).astype(np.float32)
     rewards[rng.random((e, t_len)) < 0.05] = 0.0

@@ -70,3 +70,19 @@ def test_existing_output_folder_is_refused(push_small, tmp_path):
     (tmp_path / "p" / "keep.txt").write_text("x")
     r = ka("train", "predictor", "--dataset", push_small, "--out", tmp_path / "p", "--no-progress", check=False)
     assert r.returncode == 2 and "refusing" in r.stderr and (tmp_path / "p" / "keep.txt").exists()
+
+
+def test_predict_table_equals_sigmoid_of_forward_in_any_chunking():
+    import torch
+
+    from kaoffline.predictor import PredictorConfig, RewardPredictor
+
+    torch.manual_seed(0)
+    model = RewardPredictor(PredictorConfig(horizon=6)).eval()
+    rng = np.random.default_rng(0)
+    model.set_normaliser(rng.normal(size=32), rng.random(32) + 0.5)
+    x = rng.normal(size=(3, 50, 32)).astype(np.float32)
+    with torch.no_grad():
+        expected = torch.sigmoid(model(torch.as_tensor(x))).numpy()
+    np.testing.assert_allclose(model.predict_table(x), expected, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(model.predict_table(x, batch=7), model.predict_table(x))

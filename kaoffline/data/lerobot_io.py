@@ -39,6 +39,9 @@ DEFAULT_FEATURES = {
 }
 
 
+ROW_GROUP_FRAMES = 4096
+
+
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_bytes(data)
@@ -63,6 +66,18 @@ def _write_parquet_atomic(table: pa.Table, path: Path, row_group_sizes: list[int
     finally:
         writer.close()
     os.replace(tmp, path)
+
+
+def row_groups(lengths: list[int], frames: int = ROW_GROUP_FRAMES) -> list[int]:
+    """Row-group sizes of whole episodes, each about `frames` frames: one group per episode (what
+    LeRobot's own writer gives) costs 4x in writing and reading 50-step episodes."""
+    sizes, current = [], 0
+    for n in lengths:
+        current += n
+        if current >= frames:
+            sizes.append(current)
+            current = 0
+    return sizes + [current] if current else sizes
 
 
 def episode_stats(values: np.ndarray) -> dict[str, np.ndarray]:
@@ -161,7 +176,7 @@ class LeRobotWriter:
         if first_write:  # build the whole first version elsewhere, then one rename
             target = self.root.with_name(f".{self.root.name}.creating")
             shutil.rmtree(target, ignore_errors=True)
-        _write_parquet_atomic(table, target / f"data/chunk-000/file-{file_index:03d}.parquet", lengths)
+        _write_parquet_atomic(table, target / f"data/chunk-000/file-{file_index:03d}.parquet", row_groups(lengths))
         batch_stats = self._episode_index(episodes, lengths, cols, file_index, target)
         self.stats = batch_stats if self.stats is None else _aggregate([self.stats, batch_stats])
         self.total_episodes += len(episodes)

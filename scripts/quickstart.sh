@@ -9,7 +9,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ -z "${KA_SKIP_INSTALL:-}" ]; then
     python3 -m pip install -q uv
-    python3 -m uv sync --frozen
+    python3 -m uv sync --frozen --compile-bytecode  # .pyc written once (PYTHONDONTWRITEBYTECODE is set here)
 fi
 export HF_HUB_OFFLINE=1 MUJOCO_GL=egl
 OUT=${OUT:-out/quickstart}

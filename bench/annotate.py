@@ -25,7 +25,9 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def core_speed(n: int) -> tuple[float, float]:
+def core_speed(n: int) -> dict[str, float]:
+    """Episodes/s of the core, batched and per-episode loop, in all and split into predictor
+    inference and the credit part (differential table, key action, CA_1)."""
     import torch
 
     from kaoffline.credit import assign_ca1, assign_ca1_batch, converted_rewards, detect_key_action, detect_key_actions
@@ -37,20 +39,31 @@ def core_speed(n: int) -> tuple[float, float]:
     x = rng.random((n, 50, 32), dtype=np.float32)
     first = rng.integers(10, 70, n)
     rewards = np.where(np.arange(50)[None] >= first[:, None], 0.0, -1.0).astype(np.float32)
-    t = time.perf_counter()
-    tables = model.predict_table(x)
-    keys = detect_key_actions(tables, converted_rewards(rewards))
-    assign_ca1_batch(rewards, keys, 5)
-    t_batched = time.perf_counter() - t
-    m = min(n, 500)
-    t = time.perf_counter()
-    for e in range(m):
-        table = model.predict_table(x[e])
-        k = detect_key_action(table, converted_rewards(rewards[e]))
-        if k is not None:
-            assign_ca1(rewards[e], k, 5)
-    t_loop = (time.perf_counter() - t) * n / m
-    return n / t_batched, n / t_loop
+    best = {}
+    for _ in range(3):  # best of three: the other core may be busy
+        t0 = time.perf_counter()
+        tables = model.predict_table(x)
+        t1 = time.perf_counter()
+        keys = detect_key_actions(tables, converted_rewards(rewards))
+        assign_ca1_batch(rewards, keys, 5)
+        t2 = time.perf_counter()
+        m = min(n, 500)
+        loop_tables = []
+        t3 = time.perf_counter()
+        for e in range(m):
+            loop_tables.append(model.predict_table(x[e]))
+        t4 = time.perf_counter()
+        for e in range(m):
+            k = detect_key_action(loop_tables[e], converted_rewards(rewards[e]))
+            if k is not None:
+                assign_ca1(rewards[e], k, 5)
+        t5 = time.perf_counter()
+        times = {"batched_inference": (t1 - t0) / n, "batched_credit": (t2 - t1) / n,
+                 "loop_inference": (t4 - t3) / m, "loop_credit": (t5 - t4) / m}
+        best = {k: min(v, best.get(k, np.inf)) for k, v in times.items()}
+    best["batched"] = best["batched_inference"] + best["batched_credit"]
+    best["loop"] = best["loop_inference"] + best["loop_credit"]
+    return {k: 1.0 / v for k, v in best.items()}
 
 
 def main() -> None:
@@ -67,9 +80,12 @@ def main() -> None:
     from kaoffline.predictor.run import train_predictor
     from kaoffline.predictor.train import TrainConfig
 
-    batched, loop = core_speed(args.episodes)
-    print(f"core, one thread, {args.episodes} episodes (T = p = 50): batched {batched:8.0f} episodes/s, "
-          f"per-episode loop {loop:6.0f} episodes/s -> {batched / loop:.1f}x")
+    speed = core_speed(args.episodes)
+    for part, what in (("", "core (inference + credit)"), ("_inference", "  predictor inference"),
+                       ("_credit", "  credit (eq. 1, key action, CA_1)")):
+        b, lp = speed["batched" + part], speed["loop" + part]
+        print(f"{what:36s} one thread, {args.episodes} episodes (T = p = 50): batched {b:8.0f} episodes/s, "
+              f"per-episode loop {lp:6.0f} episodes/s -> {b / lp:5.1f}x")
     tmp = Path(tempfile.mkdtemp(prefix="kaoffline-bench-annotate-"))
     try:
         collect(CollectConfig(env_id="FetchSlide-v4", out=str(tmp / "slide"), episodes=args.accuracy_episodes,

@@ -55,3 +55,12 @@ def test_schema_info_and_stats_aggregation_equal_lerobots_own():
     assert ours.keys() == ref.keys()
     for k in ref:
         np.testing.assert_allclose(ours[k], ref[k], rtol=1e-12, err_msg=k)
+
+
+def test_row_groups_hold_whole_episodes_of_about_4096_frames():
+    from kaoffline.data.lerobot_io import row_groups
+
+    sizes = row_groups([50] * 200)
+    assert sum(sizes) == 10_000 and all(s % 50 == 0 for s in sizes)
+    assert all(s >= 4096 for s in sizes[:-1]) and all(s < 4096 + 50 for s in sizes)
+    assert row_groups([30, 5000, 20]) == [5030, 20] and row_groups([]) == []

@@ -15,6 +15,7 @@ from kaoffline.credit import (
     detect_key_action,
     detect_key_actions,
     differential_table,
+    differential_tables,
     key_action_candidates,
     key_action_candidates_batch,
     reward_labels,
@@ -145,7 +146,9 @@ def test_batched_equals_the_reference(p, levels):
     ca1, cred1 = assign_ca1_batch(rewards, keys, 5)
     ca2, cred2 = assign_ca2_batch(rewards, keys)
     ca2o, _ = assign_ca2_batch(rewards, keys, offset_length=3)
+    d = differential_tables(tables)
     for n in range(e):
+        np.testing.assert_array_equal(d[n], differential_table(tables[n]))
         ref = key_action_candidates(tables[n], r01[n])
         assert {i: int(cand[n, i]) for i in np.flatnonzero(cand[n] >= 0)} == ref
         k = detect_key_action(tables[n], r01[n])

@@ -38,13 +38,14 @@ RECIPES = [
 
 def key_positions(root: Path, variant: str) -> dict[str, float]:
     from kaoffline.data import read_frames
+    from kaoffline.data.lerobot_io import episodes_array
+    from kaoffline.envs import contact_bounds
 
-    f = read_frames(root, columns=[f"annotation.{variant}.key_action", "complementary_info.contact"])
-    n = len(f["episode_index"]) // 50
-    key = f[f"annotation.{variant}.key_action"][:, 0].reshape(n, 50)
-    contact = f["complementary_info.contact"][:, 0].reshape(n, 50).astype(bool)
-    has = key.any(1) & contact.any(1)
-    k, first, last = key.argmax(1), contact.argmax(1), 49 - contact[:, ::-1].argmax(1)
+    ep = episodes_array(read_frames(root, columns=[f"annotation.{variant}.key_action", "complementary_info.contact"]))
+    key = ep[f"annotation.{variant}.key_action"][..., 0]
+    has_contact, first, last = contact_bounds(ep["complementary_info.contact"][..., 0].astype(bool))
+    has = key.any(1) & has_contact
+    k = key.argmax(1)
     return {"before": float(np.mean((k < first - 1)[has])), "after": float(np.mean((k > last + 1)[has])),
             "median": float(np.median((k - last)[has]))}
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kaoffline.credit import R_FAILURE, R_SUCCESS, assign_ca1_batch, assign_ca2_batch, converted_rewards, detect_key_actions
-from kaoffline.envs import compute_reward
+from kaoffline.envs import compute_reward, contact_bounds
 from kaoffline.envs.zones import goal_zone
 
 STRATEGIES = ("ca1", "ca2", "zone")
@@ -91,9 +91,7 @@ def key_action_accuracy(keys: np.ndarray, contact: np.ndarray, successful: np.nd
     """Share of successful episodes with contact whose key action lies within +-tolerance steps
     of the last gripper-object contact (Fig. 9 made a number), and the share whose key action lies
     inside the contact span [first contact - tolerance, last contact + tolerance]."""
-    any_contact = contact.any(axis=1)
-    first = np.argmax(contact, axis=1)
-    last = contact.shape[1] - 1 - np.argmax(contact[:, ::-1], axis=1)
+    any_contact, first, last = contact_bounds(contact)
     eligible = successful & any_contact
     hit = eligible & (keys >= 0) & (np.abs(keys - last) <= tolerance)
     in_span = eligible & (keys >= first - tolerance) & (keys <= last + tolerance)

@@ -230,3 +230,8 @@ def make_env(env_id: str, zone: str = "all", seed: int | None = None) -> FetchEn
     """A Fetch env (FetchReach/Push/PickAndPlace/Slide-v4) with goals restricted to `zone`."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     return FetchEnv(env_id, zone=zone, seed=seed)
+
+
+def contact_bounds(contact: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(E, T) contact flags -> (any contact, first contact step, last contact step), each (E,)."""
+    return contact.any(axis=1), np.argmax(contact, axis=1), contact.shape[1] - 1 - np.argmax(contact[:, ::-1], axis=1)

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from kaoffline.credit import assign_ca1, assign_ca2, differential_table, key_action_candidates
+from kaoffline.envs import contact_bounds
 from kaoffline.envs.zones import goal_zone, reach_x
 from kaoffline.plotting import pyplot as _plt
 
@@ -149,9 +150,8 @@ def key_minus_last_contact(ds: dict, variant: str = "orig") -> np.ndarray:
     """Key action minus last contact step, over episodes with a key action and some contact."""
     ep = ds["episodes"]
     key = ep[f"annotation.{variant}.key_action"][..., 0]
-    contact = ep["complementary_info.contact"][..., 0]
-    ok = key.any(axis=1) & contact.any(axis=1)
-    last = contact.shape[1] - 1 - np.argmax(contact[:, ::-1], axis=1)
+    has_contact, _, last = contact_bounds(ep["complementary_info.contact"][..., 0])
+    ok = key.any(axis=1) & has_contact
     return (np.argmax(key, axis=1) - last)[ok]
 
 

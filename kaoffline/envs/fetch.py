@@ -150,6 +150,7 @@ class FetchEnv:
         self.initial_gripper_xpos = np.asarray(self.sim.initial_gripper_xpos).copy()
         self._obs = None
         self.exact_contact = False  # True: scan every substep, no distance gate (tests compare the two)
+        self.track_contact = True   # False: no contact scan at all (`contact` is always False); ~15% faster steps
         if seed is not None:
             self.reset(seed=seed)
 
@@ -176,7 +177,7 @@ class FetchEnv:
         d.mocap_pos[self._mocap_id] = d.xpos[self._welded_body] + pos_delta
         d.mocap_quat[self._mocap_id] = d.xquat[self._welded_body] + (1.0, 0.0, 1.0, 0.0)
         contact = False
-        if self.has_object and (self.exact_contact or self._contact_possible()):
+        if self.has_object and self.track_contact and (self.exact_contact or self._contact_possible()):
             for _ in range(N_SUBSTEPS):
                 mj.mj_step(m, d)
                 contact = contact or self._gripper_touches_object()

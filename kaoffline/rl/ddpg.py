@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from kaoffline.rl.backprop import MLPWeights, ddpg_losses_and_grads
 from kaoffline.rl.normalizer import Normalizer
 
 
@@ -35,7 +36,7 @@ class DDPGConfig:
     clip_norm: float = 5.0
     norm_eps: float = 0.01
     clip_return: bool = True    # clip the target to [-1/(1-gamma), 0]
-    precision: str = "fp32"     # fp32 | bf16 (autocast matmuls; Adam and normalisers stay fp32)
+    precision: str = "fp32"     # fp32 | bf16 (hidden layers' products; see kaoffline.rl.backprop)
 
 
 def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
@@ -75,6 +76,25 @@ def target_q(reward: torch.Tensor, q_next: torch.Tensor, gamma: float, clip_retu
     return torch.clamp(y, -1.0 / (1.0 - gamma), 0.0) if clip_return else y
 
 
+@torch.no_grad()
+def adam_step(opt: torch.optim.Adam) -> None:
+    """`opt.step()` of a fused Adam with one parameter group, without the Optimizer machinery
+    around it (~0.15 ms a call here, as long as the kernel): the same `_fused_adam_` kernel on the
+    optimizer's own state, so checkpoints are unchanged. `tests/rl` checks it equals `opt.step()`."""
+    group = opt.param_groups[0]
+    params = group["params"]
+    if len(opt.param_groups) != 1 or not group["fused"] or any(p not in opt.state for p in params):
+        opt.step()   # first step (creates the state) or a configuration this shortcut does not cover
+        return
+    state = [opt.state[p] for p in params]
+    steps = [s["step"] for s in state]
+    torch._foreach_add_(steps, 1)
+    beta1, beta2 = group["betas"]
+    torch._fused_adam_(params, [p.grad for p in params], [s["exp_avg"] for s in state], [s["exp_avg_sq"] for s in state],
+                       [], steps, amsgrad=group["amsgrad"], lr=group["lr"], beta1=beta1, beta2=beta2,
+                       weight_decay=group["weight_decay"], eps=group["eps"], maximize=group["maximize"])
+
+
 class DDPG:
     """Networks, targets, optimisers and normalisers of one DDPG+HER agent."""
 
@@ -92,6 +112,9 @@ class DDPG:
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, fused=True)
         self.o_norm = Normalizer(cfg.obs_dim, cfg.norm_eps, cfg.clip_obs, cfg.clip_norm)
         self.g_norm = Normalizer(cfg.goal_dim, cfg.norm_eps, cfg.clip_obs, cfg.clip_norm)
+        dtype = torch.bfloat16 if cfg.precision == "bf16" else torch.float32
+        # actor, critic, actor target, critic target in the compute dtype (kaoffline.rl.backprop)
+        self._weights = [MLPWeights(net.net, dtype) for net in (self.actor, self.critic, self.actor_target, self.critic_target)]
 
     def inputs(self, o: np.ndarray, g: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.concatenate([self.o_norm.normalize(o), self.g_norm.normalize(g)], axis=-1))
@@ -105,25 +128,21 @@ class DDPG:
         x, x2 = self.inputs(batch["o"], batch["g"]), self.inputs(batch["o2"], batch["g"])
         u = torch.from_numpy(np.ascontiguousarray(batch["u"], np.float32))
         r = torch.from_numpy(np.ascontiguousarray(batch["r"], np.float32))
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.precision == "bf16"):
-            with torch.no_grad():
-                y = target_q(r, self.critic_target(x2, self.actor_target(x2)).float(), cfg.gamma, cfg.clip_return)
-            critic_loss = torch.mean(torch.square(y - self.critic(x, u).float()))
-            self.critic_opt.zero_grad(set_to_none=True)
-            (loss_scale * critic_loss).backward()
-
-            pi = self.actor(x)
-            for p in self.critic.parameters():   # the actor's gradient only: critic weights stay as they are
-                p.requires_grad_(False)
-            pi32 = pi.float()
-            actor_loss = -torch.mean(self.critic(x, pi).float()) + cfg.action_l2 * torch.mean(torch.square(pi32 / cfg.max_u))
-            self.actor_opt.zero_grad(set_to_none=True)
-            (loss_scale * actor_loss).backward()
-            for p in self.critic.parameters():
-                p.requires_grad_(True)
-        self.critic_opt.step()
-        self.actor_opt.step()
-        return float(critic_loss.detach()), float(actor_loss.detach())
+        actor, critic = self._weights[:2]
+        actor.refresh()
+        critic.refresh()
+        # Adam's second moments and the small gradients of a converging critic reach fp32's
+        # subnormal range, where every op touching them slows ~100x: flush them to zero here
+        # (only here: MuJoCo and numpy in this thread keep IEEE subnormals)
+        torch.set_flush_denormal(True)
+        try:
+            losses = ddpg_losses_and_grads(*self._weights, x, x2, u, r, gamma=cfg.gamma, clip_return=cfg.clip_return,
+                                           max_u=cfg.max_u, action_l2=cfg.action_l2, loss_scale=loss_scale)
+            adam_step(self.critic_opt)
+            adam_step(self.actor_opt)
+        finally:
+            torch.set_flush_denormal(False)
+        return losses
 
     @torch.no_grad()
     def update_targets(self) -> None:
@@ -131,6 +150,8 @@ class DDPG:
         for net, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
             for p, tp in zip(net.parameters(), target.parameters()):
                 tp.mul_(self.cfg.polyak).add_(p, alpha=1.0 - self.cfg.polyak)
+        for w in self._weights[2:]:   # the targets change once per cycle: cast them once per cycle
+            w.refresh()
 
     @torch.no_grad()
     def q_values(self, o: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -158,5 +179,7 @@ class DDPG:
     def load_state_dict(self, state: dict) -> None:
         for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
             getattr(self, name).load_state_dict(state[name])
+        for w in self._weights:
+            w.refresh()
         self.o_norm.load_state_dict(state["o_norm"])
         self.g_norm.load_state_dict(state["g_norm"])

@@ -114,6 +114,8 @@ class Trainer:
         torch.set_num_threads(1)   # one learner thread: eager kernels this small lose to threading overhead
         n_envs = cfg.workers * max(cfg.episodes_per_worker, cfg.test_episodes)
         self.envs = [make_env(cfg.env_id, zone=cfg.zone) for _ in range(n_envs)]
+        for env in self.envs:   # contact ground truth is for recorded datasets; training never reads it
+            env.track_contact = bool(cfg.record)
         self.obs_dim = self.envs[0].obs_dim
         self.threshold = self.envs[0].distance_threshold
         self.reward_fn = lambda ag, g: compute_reward(ag, g, self.threshold)

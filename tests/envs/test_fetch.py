@@ -74,6 +74,29 @@ def test_contact_truth_catches_hits_inside_one_step_and_gate_misses_none(env_id,
         assert inside_only > 0
 
 
+def test_untracked_contact_changes_nothing_but_the_flag():
+    from kaoffline.collect import episode_seeds
+    from kaoffline.policies import make_policy
+
+    tracked, untracked = make_env("FetchPush-v4"), make_env("FetchPush-v4")
+    untracked.track_contact = False
+    policy = make_policy("scripted", "FetchPush-v4", noise_std=0.3)
+    contacts = 0
+    for i in range(3):
+        seed, rng = episode_seeds(0, i)
+        obs = tracked.reset(seed=seed)
+        untracked.reset(seed=seed)
+        policy.reset()
+        for _ in range(50):
+            action = policy.act(obs, rng)
+            s1, s2 = tracked.step(action), untracked.step(action)
+            np.testing.assert_array_equal(s1.obs["observation"], s2.obs["observation"])
+            assert not s2.contact
+            contacts += s1.contact
+            obs = s1.obs
+    assert contacts > 0
+
+
 def test_bad_env_requests():
     with pytest.raises(EnvError, match="unknown env id"):
         make_env("FetchFoo-v4")

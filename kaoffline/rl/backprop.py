@@ -1,0 +1,112 @@
+"""The DDPG losses and their gradients written out by hand: one pass, no autograd graph.
+
+Why: an update is ~40 small matrix products and as many elementwise ops, and autograd's
+bookkeeping plus autocast's per-call weight casts cost as much as the arithmetic. Written out, the
+critic runs once on 2B rows — (o, g, u) for its own loss and (o, g, pi(o, g)) for the actor's —
+and bf16 weights are cast once per update (the targets once per polyak step).
+
+Precision `bf16` runs the hidden layers' products in bf16 on the CPU's AMX/AVX512-BF16 units
+(fp32 accumulation). The output layers (Q and the actor's pre-tanh), the TD target, the losses,
+the weights and Adam stay fp32. `fp32` is the same computation in fp32; `tests/rl` checks its
+gradients equal autograd's.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+_threshold_backward = torch.ops.aten.threshold_backward
+
+
+def _relu_grad(d: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+    """d where h > 0, else 0, for ReLU outputs h >= 0. In bf16 on the int16 bit patterns (the same
+    order for non-negative floats): 2x the float kernel, which converts to fp32 and back."""
+    if d.dtype == torch.bfloat16:
+        return _threshold_backward(d.view(torch.int16), h.view(torch.int16), 0).view(torch.bfloat16)
+    return _threshold_backward(d, h, 0)
+# oneDNN's linear with the bias and ReLU fused in: ~1.5x addmm + relu_ in bf16 (inductor's CPU path)
+_linear_relu = torch.ops.mkldnn._linear_pointwise
+
+
+class MLPWeights:
+    """The weights of one `nn.Sequential` MLP in the compute dtype (bf16 copies, or the fp32
+    parameters themselves), plus the fp32 output layer. `refresh()` recasts after the parameters
+    change."""
+
+    def __init__(self, net: nn.Sequential, dtype: torch.dtype):
+        lins = [m for m in net if isinstance(m, nn.Linear)]
+        self.params = [(lin.weight, lin.bias) for lin in lins]
+        self._fp32 = [t.detach() for lin in lins for t in (lin.weight, lin.bias)]
+        self._low = self._fp32 if dtype == torch.float32 else [torch.empty_like(t, dtype=dtype) for t in self._fp32]
+        self.dtype = dtype
+        self.refresh()
+
+    def refresh(self) -> None:
+        if self._low is not self._fp32:
+            torch._foreach_copy_(self._low, self._fp32)   # one call for all the casts
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """(output layer's pre-activation, fp32; [input, h1, .., hL, hL in fp32]: each layer's input,
+        the last also in fp32 for the fp32 output layer)."""
+        hs = [x.to(self.dtype)]
+        for layer in range(len(self.params) - 1):
+            W, b = self._low[2 * layer], self._low[2 * layer + 1]
+            hs.append(_linear_relu(hs[-1], W, b, "relu", [], "") if self.dtype == torch.bfloat16 else torch.addmm(b, hs[-1], W.t()).relu_())
+        hs.append(hs[-1].float())
+        return torch.addmm(self._fp32[-1], hs[-1], self._fp32[-2].t()), hs
+
+    def backward(self, d_out: torch.Tensor, hs: list[torch.Tensor], rows: slice = slice(None),
+                 input_cols: slice | None = None, input_rows: slice = slice(None)) -> torch.Tensor | None:
+        """Backpropagate d(loss)/d(output) (fp32) through the layers. Weight gradients, from `rows`
+        only, are written to the parameters' `.grad`. Returns d(loss)/d(input)[input_rows, input_cols]
+        in fp32 (None when `input_cols` is None)."""
+        last = len(self.params) - 1
+        grads = [d_out[rows].t() @ hs[-1][rows], d_out[rows].sum(0)]
+        W = self._low[2 * last]
+        d = d_out.to(self.dtype)
+        # a one-unit output (Q): an outer product, which MKL's matmul does ~10x slower than a multiply
+        d = _relu_grad(d * W if W.shape[0] == 1 else d @ W, hs[last])
+        for layer in range(last - 1, -1, -1):
+            grads += [d[rows].t() @ hs[layer][rows], d[rows].sum(0)]
+            if layer == 0:
+                break
+            d = _relu_grad(d @ self._low[2 * layer], hs[layer])
+        params = [p for layer in reversed(self.params) for p in layer]
+        for p in params:
+            if p.grad is None:
+                p.grad = torch.empty_like(p)
+        torch._foreach_copy_([p.grad for p in params], grads)   # bf16 -> fp32 in one call
+        if input_cols is None:
+            return None
+        return (d[input_rows] @ self._low[0][:, input_cols]).float()
+
+
+def ddpg_losses_and_grads(actor: MLPWeights, critic: MLPWeights, actor_target: MLPWeights, critic_target: MLPWeights,
+                          x: torch.Tensor, x2: torch.Tensor, u: torch.Tensor, r: torch.Tensor, *, gamma: float,
+                          clip_return: bool, max_u: float, action_l2: float, loss_scale: float = 1.0) -> tuple[float, float]:
+    """Critic loss mean((y - Q(x, u))^2) with y = clip(r + gamma Q'(x2, pi'(x2))), actor loss
+    -mean(Q(x, pi(x))) + action_l2 mean((pi / max_u)^2), both at the same parameters; their
+    gradients (times `loss_scale`) land in the parameters' `.grad`. Returns the two losses."""
+    with torch.no_grad():
+        B = x.shape[0]
+        pre_pi2, _ = actor_target.forward(x2)
+        q2, _ = critic_target.forward(torch.cat([x2, torch.tanh(pre_pi2)], dim=1))   # u / max_u = tanh(.)
+        y = r + gamma * q2[:, 0]
+        if clip_return:
+            y = torch.clamp(y, -1.0 / (1.0 - gamma), 0.0)
+
+        pre_pi, actor_hs = actor.forward(x)
+        pi_scaled = torch.tanh(pre_pi)                                                # pi / max_u
+        z = torch.cat([torch.cat([x, u / max_u], dim=1), torch.cat([x, pi_scaled], dim=1)])
+        q, critic_hs = critic.forward(z)
+        q_data, q_pi = q[:B, 0], q[B:, 0]
+        critic_loss = torch.mean(torch.square(y - q_data))
+        actor_loss = -torch.mean(q_pi) + action_l2 * torch.mean(torch.square(pi_scaled))
+
+        d_q = torch.cat([(2.0 * loss_scale / B) * (q_data - y), torch.full((B,), -loss_scale / B)])[:, None]
+        n_x = x.shape[1]
+        d_pi_scaled = critic.backward(d_q, critic_hs, rows=slice(0, B), input_cols=slice(n_x, None), input_rows=slice(B, None))
+        d_pi_scaled = d_pi_scaled + (2.0 * loss_scale * action_l2 / pi_scaled.numel()) * pi_scaled
+        actor.backward(d_pi_scaled * (1.0 - torch.square(pi_scaled)), actor_hs)
+    return float(critic_loss), float(actor_loss)

@@ -91,13 +91,17 @@ def main() -> None:
         collect(CollectConfig(env_id="FetchSlide-v4", out=str(tmp / "slide"), episodes=args.accuracy_episodes,
                               policy="scripted", noise_std=0.1, seed=5, workers=2), progress=False)
         train_predictor([str(tmp / "slide")], str(tmp / "pred"), TrainConfig(epochs=args.epochs, lr=1e-3, seed=0))
-        t = time.perf_counter()
-        r = annotate_dataset(str(tmp / "slide"), str(tmp / "pred"), str(tmp / "ann"), AnnotateConfig(strategy="zone"))
-        t_e2e = time.perf_counter() - t
+        e2e = []
+        for attempt in range(3):  # the first call also pays one-time imports and caches
+            shutil.rmtree(tmp / "ann", ignore_errors=True)
+            t = time.perf_counter()
+            r = annotate_dataset(str(tmp / "slide"), str(tmp / "pred"), str(tmp / "ann"), AnnotateConfig(strategy="zone"))
+            e2e.append(time.perf_counter() - t)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     print(f"annotate_dataset end to end (read, predict, detect, assign, write), {r['episodes']} episodes: "
-          f"{r['episodes'] / t_e2e:6.0f} episodes/s (predictor load included)")
+          f"{r['episodes'] / min(e2e):6.0f} episodes/s best of 3, first call {r['episodes'] / e2e[0]:6.0f} "
+          f"(predictor load included)")
     for v in ("orig", "final"):
         acc = r[v]["key_action_accuracy"]
         print(f"key-action accuracy, {v:5s} goal: {acc['within_tolerance']}/{acc['episodes']} successful episodes "

@@ -9,7 +9,8 @@ train_freq = 2 episodes and gradient_steps = 40, then 10 test episodes. SB3 has 
 polyak (it averages after every gradient step, tau = 0.05): that costs it 40x more target updates,
 which is part of what it is.
 
-Also timed: credit assignment in the loop (`--ca ca1`: `final` goals look the reassigned rewards
+Also timed: `--workers 2` with the rollouts in this process vs in two processes (wall seconds),
+credit assignment in the loop (`--ca ca1`: `final` goals look the reassigned rewards
 up; `future` goals run the frozen predictor on every sampled episode) against no CA, and the
 bf16 update path. CPU seconds of this process (the machine's speed wanders; a busy second core
 does not count against a one-thread run); wall seconds printed beside them.
@@ -65,7 +66,12 @@ def our_epoch(cycles: int, seed: int, work: Path, **kw) -> tuple[float, float]:
 
     out = work / f"run-{len(list(work.iterdir()))}"
     trainer = Trainer(PolicyTrainConfig(env_id="FetchPush-v4", out=str(out), cycles=cycles, seed=seed, **kw))
-    cpu, wall, _ = timed(trainer.run_epoch)
+    if trainer.pool is not None:
+        trainer.pool.wait_ready()   # process start-up is not part of an epoch
+    try:
+        cpu, wall, _ = timed(trainer.run_epoch)
+    finally:
+        trainer.close()
     return cpu, wall
 
 
@@ -84,6 +90,7 @@ def main() -> None:
     ap.add_argument("--cycles", type=int, default=50)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--skip-sb3", action="store_true")
+    ap.add_argument("--skip-workers", action="store_true", help="skip the --workers 2 rows (rollouts in 1 vs 2 processes)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     work = Path(tempfile.mkdtemp(prefix="kaoffline-bench-train-"))
@@ -99,6 +106,10 @@ def main() -> None:
         rows["ours fp32, final, no CA"] = our_epoch(args.cycles, args.seed, runs, her="final")
         rows["ours fp32, final, CA_1"] = our_epoch(args.cycles, args.seed, runs, her="final", ca="ca1", predictor=pred)
         rows["ours fp32, future, CA_1"] = our_epoch(args.cycles, args.seed, runs, her="future", ca="ca1", predictor=pred)
+        if not args.skip_workers:
+            for procs in (1, 2):
+                rows[f"ours bf16, 2 workers, {procs} proc"] = our_epoch(args.cycles, args.seed, runs, her="future", precision="bf16",
+                                                                     workers=2, rollout_procs=procs)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print(f"FetchPush-v4, 1 worker, one epoch of {args.cycles} cycles x (2 episodes + 40 x 256) + 10 test episodes")
@@ -111,6 +122,9 @@ def main() -> None:
     print(f"CA_1 in the loop, final goals (lookup):      +{rows['ours fp32, final, CA_1'][0] / rows['ours fp32, final, no CA'][0] - 1:.0%} "
           f"epoch time (target <= 15%)")
     print(f"CA_1 in the loop, future goals (predictor):  +{rows['ours fp32, future, CA_1'][0] / base - 1:.0%} epoch time")
+    if not args.skip_workers:
+        one, two = rows["ours bf16, 2 workers, 1 proc"][1], rows["ours bf16, 2 workers, 2 proc"][1]
+        print(f"--workers 2, rollouts in 2 processes vs 1: {one / two:.2f}x faster (wall s: the rollout processes' CPU is not this process's)")
 
 
 if __name__ == "__main__":

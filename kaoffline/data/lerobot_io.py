@@ -68,6 +68,11 @@ def _write_parquet_atomic(table: pa.Table, path: Path, row_group_sizes: list[int
     os.replace(tmp, path)
 
 
+def _read_parquet(path: Path, columns: list[str] | None = None) -> pa.Table:
+    # not pq.read_table: that goes through pyarrow.dataset, whose import pulls in pandas (~0.7 s)
+    return pq.ParquetFile(path).read(columns=columns)
+
+
 def row_groups(lengths: list[int], frames: int = ROW_GROUP_FRAMES) -> list[int]:
     """Row-group sizes of whole episodes, each about `frames` frames: one group per episode (what
     LeRobot's own writer gives) costs 4x in writing and reading 50-step episodes."""
@@ -99,19 +104,54 @@ def _table(columns: dict[str, pa.Array]) -> pa.Table:
     return pa.Table.from_arrays(list(columns.values()), names=list(columns))
 
 
+def _arrow(values: np.ndarray) -> pa.Array:
+    """A flat numeric or bool numpy array as an Arrow array over the same bytes.
+
+    Not pa.array: its first call probes for pandas types and imports pandas (~0.5 s a process)."""
+    values = np.ascontiguousarray(values).reshape(-1)
+    if values.dtype == np.bool_:
+        return pa.Array.from_buffers(pa.bool_(), len(values), [None, pa.py_buffer(np.packbits(values, bitorder="little"))])
+    return pa.Array.from_buffers(pa.from_numpy_dtype(values.dtype), len(values), [None, pa.py_buffer(values)])
+
+
+_NUMPY_TYPES = {pa.float32(): np.float32, pa.float64(): np.float64, pa.int64(): np.int64, pa.int32(): np.int32,
+                pa.int16(): np.int16, pa.int8(): np.int8, pa.uint8(): np.uint8}
+
+
+def _numpy(col: pa.Array | pa.ChunkedArray) -> np.ndarray:
+    """A null-free numeric or bool Arrow column as a flat numpy array (fixed-size lists flattened).
+
+    Not to_numpy: like pa.array, it imports pandas on first use."""
+    if isinstance(col, pa.ChunkedArray):
+        col = col.combine_chunks()
+    if pa.types.is_fixed_size_list(col.type):
+        return _numpy(col.flatten())
+    if col.null_count or not (pa.types.is_boolean(col.type) or col.type in _NUMPY_TYPES):
+        return col.to_numpy(zero_copy_only=False)
+    if pa.types.is_boolean(col.type):
+        bits = np.frombuffer(col.buffers()[1], np.uint8)
+        return np.unpackbits(bits, count=col.offset + len(col), bitorder="little")[col.offset:].astype(bool)
+    dtype = np.dtype(_NUMPY_TYPES[col.type])
+    return np.frombuffer(col.buffers()[1], dtype, count=len(col), offset=col.offset * dtype.itemsize)
+
+
+def _strings(items: list[str]) -> pa.Array:
+    data = [x.encode() for x in items]
+    offsets = np.concatenate([[0], np.cumsum([len(b) for b in data])]).astype(np.int32)
+    return pa.Array.from_buffers(pa.string(), len(items), [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(data))])
+
+
 def _column(values: np.ndarray, spec: dict) -> pa.Array:
-    dtype = pa.from_numpy_dtype(np.dtype(spec["dtype"]))
+    flat = _arrow(values.astype(np.dtype(spec["dtype"]), copy=False))
     if tuple(spec["shape"]) == (1,):
-        return pa.array(values.reshape(-1), type=dtype)
-    flat = pa.array(values.reshape(-1), type=dtype)
+        return flat
     return pa.FixedSizeListArray.from_arrays(flat, int(np.prod(spec["shape"])))
 
 
 def _list_column(values: np.ndarray) -> pa.Array:
     """(E, D) -> list<element> column (the layout LeRobot's episode index uses)."""
     e, d = values.shape
-    offsets = pa.array(np.arange(0, (e + 1) * d, d, dtype=np.int32))
-    return pa.ListArray.from_arrays(offsets, pa.array(values.reshape(-1)))
+    return pa.ListArray.from_arrays(_arrow(np.arange(0, (e + 1) * d, d, dtype=np.int32)), _arrow(values))
 
 
 class LeRobotWriter:
@@ -140,8 +180,8 @@ class LeRobotWriter:
         w.total_episodes, w.total_frames = info["total_episodes"], info["total_frames"]
         kept, per_episode = set(), []
         for f in sorted((root / "meta/episodes").glob("*/*.parquet")):
-            t = pq.read_table(f)
-            if pa.compute.max(t["episode_index"]).as_py() >= w.total_episodes:
+            t = _read_parquet(f)
+            if _numpy(t["episode_index"]).max() >= w.total_episodes:
                 f.unlink()  # an append killed before info.json committed it
                 continue
             kept.update(t["data/file_index"].to_pylist())
@@ -183,7 +223,7 @@ class LeRobotWriter:
         self.total_frames += n
         self.next_file += 1
         if first_write:
-            _write_parquet_atomic(_table({"task_index": pa.array([0], pa.int64()), "task": pa.array([TASK])}),
+            _write_parquet_atomic(_table({"task_index": _arrow(np.zeros(1, np.int64)), "task": _strings([TASK])}),
                                   target / "meta/tasks.parquet")
             write_json_atomic(target / PROVENANCE, self.meta)
         write_json_atomic(target / "meta/info.json", self._info())  # the commit point of this append
@@ -200,13 +240,13 @@ class LeRobotWriter:
         e = len(episodes)
         starts = self.total_frames + np.concatenate([[0], np.cumsum(lengths)[:-1]])
         columns = {
-            "episode_index": pa.array(np.arange(self.total_episodes, self.total_episodes + e, dtype=np.int64)),
-            "tasks": pa.array([[TASK]] * e, type=pa.list_(pa.string())),
-            "length": pa.array(np.array(lengths, dtype=np.int64)),
-            "data/chunk_index": pa.array(np.zeros(e, dtype=np.int64)),
-            "data/file_index": pa.array(np.full(e, file_index, dtype=np.int64)),
-            "dataset_from_index": pa.array(starts.astype(np.int64)),
-            "dataset_to_index": pa.array((starts + lengths).astype(np.int64)),
+            "episode_index": _arrow(np.arange(self.total_episodes, self.total_episodes + e, dtype=np.int64)),
+            "tasks": pa.ListArray.from_arrays(_arrow(np.arange(e + 1, dtype=np.int32)), _strings([TASK] * e)),
+            "length": _arrow(np.array(lengths, dtype=np.int64)),
+            "data/chunk_index": _arrow(np.zeros(e, dtype=np.int64)),
+            "data/file_index": _arrow(np.full(e, file_index, dtype=np.int64)),
+            "dataset_from_index": _arrow(starts.astype(np.int64)),
+            "dataset_to_index": _arrow((starts + np.asarray(lengths)).astype(np.int64)),
         }
         batch_stats = {}
         same_length = len(set(lengths)) == 1
@@ -215,8 +255,8 @@ class LeRobotWriter:
             for stat, values in per_ep.items():
                 columns[f"stats/{key}/{stat}"] = _list_column(values)
             batch_stats[key] = _aggregate_rows(per_ep)
-        columns["meta/episodes/chunk_index"] = pa.array(np.zeros(e, dtype=np.int64))
-        columns["meta/episodes/file_index"] = pa.array(np.full(e, file_index, dtype=np.int64))
+        columns["meta/episodes/chunk_index"] = _arrow(np.zeros(e, dtype=np.int64))
+        columns["meta/episodes/file_index"] = _arrow(np.full(e, file_index, dtype=np.int64))
         _write_parquet_atomic(_table(columns), target / f"meta/episodes/chunk-000/file-{file_index:03d}.parquet")
         return batch_stats
 
@@ -297,7 +337,7 @@ def _stats_from_episode_index(table: pa.Table, features: dict) -> dict:
         per_ep = {}
         for stat in ("min", "max", "mean", "std", "count", *(f"q{int(q * 100):02d}" for q in QUANTILES)):
             col = table[f"stats/{key}/{stat}"].combine_chunks()
-            per_ep[stat] = col.values.to_numpy(zero_copy_only=False).reshape(len(col), -1)
+            per_ep[stat] = _numpy(col.flatten()).reshape(len(col), -1)
         out[key] = _aggregate_rows(per_ep)
     return out
 
@@ -331,16 +371,18 @@ def read_frames(root: Path, columns: list[str] | None = None) -> dict[str, np.nd
     files = sorted((root / "data").glob("*/*.parquet"))
     if not files:
         raise DataError(f"{root / 'data'}: no parquet files (expected data/chunk-*/file-*.parquet)")
-    table = pa.concat_tables([pq.read_table(f, columns=columns and [*columns, "index", "episode_index"]) for f in files])
-    table = table.sort_by("index")
-    table = table.filter(pa.compute.less(table["episode_index"], info["total_episodes"]))
+    table = pa.concat_tables([_read_parquet(f, columns and [*columns, "index", "episode_index"]) for f in files])
+    # numpy, not pyarrow.compute: its functions convert Python scalars through pandas' import
+    order = np.argsort(_numpy(table["index"]), kind="stable")
+    order = order[_numpy(table["episode_index"])[order] < info["total_episodes"]]
+    table = table.take(_arrow(order))
     out = {}
     for name in table.column_names:
         col = table.column(name).combine_chunks()
         if pa.types.is_fixed_size_list(col.type):
-            out[name] = col.values.to_numpy(zero_copy_only=False).reshape(len(col), col.type.list_size)
+            out[name] = _numpy(col).reshape(len(col), col.type.list_size)
         else:
-            out[name] = col.to_numpy(zero_copy_only=False).reshape(len(col), 1)
+            out[name] = _numpy(col).reshape(len(col), 1)
             if name in DEFAULT_FEATURES and name != "timestamp":
                 out[name] = out[name][:, 0]
     return out

@@ -45,9 +45,19 @@ class PolicyTrainConfig:
     noise_eps: float = 0.2
     random_eps: float = 0.3
     precision: str = "fp32"
+    rollout_procs: int = 0           # processes stepping the rollouts; 0: one per worker, up to the cores
     distribution_length: int = 5     # D of CA_1 (the paper's Push setting)
     offset_length: int | None = None  # O of CA_2; None: every action up to the first success (the paper)
     min_nominations: int = 2
+
+    def rollout_processes(self) -> int:
+        """Processes for the rollouts: `rollout_procs`, or one per worker up to the cores this
+        process may use; 1 means in this process."""
+        import os
+
+        if self.rollout_procs:
+            return self.rollout_procs
+        return max(1, min(self.workers, len(os.sched_getaffinity(0))))
 
     def validate(self) -> None:
         from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
@@ -63,6 +73,7 @@ class PolicyTrainConfig:
              "--epochs, --workers, --cycles and --batch-size must be positive"),
             (self.mode == "online" or self.datasets, "--mode offline trains from datasets alone: give at least one --dataset"),
             (self.precision in ("fp32", "bf16"), f"--precision {self.precision}: expected fp32 or bf16"),
+            (self.rollout_procs >= 0, f"--rollout-procs {self.rollout_procs}: expected 0 (one per worker) or more"),
             (self.ca == "none" or self.her != "none", "--ca needs HER goals: use --her future or --her final"),
         ]
         for ok, message in checks:

@@ -17,6 +17,7 @@ from torch import nn
 
 from kaoffline.rl.backprop import MLPWeights, ddpg_losses_and_grads
 from kaoffline.rl.normalizer import Normalizer
+from kaoffline.subnormals import flushed_subnormals
 
 
 @dataclass
@@ -131,17 +132,11 @@ class DDPG:
         actor, critic = self._weights[:2]
         actor.refresh()
         critic.refresh()
-        # Adam's second moments and the small gradients of a converging critic reach fp32's
-        # subnormal range, where every op touching them slows ~100x: flush them to zero here
-        # (only here: MuJoCo and numpy in this thread keep IEEE subnormals)
-        torch.set_flush_denormal(True)
-        try:
+        with flushed_subnormals():
             losses = ddpg_losses_and_grads(*self._weights, x, x2, u, r, gamma=cfg.gamma, clip_return=cfg.clip_return,
                                            max_u=cfg.max_u, action_l2=cfg.action_l2, loss_scale=loss_scale)
             adam_step(self.critic_opt)
             adam_step(self.actor_opt)
-        finally:
-            torch.set_flush_denormal(False)
         return losses
 
     @torch.no_grad()

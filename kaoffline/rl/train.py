@@ -113,7 +113,13 @@ class Trainer:
         self.cfg, self.run = cfg, Path(cfg.out)
         torch.set_num_threads(1)   # one learner thread: eager kernels this small lose to threading overhead
         n_envs = cfg.workers * max(cfg.episodes_per_worker, cfg.test_episodes)
-        self.envs = [make_env(cfg.env_id, zone=cfg.zone) for _ in range(n_envs)]
+        procs = cfg.rollout_processes()
+        self.pool = None
+        if procs > 1:
+            from kaoffline.collect.parallel import RolloutPool
+
+            self.pool = RolloutPool(cfg.env_id, cfg.zone, procs, -(-n_envs // procs), track_contact=bool(cfg.record))
+        self.envs = [make_env(cfg.env_id, zone=cfg.zone) for _ in range(1 if self.pool else n_envs)]
         for env in self.envs:   # contact ground truth is for recorded datasets; training never reads it
             env.track_contact = bool(cfg.record)
         self.obs_dim = self.envs[0].obs_dim
@@ -177,15 +183,20 @@ class Trainer:
         return batch
 
     # -- rollouts -------------------------------------------------------------------------------
-    def policy(self, explore: bool) -> TrainedPolicy:
-        p = TrainedPolicy(self.agent.policy_tensors(), {"clip_obs": self.agent.cfg.clip_obs, "clip_norm": self.agent.cfg.clip_norm,
-                                                        "max_u": self.agent.cfg.max_u})
-        if explore:
-            p.noise_std, p.random_eps = self.cfg.noise_eps, self.cfg.random_eps
-        return p
-
     def collect_episodes(self, n: int, explore: bool, first_index: int, stream: int) -> list[dict]:
-        return rollout_episodes(self.envs[:n], self.policy(explore).act_batch, self.cfg.seed + stream, first_index)
+        d = self.agent.cfg
+        tensors, config = self.agent.policy_tensors(), {"clip_obs": d.clip_obs, "clip_norm": d.clip_norm, "max_u": d.max_u}
+        noise_std, random_eps = (self.cfg.noise_eps, self.cfg.random_eps) if explore else (0.0, 0.0)
+        if self.pool is not None:
+            return self.pool.rollout(tensors, config, self.cfg.seed + stream, first_index, n, noise_std, random_eps)
+        policy = TrainedPolicy(tensors, config)
+        policy.noise_std, policy.random_eps = noise_std, random_eps
+        return rollout_episodes(self.envs[:n], policy.act_batch, self.cfg.seed + stream, first_index)
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.close()
+            self.pool = None
 
     # -- one epoch ------------------------------------------------------------------------------
     def run_epoch(self, on_cycle=None) -> dict:
@@ -302,6 +313,13 @@ def _check_resumable(run: Path, cfg: PolicyTrainConfig) -> None:
 def train_policy(cfg: PolicyTrainConfig, on_epoch=None, on_cycle=None) -> dict:
     """Train (or continue) the run in `cfg.out` up to `cfg.epochs` epochs."""
     trainer = Trainer(cfg)
+    try:
+        return _train(trainer, cfg, on_epoch, on_cycle)
+    finally:
+        trainer.close()
+
+
+def _train(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle) -> dict:
     run = trainer.run
     last = _last_checkpoint(run)
     if last is not None:

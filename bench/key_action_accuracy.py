@@ -33,6 +33,9 @@ RECIPES = [
     ("scripted", 2000, 6, 20),
     ("scripted-strike", 600, 5, 50),
     ("scripted-strike", 2000, 6, 20),
+    ("scripted-random-strike", 600, 5, 50),
+    ("scripted-random-strike", 2000, 6, 20),
+    ("scripted-random-strike", 5000, 6, 20),
 ]
 
 
@@ -53,6 +56,8 @@ def key_positions(root: Path, variant: str) -> dict[str, float]:
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--out", default=None, help="also write the table here")
+    p.add_argument("--expert", action="append", help="only the recipes of this expert (repeatable)")
+    p.add_argument("--episodes", action="append", type=int, help="only the recipes with this many training episodes (repeatable)")
     args = p.parse_args()
     import logging
 
@@ -81,6 +86,8 @@ def main() -> None:
     print("\n".join(lines), flush=True)
     try:
         for expert, episodes, seed, epochs in RECIPES:
+            if (args.expert and expert not in args.expert) or (args.episodes and episodes not in args.episodes):
+                continue
             evaluation = dataset(expert, 600, 5)
             train = dataset(expert, episodes, seed)
             pred = tmp / f"pred-{expert}-{episodes}-{epochs}"

@@ -15,7 +15,8 @@ def add_parser(sub) -> None:
                        formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     p.add_argument("--env", required=True, dest="env_id", help="FetchReach-v4 | FetchPush-v4 | FetchPickAndPlace-v4 | FetchSlide-v4")
     p.add_argument("--zone", default="all", help="all | near | far (goal zones of FetchSlide-v4)")
-    p.add_argument("--policy", default="random", help="random | scripted | scripted-strike (FetchSlide) | PATH to a policy checkpoint")
+    p.add_argument("--policy", default="random",
+                   help="random | scripted | scripted-strike | scripted-random-strike (FetchSlide) | PATH to a policy checkpoint")
     p.add_argument("--episodes", type=int, required=True)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="output folder (continued if it holds the same kind of run)")

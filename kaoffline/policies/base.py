@@ -68,7 +68,8 @@ def load_policy(path: str | Path, env_id: str) -> Policy:
 
 
 def make_policy(spec: str, env_id: str, noise_std: float = 0.0, random_eps: float = 0.0) -> Policy:
-    """`random`, `scripted` (the env's expert), `scripted-strike` (FetchSlide: one hit) or a
+    """`random`, `scripted` (the env's expert), `scripted-strike` (FetchSlide: one hit),
+    `scripted-random-strike` (FetchSlide: one hit of a strength drawn at the hit) or a
     checkpoint path, wrapped with exploration."""
     from kaoffline.policies.scripted import scripted_policy
 

@@ -149,7 +149,7 @@ class SlideExpert:
             offset = self._initial_offset(u)
             start = obj[:2] - u * self.START_M + normal * offset
             along, cross = float(rel @ u), float(rel @ normal)
-            if np.linalg.norm(grip[:2] - start) < self.START_TOL_M and np.linalg.norm(o[20:22]) < 0.003:
+            if np.linalg.norm(grip[:2] - start) < self.START_TOL_M and np.linalg.norm(o[20:22]) < self.START_TOL_M:
                 self.phase, self.push_dir, self.v_cmd, self.offset = "push", u, 0.0, offset
             elif along > -0.035 and abs(cross) < 0.07:  # beside or ahead of the puck: go around
                 side = normal * (0.08 if cross > 0 else -0.08)
@@ -171,11 +171,47 @@ class SlideStriker(SlideExpert):
     ACCEL = 1.0
 
 
+class SlideRandomStriker(SlideExpert):
+    """The Slide expert's line-up, just behind the resting puck, then one hit whose strength is
+    drawn at the hit (U(0.6, 1.4) x what the coast model asks for), then back off for good.
+
+    Nothing before the hit tells how hard it will be, so the episode's outcome is decided by the
+    action at the contact step alone. The other experts decide it earlier: the pusher over several
+    contact steps, the striker in its run-up, whose speed the predictor reads off the state."""
+
+    name = "scripted-slide-random-strike"
+    START_TOL_M = 0.004     # the action noise of a dataset (0.1) jitters the gripper by ~3 mm a step
+    STRENGTH = (0.6, 1.4)
+    MIN_HIT_M = 0.012       # m/step: closes the ~1 cm gap within the hit's own step
+    RETREAT = 1.0
+
+    def reset(self) -> None:
+        super().reset()
+        self.hit_done = False
+
+    def act(self, obs, rng=None) -> np.ndarray:
+        if self.hit_done:   # one hit per episode: back off and lift clear, so nothing touches the puck again
+            action = np.zeros(4, np.float32)
+            action[:2], action[2] = -self.push_dir * self.RETREAT, 1.0
+            return action
+        if self.phase != "push":
+            return super().act(obs, rng)
+        o, goal = obs["observation"], obs["desired_goal"]
+        dist = float(np.linalg.norm(goal[:2] - o[3:5]))
+        factor = rng.uniform(*self.STRENGTH) if rng is not None else 1.0
+        speed = np.clip(factor * self.coast_speed(dist) / self.BOUNCE, self.MIN_HIT_M, self.GRIPPER_M_PER_ACTION)
+        action = np.zeros(4)
+        action[:2] = self.push_dir * speed / self.GRIPPER_M_PER_ACTION
+        action[2] = _toward([0, 0, o[5]], [0, 0, o[2]])[2]
+        self.phase, self.hit_done = "coast", True
+        return np.clip(action, -1, 1).astype(np.float32)
+
+
 def scripted_policy(env_id: str, variant: str = "scripted"):
     experts = {("FetchPush", "scripted"): PushExpert, ("FetchSlide", "scripted"): SlideExpert,
-               ("FetchSlide", "scripted-strike"): SlideStriker}
+               ("FetchSlide", "scripted-strike"): SlideStriker, ("FetchSlide", "scripted-random-strike"): SlideRandomStriker}
     expert = experts.get((env_id.split("-")[0], variant))
     if expert is not None:
         return expert()
     raise PolicyError(f"no {variant} expert for {env_id}: scripted exists for FetchPush-v4 and FetchSlide-v4, "
-                      "scripted-strike for FetchSlide-v4")
+                      "scripted-strike and scripted-random-strike for FetchSlide-v4")

@@ -28,6 +28,21 @@ def test_slide_striker_hits_once():
     assert 0 < np.median(contacts) <= 3
 
 
+def test_random_striker_hits_once_with_a_strength_drawn_at_the_hit():
+    """Contact only in the hit's step and the next; the hit's size differs from episode to episode
+    while the steps before it do not tell it."""
+    env, policy = make_env("FetchSlide-v4"), make_policy("scripted-random-strike", "FetchSlide-v4", noise_std=0.1)
+    spans, hits = [], []
+    for i in range(8):
+        ep = rollout(env, policy, *episode_seeds(0, i))
+        steps = np.flatnonzero(ep["complementary_info.contact"][:, 0])
+        if len(steps):
+            spans.append(steps[-1] - steps[0])
+            hits.append(np.linalg.norm(ep["action"][steps[0], :2]))
+    assert len(spans) >= 6 and np.median(spans) <= 1
+    assert np.std(hits) > 0.05
+
+
 def test_unknown_scripted_variants_are_refused():
     with pytest.raises(PolicyError, match="scripted-strike"):
         make_policy("scripted-strike", "FetchPush-v4")

@@ -36,6 +36,7 @@ RECIPES = [
     ("scripted-random-strike", 600, 5, 50),
     ("scripted-random-strike", 2000, 6, 20),
     ("scripted-random-strike", 5000, 6, 20),
+    ("scripted-random-strike", 5000, 6, 40),
 ]
 
 
@@ -58,6 +59,7 @@ def main() -> None:
     p.add_argument("--out", default=None, help="also write the table here")
     p.add_argument("--expert", action="append", help="only the recipes of this expert (repeatable)")
     p.add_argument("--episodes", action="append", type=int, help="only the recipes with this many training episodes (repeatable)")
+    p.add_argument("--epochs", action="append", type=int, help="only the recipes with this many epochs (repeatable)")
     args = p.parse_args()
     import logging
 
@@ -86,7 +88,8 @@ def main() -> None:
     print("\n".join(lines), flush=True)
     try:
         for expert, episodes, seed, epochs in RECIPES:
-            if (args.expert and expert not in args.expert) or (args.episodes and episodes not in args.episodes):
+            if (args.expert and expert not in args.expert) or (args.episodes and episodes not in args.episodes) \
+                    or (args.epochs and epochs not in args.epochs):
                 continue
             evaluation = dataset(expert, 600, 5)
             train = dataset(expert, episodes, seed)

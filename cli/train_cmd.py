@@ -58,9 +58,9 @@ def add_policy_parser(what) -> None:
     po.add_argument("--seed", type=int, default=d.seed)
     po.add_argument("--cycles", type=int, default=d.cycles, help="cycles per epoch")
     po.add_argument("--batch-size", type=int, default=d.batch_size, help="per worker")
-    po.add_argument("--precision", default=d.precision, choices=("fp32", "bf16"),
-                    help="bf16: the hidden layers' matrix products in bf16 (output layers, losses and Adam in fp32); "
-                         "fast on CPUs with AMX or AVX512-BF16")
+    po.add_argument("--precision", default=d.precision, choices=("auto", "fp32", "bf16"),
+                    help="bf16: the hidden layers' matrix products in bf16 (output layers, losses and Adam in fp32), "
+                         "~1.6x faster on CPUs with AMX or AVX512-BF16; auto (default): bf16 on those, else fp32")
     po.add_argument("--rollout-procs", type=int, default=d.rollout_procs,
                     help="processes stepping the rollouts (0: one per worker, up to the cores; 1: this process)")
     po.add_argument("--distribution-length", type=int, default=d.distribution_length, help="D of CA_1")

@@ -17,6 +17,21 @@ RESUME_KEYS = ("env_id", "zone", "ca", "her", "mode", "workers", "seed", "datase
                "episodes_per_worker", "batches", "batch_size", "replay_k", "precision")
 
 
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def native_bf16() -> bool:
+    """Whether this CPU multiplies bf16 in hardware (AMX or AVX512-BF16, from /proc/cpuinfo):
+    there `--precision bf16` is ~1.6x faster; elsewhere oneDNN emulates it, slower than fp32."""
+    from pathlib import Path
+
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return " amx_bf16" in flags or " avx512_bf16" in flags
+
+
 class TrainError(DataError):
     """A bad `ka train policy` request."""
 
@@ -44,11 +59,14 @@ class PolicyTrainConfig:
     buffer_size: int = 1_000_000
     noise_eps: float = 0.2
     random_eps: float = 0.3
-    precision: str = "fp32"
+    precision: str = "auto"          # auto: bf16 where the CPU multiplies bf16 natively, else fp32
     rollout_procs: int = 0           # processes stepping the rollouts; 0: one per worker, up to the cores
     distribution_length: int = 5     # D of CA_1 (the paper's Push setting)
     offset_length: int | None = None  # O of CA_2; None: every action up to the first success (the paper)
     min_nominations: int = 2
+
+    def resolved_precision(self) -> str:
+        return ("bf16" if native_bf16() else "fp32") if self.precision == "auto" else self.precision
 
     def rollout_processes(self) -> int:
         """Processes for the rollouts: `rollout_procs`, or one per worker up to the cores this
@@ -72,7 +90,7 @@ class PolicyTrainConfig:
             (self.epochs > 0 and self.workers > 0 and self.cycles > 0 and self.batch_size > 0,
              "--epochs, --workers, --cycles and --batch-size must be positive"),
             (self.mode == "online" or self.datasets, "--mode offline trains from datasets alone: give at least one --dataset"),
-            (self.precision in ("fp32", "bf16"), f"--precision {self.precision}: expected fp32 or bf16"),
+            (self.precision in PRECISIONS, f"--precision {self.precision}: expected one of {', '.join(PRECISIONS)}"),
             (self.rollout_procs >= 0, f"--rollout-procs {self.rollout_procs}: expected 0 (one per worker) or more"),
             (self.ca == "none" or self.her != "none", "--ca needs HER goals: use --her future or --her final"),
         ]

@@ -110,6 +110,7 @@ class Trainer:
 
     def __init__(self, cfg: PolicyTrainConfig):
         cfg.validate()
+        cfg.precision = cfg.resolved_precision()   # config.json records what ran
         self.cfg, self.run = cfg, Path(cfg.out)
         torch.set_num_threads(1)   # one learner thread: eager kernels this small lose to threading overhead
         n_envs = cfg.workers * max(cfg.episodes_per_worker, cfg.test_episodes)

@@ -132,3 +132,13 @@ def test_fetch_reach_learns(tmp_path):
     from kaoffline.evaluate import evaluate_policy
 
     assert evaluate_policy(str(tmp_path / "run"), "FetchReach-v4", str(tmp_path / "ev"), episodes=200)["success_rate"] >= 0.9
+
+
+def test_auto_precision_is_resolved_and_recorded(tmp_path):
+    from kaoffline.rl.config import native_bf16
+
+    train_policy(tiny(tmp_path / "run"))
+    saved = json.loads((tmp_path / "run/config.json").read_text())
+    assert saved["precision"] == ("bf16" if native_bf16() else "fp32")
+    second = train_policy(tiny(tmp_path / "run", epochs=2))       # auto again: the same run continues
+    assert second["resumed_from_epoch"] == 1

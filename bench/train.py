@@ -9,10 +9,11 @@ train_freq = 2 episodes and gradient_steps = 40, then 10 test episodes. SB3 has 
 polyak (it averages after every gradient step, tau = 0.05): that costs it 40x more target updates,
 which is part of what it is.
 
-Also timed: `--workers 2` with the rollouts in this process vs in two processes (wall seconds),
-credit assignment in the loop (`--ca ca1`: `final` goals look the reassigned rewards
-up; `future` goals run the frozen predictor on every sampled episode) against no CA, and the
-bf16 update path. CPU seconds of this process (the machine's speed wanders; a busy second core
+"ours" is the default `--precision auto` (bf16 hidden-layer products on CPUs with AMX or
+AVX512-BF16, fp32 elsewhere) and, beside it, fp32. Also timed: `--workers 2` with the rollouts in
+this process vs in two processes (wall seconds), and credit assignment in the loop (`--ca ca1`:
+`final` goals look the reassigned rewards up; `future` goals run the frozen predictor on every
+sampled episode) against no CA. CPU seconds of this process (the machine's speed wanders; a busy second core
 does not count against a one-thread run); wall seconds printed beside them.
 """
 
@@ -96,36 +97,38 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="kaoffline-bench-train-"))
     (work / "runs").mkdir()
     runs = work / "runs"
+    from kaoffline.rl.config import native_bf16
+
+    default = "bf16" if native_bf16() else "fp32"   # what `--precision auto` runs on this CPU
     try:
         pred = make_predictor(work)
         rows = {}
-        rows["ours fp32, future, no CA"] = our_epoch(args.cycles, args.seed, runs, her="future")
+        rows[f"ours {default} (default), future"] = our_epoch(args.cycles, args.seed, runs, her="future")
         if not args.skip_sb3:
             rows["SB3 DDPG+HER, future"] = sb3_epoch(args.cycles, args.seed)
-        rows["ours bf16, future, no CA"] = our_epoch(args.cycles, args.seed, runs, her="future", precision="bf16")
-        rows["ours fp32, final, no CA"] = our_epoch(args.cycles, args.seed, runs, her="final")
-        rows["ours fp32, final, CA_1"] = our_epoch(args.cycles, args.seed, runs, her="final", ca="ca1", predictor=pred)
-        rows["ours fp32, future, CA_1"] = our_epoch(args.cycles, args.seed, runs, her="future", ca="ca1", predictor=pred)
+        rows["ours fp32, future"] = our_epoch(args.cycles, args.seed, runs, her="future", precision="fp32")
+        rows["ours default, final, no CA"] = our_epoch(args.cycles, args.seed, runs, her="final")
+        rows["ours default, final, CA_1"] = our_epoch(args.cycles, args.seed, runs, her="final", ca="ca1", predictor=pred)
+        rows["ours default, future, CA_1"] = our_epoch(args.cycles, args.seed, runs, her="future", ca="ca1", predictor=pred)
         if not args.skip_workers:
             for procs in (1, 2):
-                rows[f"ours bf16, 2 workers, {procs} proc"] = our_epoch(args.cycles, args.seed, runs, her="future", precision="bf16",
-                                                                     workers=2, rollout_procs=procs)
+                rows[f"ours default, 2 workers, {procs} proc"] = our_epoch(args.cycles, args.seed, runs, her="future",
+                                                                        workers=2, rollout_procs=procs)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print(f"FetchPush-v4, 1 worker, one epoch of {args.cycles} cycles x (2 episodes + 40 x 256) + 10 test episodes")
     for name, (cpu, wall) in rows.items():
-        print(f"  {name:28s} {cpu:7.1f} CPU s  {wall:7.1f} wall s")
-    base = rows["ours fp32, future, no CA"][0]
+        print(f"  {name:34s} {cpu:7.1f} CPU s  {wall:7.1f} wall s")
+    base = rows[f"ours {default} (default), future"][0]
     if "SB3 DDPG+HER, future" in rows:
         sb3 = rows["SB3 DDPG+HER, future"][0]
-        print(f"ours fp32 / SB3: {base / sb3:.2f} (target <= 0.33)   ours bf16 / SB3: {rows['ours bf16, future, no CA'][0] / sb3:.2f}")
-    print(f"CA_1 in the loop, final goals (lookup):      +{rows['ours fp32, final, CA_1'][0] / rows['ours fp32, final, no CA'][0] - 1:.0%} "
+        print(f"ours {default} (default) / SB3: {base / sb3:.2f} (target <= 0.33)   ours fp32 / SB3: {rows['ours fp32, future'][0] / sb3:.2f}")
+    print(f"CA_1 in the loop, final goals (lookup):      +{rows['ours default, final, CA_1'][0] / rows['ours default, final, no CA'][0] - 1:.0%} "
           f"epoch time (target <= 15%)")
-    print(f"CA_1 in the loop, future goals (predictor):  +{rows['ours fp32, future, CA_1'][0] / base - 1:.0%} epoch time")
+    print(f"CA_1 in the loop, future goals (predictor):  +{rows['ours default, future, CA_1'][0] / base - 1:.0%} epoch time")
     if not args.skip_workers:
-        one, two = rows["ours bf16, 2 workers, 1 proc"][1], rows["ours bf16, 2 workers, 2 proc"][1]
+        one, two = rows["ours default, 2 workers, 1 proc"][1], rows["ours default, 2 workers, 2 proc"][1]
         print(f"--workers 2, rollouts in 2 processes vs 1: {one / two:.2f}x faster (wall s: the rollout processes' CPU is not this process's)")
-
 
 if __name__ == "__main__":
     main()

@@ -7,7 +7,7 @@ The pipeline, stage by stage (each a subpackage; each imports only the ones abov
     credit     the paper's formulas: reward_labels, differential_table, detect_key_action, assign_ca1/ca2/zone
     policies   random, scripted experts, trained checkpoints: make_policy
     predictor  the rewards-prediction model and its offline training: train_predictor
-    collect    rollout / rollout_batch (the one rollout loop), collect -> datasets
+    collect    rollout / rollout_batch (the one rollout loop), RolloutPool (in processes), collect -> datasets
     annotate   dataset -> annotated dataset: annotate_dataset
     rl         DDPG+HER with credit assignment in the minibatch: train_policy
     evaluate   success statistics and the paper's pictures: evaluate_policy
@@ -26,7 +26,8 @@ _WHERE = {
     "detect_key_action": "credit", "assign_ca1": "credit", "assign_ca2": "credit", "assign_zone": "credit",
     "make_policy": "policies",
     "train_predictor": "predictor.run", "load_predictor": "predictor",
-    "CollectConfig": "collect", "rollout": "collect", "rollout_batch": "collect",  # and kaoffline.collect.collect
+    "CollectConfig": "collect", "rollout": "collect", "rollout_batch": "collect", "RolloutPool": "collect",
+    # and kaoffline.collect.collect
     "AnnotateConfig": "annotate", "annotate_dataset": "annotate",
     "PolicyTrainConfig": "rl", "train_policy": "rl",
     "evaluate_policy": "evaluate",

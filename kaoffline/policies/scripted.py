@@ -82,6 +82,7 @@ class SlideExpert:
     REACH_MARGIN_M = 0.03   # release before the arm runs out of reach
     BOUNCE = 1.3
     START_TOL_M = 0.0015    # the puck's heading is set at first contact: line up to ~1 mm
+    START_SPEED_M = 0.003   # ... with the gripper nearly at rest (m/step)
     RELEASE_FRACTION = 0.95
     STRIKE = False          # SlideStriker: one hit from a run-up instead of a steady push
     RETREAT = 0.5           # action magnitude backing away after the release
@@ -149,7 +150,7 @@ class SlideExpert:
             offset = self._initial_offset(u)
             start = obj[:2] - u * self.START_M + normal * offset
             along, cross = float(rel @ u), float(rel @ normal)
-            if np.linalg.norm(grip[:2] - start) < self.START_TOL_M and np.linalg.norm(o[20:22]) < self.START_TOL_M:
+            if np.linalg.norm(grip[:2] - start) < self.START_TOL_M and np.linalg.norm(o[20:22]) < self.START_SPEED_M:
                 self.phase, self.push_dir, self.v_cmd, self.offset = "push", u, 0.0, offset
             elif along > -0.035 and abs(cross) < 0.07:  # beside or ahead of the puck: go around
                 side = normal * (0.08 if cross > 0 else -0.08)
@@ -180,7 +181,7 @@ class SlideRandomStriker(SlideExpert):
     contact steps, the striker in its run-up, whose speed the predictor reads off the state."""
 
     name = "scripted-slide-random-strike"
-    START_TOL_M = 0.004     # the action noise of a dataset (0.1) jitters the gripper by ~3 mm a step
+    START_TOL_M = START_SPEED_M = 0.004   # the action noise of a dataset (0.1) jitters the gripper ~3 mm a step
     STRENGTH = (0.6, 1.4)
     MIN_HIT_M = 0.012       # m/step: closes the ~1 cm gap within the hit's own step
     RETREAT = 1.0

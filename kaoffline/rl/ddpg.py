@@ -115,7 +115,8 @@ class DDPG:
         self.g_norm = Normalizer(cfg.goal_dim, cfg.norm_eps, cfg.clip_obs, cfg.clip_norm)
         dtype = torch.bfloat16 if cfg.precision == "bf16" else torch.float32
         # actor, critic, actor target, critic target in the compute dtype (kaoffline.rl.backprop)
-        self._weights = [MLPWeights(net.net, dtype) for net in (self.actor, self.critic, self.actor_target, self.critic_target)]
+        self._weights = [MLPWeights(net.net, dtype, "tanh" if isinstance(net, Actor) else None)
+                         for net in (self.actor, self.critic, self.actor_target, self.critic_target)]
 
     def inputs(self, o: np.ndarray, g: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.concatenate([self.o_norm.normalize(o), self.g_norm.normalize(g)], axis=-1))
@@ -126,7 +127,8 @@ class DDPG:
         `loss_scale` = N sums the gradients of N worker batches of equal size concatenated in `batch`.
         """
         cfg = self.cfg
-        x, x2 = self.inputs(batch["o"], batch["g"]), self.inputs(batch["o2"], batch["g"])
+        n = len(batch["o"])
+        x, x2 = self.inputs(np.concatenate([batch["o"], batch["o2"]]), np.concatenate([batch["g"], batch["g"]])).split(n)
         u = torch.from_numpy(np.ascontiguousarray(batch["u"], np.float32))
         r = torch.from_numpy(np.ascontiguousarray(batch["r"], np.float32))
         actor, critic = self._weights[:2]

@@ -34,15 +34,12 @@ class MLPWeights:
     parameters themselves), plus the fp32 output layer. `refresh()` recasts after the parameters
     change."""
 
-    def __init__(self, net: nn.Sequential, dtype: torch.dtype, out_act: str | None = None):
+    def __init__(self, net: nn.Sequential, dtype: torch.dtype):
         lins = [m for m in net if isinstance(m, nn.Linear)]
         self.params = [(lin.weight, lin.bias) for lin in lins]
         self._fp32 = [t.detach() for lin in lins for t in (lin.weight, lin.bias)]
         self._low = self._fp32 if dtype == torch.float32 else [torch.empty_like(t, dtype=dtype) for t in self._fp32]
-        self.dtype, self.out_act = dtype, out_act
-        # the actor's tanh output only ever enters the critic, whose input is cast to bf16: its output
-        # layer may as well be bf16 (fused with the tanh); Q stays fp32
-        self.low_output = dtype == torch.bfloat16 and out_act == "tanh"
+        self.dtype = dtype
         self.refresh()
 
     def refresh(self) -> None:
@@ -50,27 +47,24 @@ class MLPWeights:
             torch._foreach_copy_(self._low, self._fp32)   # one call for all the casts
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """(output, after `out_act`, fp32; [input, h1, .., hL (, hL in fp32 for an fp32 output layer)])."""
+        """(output layer's pre-activation, fp32; [input, h1, .., hL, hL in fp32]: each layer's input,
+        the last also in fp32 for the fp32 output layer)."""
         hs = [x.to(self.dtype)]
         for layer in range(len(self.params) - 1):
             W, b = self._low[2 * layer], self._low[2 * layer + 1]
             hs.append(_linear_relu(hs[-1], W, b, "relu", [], "") if self.dtype == torch.bfloat16 else torch.addmm(b, hs[-1], W.t()).relu_())
-        if self.low_output:
-            return _linear_relu(hs[-1], self._low[-2], self._low[-1], self.out_act, [], "").float(), hs
         hs.append(hs[-1].float())
-        out = torch.addmm(self._fp32[-1], hs[-1], self._fp32[-2].t())
-        return (out.tanh_() if self.out_act == "tanh" else out), hs
+        return torch.addmm(self._fp32[-1], hs[-1], self._fp32[-2].t()), hs
 
     def backward(self, d_out: torch.Tensor, hs: list[torch.Tensor], rows: slice = slice(None),
                  input_cols: slice | None = None, input_rows: slice = slice(None)) -> torch.Tensor | None:
-        """Backpropagate d(loss)/d(output layer's pre-activation) (fp32) through the layers. Weight
-        gradients, from `rows` only, are written to the parameters' `.grad`. Returns
-        d(loss)/d(input)[input_rows, input_cols] in fp32 (None when `input_cols` is None)."""
+        """Backpropagate d(loss)/d(output) (fp32) through the layers. Weight gradients, from `rows`
+        only, are written to the parameters' `.grad`. Returns d(loss)/d(input)[input_rows, input_cols]
+        in fp32 (None when `input_cols` is None)."""
         last = len(self.params) - 1
-        d = d_out.to(self.dtype)
-        d_last = d if self.low_output else d_out
-        grads = [d_last[rows].t() @ hs[-1][rows], d_last[rows].sum(0)]
+        grads = [d_out[rows].t() @ hs[-1][rows], d_out[rows].sum(0)]
         W = self._low[2 * last]
+        d = d_out.to(self.dtype)
         # a one-unit output (Q): an outer product, which MKL's matmul does ~10x slower than a multiply
         d = _relu_grad(d * W if W.shape[0] == 1 else d @ W, hs[last])
         for layer in range(last - 1, -1, -1):
@@ -96,13 +90,14 @@ def ddpg_losses_and_grads(actor: MLPWeights, critic: MLPWeights, actor_target: M
     gradients (times `loss_scale`) land in the parameters' `.grad`. Returns the two losses."""
     with torch.no_grad():
         B = x.shape[0]
-        pi2_scaled, _ = actor_target.forward(x2)                                      # pi' / max_u = tanh(.)
-        q2, _ = critic_target.forward(torch.cat([x2, pi2_scaled], dim=1))
+        pre_pi2, _ = actor_target.forward(x2)
+        q2, _ = critic_target.forward(torch.cat([x2, torch.tanh(pre_pi2)], dim=1))   # u / max_u = tanh(.)
         y = r + gamma * q2[:, 0]
         if clip_return:
             y = torch.clamp(y, -1.0 / (1.0 - gamma), 0.0)
 
-        pi_scaled, actor_hs = actor.forward(x)                                        # pi / max_u
+        pre_pi, actor_hs = actor.forward(x)
+        pi_scaled = torch.tanh(pre_pi)                                                # pi / max_u
         z = torch.cat([torch.cat([x, u / max_u], dim=1), torch.cat([x, pi_scaled], dim=1)])
         q, critic_hs = critic.forward(z)
         q_data, q_pi = q[:B, 0], q[B:, 0]

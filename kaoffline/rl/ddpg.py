@@ -115,8 +115,7 @@ class DDPG:
         self.g_norm = Normalizer(cfg.goal_dim, cfg.norm_eps, cfg.clip_obs, cfg.clip_norm)
         dtype = torch.bfloat16 if cfg.precision == "bf16" else torch.float32
         # actor, critic, actor target, critic target in the compute dtype (kaoffline.rl.backprop)
-        self._weights = [MLPWeights(net.net, dtype, "tanh" if isinstance(net, Actor) else None)
-                         for net in (self.actor, self.critic, self.actor_target, self.critic_target)]
+        self._weights = [MLPWeights(net.net, dtype) for net in (self.actor, self.critic, self.actor_target, self.critic_target)]
 
     def inputs(self, o: np.ndarray, g: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.concatenate([self.o_norm.normalize(o), self.g_norm.normalize(g)], axis=-1))

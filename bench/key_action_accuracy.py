@@ -5,11 +5,12 @@ key action lies within +-1 step of the last gripper-object contact, per predicto
 
 Each recipe trains a predictor (4 x 64 tanh, batch 128, lr 1e-3, hindsight on) on scripted
 FetchSlide episodes collected here and annotates one fixed evaluation set of 600 episodes
-(seed 5, noise 0.1) of the same expert with the zone strategy. Two experts: `scripted` (a steady
-push over several contact steps) and `scripted-strike` (one hit from a run-up). Besides the
+(seed 5, noise 0.1) of the same expert with the zone strategy. Three experts: `scripted` (a
+steady push over several contact steps), `scripted-strike` (one hit from a run-up) and
+`scripted-random-strike` (one hit from rest whose strength is drawn at the hit). Besides the
 accuracy it prints where the other keys fall: before the first contact (by more than a step) or
 after the last contact (by more than a step), and the median of key - last contact.
-About 12 minutes on one core.
+About 40 minutes on one core (`--expert`, `--episodes`, `--epochs` pick recipes).
 """
 
 from __future__ import annotations

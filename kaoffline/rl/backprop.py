@@ -25,6 +25,8 @@ def _relu_grad(d: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
     if d.dtype == torch.bfloat16:
         return _threshold_backward(d.view(torch.int16), h.view(torch.int16), 0).view(torch.bfloat16)
     return _threshold_backward(d, h, 0)
+
+
 # oneDNN's linear with the bias and ReLU fused in: ~1.5x addmm + relu_ in bf16 (inductor's CPU path)
 _linear_relu = torch.ops.mkldnn._linear_pointwise
 

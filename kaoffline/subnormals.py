@@ -1,8 +1,8 @@
 """Flush fp32 subnormals to zero around torch's hot loops.
 
-Adam's second moments and the gradients of a converging critic reach the subnormal range
-(< 1.2e-38), where each operation that touches one takes ~100x longer on x86. Measured here: a
-DDPG+HER update inside a FetchPush epoch 5.2 -> 4.1 ms. Scoped, not global: MuJoCo and numpy in
+Values in the subnormal range (< 1.2e-38; small gradients and Adam moments are the likely
+source) make each x86 operation that touches one ~100x slower. Measured here: a DDPG+HER update
+inside a FetchPush epoch, 5.2 -> 4.1 ms. Scoped, not global: MuJoCo and numpy in
 the same thread keep IEEE arithmetic (and so the same episodes).
 """
 

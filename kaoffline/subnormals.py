@@ -1,8 +1,9 @@
 """Flush fp32 subnormals to zero around torch's hot loops.
 
-Values in the subnormal range (< 1.2e-38; small gradients and Adam moments are the likely
-source) make each x86 operation that touches one ~100x slower. Measured here: a DDPG+HER update
-inside a FetchPush epoch, 5.2 -> 4.1 ms. Scoped, not global: MuJoCo and numpy in
+Values in the subnormal range (< 1.2e-38) make each x86 operation that touches one ~100x slower.
+In DDPG+HER they are Adam's first moments of weights whose gradient is exactly zero (dead ReLU
+units): m decays by beta1 = 0.9 a step and crosses 1e-38 after ~800 steps; after a 20-cycle
+FetchPush epoch 11-14% of them are subnormal. Flushing them: 5.2 -> 4.1 ms an update. Scoped, not global: MuJoCo and numpy in
 the same thread keep IEEE arithmetic (and so the same episodes).
 """
 

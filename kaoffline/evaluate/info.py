@@ -50,7 +50,7 @@ def _run(path: Path) -> str:
     cfg = json.loads((path / "config.json").read_text()) if (path / "config.json").exists() else {}
     lines = [f"{path}: `ka train policy` run directory",
              f"  env {cfg.get('env_id')} zone {cfg.get('zone')}  ca {cfg.get('ca')}  her {cfg.get('her')}  mode {cfg.get('mode')}  "
-             f"workers {cfg.get('workers')}  seed {cfg.get('seed')}",
+             f"workers {cfg.get('workers')}  seed {cfg.get('seed')}  precision {cfg.get('precision')}",
              f"  datasets: {', '.join(cfg.get('datasets') or []) or 'none'}  predictor: {cfg.get('predictor') or 'none'}"]
     if (path / "progress.csv").exists():
         rows = list(csv.DictReader((path / "progress.csv").open()))

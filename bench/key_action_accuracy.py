@@ -10,7 +10,7 @@ steady push over several contact steps), `scripted-strike` (one hit from a run-u
 `scripted-random-strike` (one hit from rest whose strength is drawn at the hit). Besides the
 accuracy it prints where the other keys fall: before the first contact (by more than a step) or
 after the last contact (by more than a step), and the median of key - last contact.
-About 40 minutes on one core (`--expert`, `--episodes`, `--epochs` pick recipes).
+25-40 minutes on one core (`--expert`, `--episodes`, `--epochs` pick recipes).
 """
 
 from __future__ import annotations

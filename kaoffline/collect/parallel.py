@@ -33,8 +33,7 @@ def _run(task: tuple) -> list[dict[str, np.ndarray]]:
     from kaoffline.policies.trained import TrainedPolicy
 
     tensors, config, noise_std, random_eps, seed, first_index, n = task
-    policy = TrainedPolicy(tensors, config)
-    policy.noise_std, policy.random_eps = noise_std, random_eps
+    policy = TrainedPolicy(tensors, config, noise_std=noise_std, random_eps=random_eps)
     return rollout_episodes(_STATE["envs"][:n], policy.act_batch, seed, first_index)
 
 

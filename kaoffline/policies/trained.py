@@ -26,7 +26,8 @@ class TrainedPolicy:
     """pi(o, g): ReLU hidden layers, tanh output, in numpy; `act` adds the exploration of the run
     only when `noise_std` / `random_eps` are set (deterministic by default)."""
 
-    def __init__(self, tensors: dict[str, np.ndarray], config: dict, name: str = "trained"):
+    def __init__(self, tensors: dict[str, np.ndarray], config: dict, name: str = "trained", noise_std: float = 0.0,
+                 random_eps: float = 0.0):
         self.name = name
         self.config = config
         n_layers = sum(1 for k in tensors if k.startswith("actor.") and k.endswith(".weight"))
@@ -37,8 +38,8 @@ class TrainedPolicy:
         self.clip_obs = float(config.get("clip_obs", 200.0))
         self.clip_norm = float(config.get("clip_norm", 5.0))
         self.max_u = float(config.get("max_u", 1.0))
-        self.noise_std = 0.0
-        self.random_eps = 0.0
+        self.noise_std = noise_std
+        self.random_eps = random_eps
 
     def actions(self, o: np.ndarray, g: np.ndarray) -> np.ndarray:
         """Deterministic actions (n, 4) for observations (n, d) and goals (n, 3)."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import shutil
 import time
 from dataclasses import asdict
@@ -115,12 +116,7 @@ class Trainer:
         torch.set_num_threads(1)   # one learner thread: eager kernels this small lose to threading overhead
         n_envs = cfg.workers * max(cfg.episodes_per_worker, cfg.test_episodes)
         procs = cfg.rollout_processes()
-        self.pool = None
-        if procs > 1:
-            from kaoffline.collect.parallel import RolloutPool
-
-            self.pool = RolloutPool(cfg.env_id, cfg.zone, procs, -(-n_envs // procs), track_contact=bool(cfg.record))
-        self.envs = [make_env(cfg.env_id, zone=cfg.zone) for _ in range(1 if self.pool else n_envs)]
+        self.envs = [make_env(cfg.env_id, zone=cfg.zone) for _ in range(n_envs if procs == 1 else 1)]
         for env in self.envs:   # contact ground truth is for recorded datasets; training never reads it
             env.track_contact = bool(cfg.record)
         self.obs_dim = self.envs[0].obs_dim
@@ -137,6 +133,11 @@ class Trainer:
         self.epoch, self.env_steps, self.rollouts, self.history, self.best = 0, 0, 0, [], -1.0
         self.wall = 0.0
         self.recorder = None
+        self.pool = None   # last: nothing below can fail and leave the processes behind
+        if procs > 1:
+            from kaoffline.collect.parallel import RolloutPool
+
+            self.pool = RolloutPool(cfg.env_id, cfg.zone, procs, math.ceil(n_envs / procs), track_contact=bool(cfg.record))
 
     def _load_predictor(self):
         from kaoffline.predictor import load_predictor, model_inputs
@@ -190,8 +191,7 @@ class Trainer:
         noise_std, random_eps = (self.cfg.noise_eps, self.cfg.random_eps) if explore else (0.0, 0.0)
         if self.pool is not None:
             return self.pool.rollout(tensors, config, self.cfg.seed + stream, first_index, n, noise_std, random_eps)
-        policy = TrainedPolicy(tensors, config)
-        policy.noise_std, policy.random_eps = noise_std, random_eps
+        policy = TrainedPolicy(tensors, config, noise_std=noise_std, random_eps=random_eps)
         return rollout_episodes(self.envs[:n], policy.act_batch, self.cfg.seed + stream, first_index)
 
     def close(self) -> None:

@@ -45,55 +45,51 @@ def _end_of_step_contact(env) -> bool:
     return bool(env._touch_table[d.contact.geom1, d.contact.geom2].any())
 
 
+def _lockstep(env_a, env_b, policy, episodes: int):
+    """Both envs stepped with the same actions (the policy sees env_a); yields their steps."""
+    from kaoffline.collect import episode_seeds
+
+    for i in range(episodes):
+        seed, rng = episode_seeds(0, i)
+        obs = env_a.reset(seed=seed)
+        env_b.reset(seed=seed)
+        policy.reset()
+        for _ in range(50):
+            action = policy.act(obs, rng)
+            s1, s2 = env_a.step(action), env_b.step(action)
+            np.testing.assert_array_equal(s1.obs["observation"], s2.obs["observation"])
+            yield s1, s2
+            obs = s1.obs
+
+
 @pytest.mark.parametrize("env_id, policy_name", [("FetchSlide-v4", "scripted"), ("FetchPush-v4", "random")])
 def test_contact_truth_catches_hits_inside_one_step_and_gate_misses_none(env_id, policy_name):
     """The substep scan sees contacts an end-of-step check misses, and the distance gate never
     drops a contact the exhaustive scan finds."""
-    from kaoffline.collect import episode_seeds
     from kaoffline.policies import make_policy
 
     gated, exact = make_env(env_id), make_env(env_id)
     exact.exact_contact = True
     policy = make_policy(policy_name, env_id, noise_std=0.3 if policy_name == "scripted" else 0.0)
     inside_only = total = 0
-    for i in range(12 if policy_name == "scripted" else 40):
-        seed, rng = episode_seeds(0, i)
-        obs = gated.reset(seed=seed)
-        exact.reset(seed=seed)
-        policy.reset()
-        for _ in range(50):
-            action = policy.act(obs, rng)
-            s1, s2 = gated.step(action), exact.step(action)
-            assert s1.contact == s2.contact
-            np.testing.assert_array_equal(s1.obs["observation"], s2.obs["observation"])
-            total += s2.contact
-            inside_only += s2.contact and not _end_of_step_contact(exact)
-            obs = s1.obs
+    for s1, s2 in _lockstep(gated, exact, policy, 12 if policy_name == "scripted" else 40):
+        assert s1.contact == s2.contact
+        total += s2.contact
+        inside_only += s2.contact and not _end_of_step_contact(exact)
     assert total > 0
     if policy_name == "scripted":
         assert inside_only > 0
 
 
 def test_untracked_contact_changes_nothing_but_the_flag():
-    from kaoffline.collect import episode_seeds
     from kaoffline.policies import make_policy
 
     tracked, untracked = make_env("FetchPush-v4"), make_env("FetchPush-v4")
     untracked.track_contact = False
-    policy = make_policy("scripted", "FetchPush-v4", noise_std=0.3)
     contacts = 0
-    for i in range(3):
-        seed, rng = episode_seeds(0, i)
-        obs = tracked.reset(seed=seed)
-        untracked.reset(seed=seed)
-        policy.reset()
-        for _ in range(50):
-            action = policy.act(obs, rng)
-            s1, s2 = tracked.step(action), untracked.step(action)
-            np.testing.assert_array_equal(s1.obs["observation"], s2.obs["observation"])
-            assert not s2.contact
-            contacts += s1.contact
-            obs = s1.obs
+    for s1, s2 in _lockstep(tracked, untracked, make_policy("scripted", "FetchPush-v4", noise_std=0.3), 3):
+        assert not s2.contact
+        contacts += s1.contact
     assert contacts > 0
 
 

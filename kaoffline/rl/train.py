@@ -133,7 +133,7 @@ class Trainer:
         self.epoch, self.env_steps, self.rollouts, self.history, self.best = 0, 0, 0, [], -1.0
         self.wall = 0.0
         self.recorder = None
-        self.pool = None   # last: nothing below can fail and leave the processes behind
+        self.pool = None   # started last, after everything that can refuse the run: no processes left behind
         if procs > 1:
             from kaoffline.collect.parallel import RolloutPool
 

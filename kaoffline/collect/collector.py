@@ -11,7 +11,6 @@ on Ctrl-C, the completed episodes of the current one. Running the same command a
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -113,10 +112,9 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
 
 
 def _start_pool(cfg: CollectConfig, worker_cfg: dict):
-    # forkserver, not fork: numpy's and pyarrow's native threads already run in this process
-    ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["kaoffline.collect._preload"])
-    return ctx.Pool(cfg.workers, initializer=_worker_setup, initargs=(worker_cfg,))
+    from kaoffline.collect.parallel import forkserver_context
+
+    return forkserver_context().Pool(cfg.workers, initializer=_worker_setup, initargs=(worker_cfg,))
 
 
 def _collect(cfg: CollectConfig, out: Path, worker_cfg: dict, pool, progress: bool) -> dict:

@@ -19,6 +19,15 @@ import numpy as np
 _STATE: dict = {}
 
 
+def forkserver_context():
+    """The start method of every worker pool here: forkserver, not fork (torch's, numpy's and
+    pyarrow's native threads already run in this process), its server preloaded with the
+    simulator stack so that workers start warm."""
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["kaoffline.collect._preload"])
+    return ctx
+
+
 def _setup(env_id: str, zone: str, n_envs: int, track_contact: bool, ready) -> None:
     from kaoffline.envs import make_env
 
@@ -47,9 +56,7 @@ def split_episodes(first_index: int, n: int, procs: int) -> list[tuple[int, int]
 
 class RolloutPool:
     def __init__(self, env_id: str, zone: str, procs: int, envs_per_proc: int, track_contact: bool):
-        # forkserver, not fork: torch's and numpy's native threads already run in this process
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["kaoffline.collect._preload"])
+        ctx = forkserver_context()
         self.procs = procs
         self._ready = ctx.Queue()
         self.pool = ctx.Pool(procs, initializer=_setup, initargs=(env_id, zone, envs_per_proc, track_contact, self._ready))

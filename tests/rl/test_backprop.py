@@ -30,14 +30,13 @@ def batch_for(agent: DDPG, rng, n=256):
 
 
 def hand_written(agent: DDPG, x, x2, u, r, loss_scale: float):
-    from kaoffline.rl.backprop import MLPWeights, ddpg_losses_and_grads
+    from kaoffline.rl.backprop import ddpg_losses_and_grads
 
     cfg = agent.cfg
-    dt = torch.bfloat16 if cfg.precision == "bf16" else torch.float32
-    losses = ddpg_losses_and_grads(MLPWeights(agent.actor.net, dt), MLPWeights(agent.critic.net, dt),
-                                   MLPWeights(agent.actor_target.net, dt), MLPWeights(agent.critic_target.net, dt),
-                                   x, x2, u, r, gamma=cfg.gamma, clip_return=cfg.clip_return, max_u=cfg.max_u,
-                                   action_l2=cfg.action_l2, loss_scale=loss_scale)
+    for w in agent._weights:   # the agent's own compute-dtype weights, recast after any edit above
+        w.refresh()
+    losses = ddpg_losses_and_grads(*agent._weights, x, x2, u, r, gamma=cfg.gamma, clip_return=cfg.clip_return,
+                                   max_u=cfg.max_u, action_l2=cfg.action_l2, loss_scale=loss_scale)
     return (*losses, [p.grad for p in agent.critic.parameters()], [p.grad for p in agent.actor.parameters()])
 
 

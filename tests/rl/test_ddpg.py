@@ -57,3 +57,16 @@ def test_polyak_update():
     agent.update_targets()
     for b, p, t in zip(before, agent.actor.parameters(), agent.actor_target.parameters()):
         assert torch.allclose(t, 0.95 * b + 0.05 * p)
+
+
+def test_batch_inputs_are_the_normalised_inputs_bit_for_bit():
+    agent = DDPG(DDPGConfig(obs_dim=4), seed=0)
+    rng = np.random.default_rng(1)
+    agent.o_norm.update(rng.normal(3.0, 2.0, (500, 4)))
+    agent.g_norm.update(rng.normal(-1.0, 0.1, (500, 3)))
+    batch = {"o": rng.normal(3.0, 50.0, (64, 4)).astype(np.float32), "o2": rng.normal(3.0, 500.0, (64, 4)).astype(np.float32),
+             "g": rng.normal(-1.0, 1.0, (64, 3)).astype(np.float32)}
+    x, x2 = agent.batch_inputs(batch)
+    assert torch.equal(x, agent.inputs(batch["o"], batch["g"]))
+    assert torch.equal(x2, agent.inputs(batch["o2"], batch["g"]))
+    assert x2.abs().max() == 5.0   # clipped to +-clip_norm

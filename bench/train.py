@@ -122,7 +122,7 @@ def main() -> None:
     base = rows[f"ours {default} (default), future"][0]
     if "SB3 DDPG+HER, future" in rows:
         sb3 = rows["SB3 DDPG+HER, future"][0]
-        print(f"ours {default} (default) / SB3: {base / sb3:.2f} (target <= 0.33)   ours fp32 / SB3: {rows['ours fp32, future'][0] / sb3:.2f}")
+        print(f"ours {default} (default) / SB3: {base / sb3:.3f} (target <= 1/3 = 0.333)   ours fp32 / SB3: {rows['ours fp32, future'][0] / sb3:.3f}")
     print(f"CA_1 in the loop, final goals (lookup):      +{rows['ours default, final, CA_1'][0] / rows['ours default, final, no CA'][0] - 1:.0%} "
           f"epoch time (target <= 15%)")
     print(f"CA_1 in the loop, future goals (predictor):  +{rows['ours default, future, CA_1'][0] / base - 1:.0%} epoch time")

@@ -14,7 +14,9 @@ PROGRESS_COLUMNS = ("epoch", "test_success_rate", "train_success_rate", "mean_q"
                     "env_steps", "wall_time_s", "episodes_stored", "credited_share")
 # a change in any of these makes a run directory a different run: refuse to continue it
 RESUME_KEYS = ("env_id", "zone", "ca", "her", "mode", "workers", "seed", "datasets", "predictor", "cycles",
-               "episodes_per_worker", "batches", "batch_size", "replay_k", "precision")
+               "episodes_per_worker", "batches", "batch_size", "replay_k", "precision",
+               # the replay keeps rewards and key actions worked out with these
+               "distribution_length", "offset_length", "min_nominations")
 
 
 PRECISIONS = ("auto", "fp32", "bf16")

@@ -8,7 +8,11 @@ HER computed. Two ways to know the reassigned rewards:
   out once per stored episode (`variant_rewards`: the annotated dataset's columns, or the frozen
   predictor when an episode is stored), so the minibatch only looks them up;
 - any other goal (`future`) runs the frozen predictor on the sampled episodes under that goal
-  (`predicted_rewards`), as Algorithm 1 does.
+  (`predicted_rewards`), as Algorithm 1 does. A relabelled goal is an achieved goal ag[j] of the
+  same episode, so the key action is a function of (episode, j) and the frozen predictor: it is
+  worked out the first time a minibatch draws the pair and kept in the replay's `future_keys`.
+  A minibatch draws ~200 relabelled pairs from (episodes x 50); after the first few cycles nearly
+  all of them have been drawn before, and the predictor runs on the new ones only.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import numpy as np
 
 from kaoffline.annotate.core import AnnotateConfig, annotate_episodes, assign
 from kaoffline.credit import converted_rewards, detect_key_actions
+from kaoffline.rl.replay import UNKNOWN_KEY
 
 
 def variant_rewards(episodes: dict[str, np.ndarray], predict_tables, cfg: AnnotateConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -37,7 +42,10 @@ def predicted_rewards(batch: dict[str, np.ndarray], episodes: dict[str, np.ndarr
     """Rewards of a minibatch whose goals are arbitrary (HER `future`): for every relabelled
     transition, the whole episode's rewards under its goal; where the episode succeeds, the key
     action from the predictor's table and the strategy's reassigned reward at the sampled step.
-    Transitions that kept the episode goal use the stored `r_orig`."""
+    Transitions that kept the episode goal use the stored `r_orig`.
+
+    Where `episodes` holds `future_keys`, key actions are looked up there by (episode, goal index
+    `goal_t`) and the predictor runs only on the pairs not worked out yet, once per pair."""
     r = batch["r"].copy()
     keep = ~batch["relabelled"]
     r[keep] = episodes["r_orig"][batch["ep"][keep], batch["t"][keep]]
@@ -52,9 +60,20 @@ def predicted_rewards(batch: dict[str, np.ndarray], episodes: dict[str, np.ndarr
     if not ok.any():
         return r
     rows, ep, goal, ep_rewards, r01 = rows[ok], ep[ok], goal[ok], ep_rewards[ok], r01[ok]
+    goal_t = batch["goal_t"][rows]
+    known = episodes.get("future_keys")
+    keys = known[ep, goal_t].astype(np.int64) if known is not None else np.full(len(rows), UNKNOWN_KEY)
+    new = np.flatnonzero(keys == UNKNOWN_KEY)
+    if len(new):
+        _, first, back = np.unique(ep[new] * (horizon + 1) + goal_t[new], return_index=True, return_inverse=True)
+        todo = new[first]   # one row per new (episode, goal index) pair
+        goals = np.broadcast_to(goal[todo, None, :], (len(todo), horizon, goal.shape[-1]))
+        tables = predict_tables(episodes["o"][ep[todo], :horizon], goals, episodes["u"][ep[todo]])
+        found = detect_key_actions(tables, r01[todo], cfg.min_nominations)
+        keys[new] = found[back.ravel()]
+        if known is not None:
+            known[ep[todo], goal_t[todo]] = found
     goals = np.broadcast_to(goal[:, None, :], (len(ep), horizon, goal.shape[-1]))
-    tables = predict_tables(episodes["o"][ep, :horizon], goals, episodes["u"][ep])
-    keys = detect_key_actions(tables, r01, cfg.min_nominations)
     new_rewards, _ = assign(ep_rewards, keys, goals, cfg)
     r[rows] = new_rewards[np.arange(len(rows)), batch["t"][rows]]
     return r

@@ -3,14 +3,18 @@
 Rows hold `o`, `ag` (T+1 entries: the state after the last action is kept), `g`, `u`, and,
 where credit assignment has already been worked out for the two goal variants of the `final`
 HER strategy, `r_orig` / `r_final` (the reassigned rewards under the episode goal and under the
-final achieved goal). Oldest episodes are overwritten first once `capacity` transitions are held.
+final achieved goal), and `future_keys` (T+1 entries): the key action of the episode under the goal
+ag[j], filled in by `kaoffline.rl.minibatch_credit.predicted_rewards` the first time a minibatch
+relabels the episode with that goal (`UNKNOWN_KEY` until then, -1 for none). Oldest episodes are
+overwritten first once `capacity` transitions are held.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-FIELDS = ("o", "ag", "g", "u", "r_orig", "r_final")
+FIELDS = ("o", "ag", "g", "u", "r_orig", "r_final", "future_keys")
+UNKNOWN_KEY = -2   # a `future_keys` entry not worked out yet
 
 
 def contract_to_rows(ep: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -31,7 +35,8 @@ class EpisodeReplay:
         # np.empty: pages are only touched as episodes arrive, so a 1e6 buffer costs what it holds
         self.data = {"o": np.empty((n, t + 1, obs_dim), np.float32), "ag": np.empty((n, t + 1, goal_dim), np.float32),
                      "g": np.empty((n, t, goal_dim), np.float32), "u": np.empty((n, t, action_dim), np.float32),
-                     "r_orig": np.empty((n, t), np.float32), "r_final": np.empty((n, t), np.float32)}
+                     "r_orig": np.empty((n, t), np.float32), "r_final": np.empty((n, t), np.float32),
+                     "future_keys": np.empty((n, t + 1), np.int16)}
         self.size = 0          # episodes held
         self.next = 0          # row the next episode goes to
         self.stored = 0        # episodes ever stored
@@ -42,6 +47,7 @@ class EpisodeReplay:
         idx = (self.next + np.arange(e)) % self.max_episodes
         for k, v in rows.items():
             self.data[k][idx] = v
+        self.data["future_keys"][idx] = UNKNOWN_KEY   # a new episode in the row: nothing worked out for it yet
         self.next = int((self.next + e) % self.max_episodes)
         self.size = min(self.size + e, self.max_episodes)
         self.stored += e
@@ -63,4 +69,7 @@ class EpisodeReplay:
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
         self.size, self.next, self.stored = (int(x) for x in state["counters"])
         for k in FIELDS:
+            if k == "future_keys" and k not in state:   # a checkpoint from before the field existed
+                self.data[k][: self.size] = UNKNOWN_KEY
+                continue
             self.data[k][: self.size] = state[k]

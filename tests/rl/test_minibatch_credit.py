@@ -5,6 +5,7 @@ from kaoffline.annotate import AnnotateConfig
 from kaoffline.credit import assign_ca1_batch, converted_rewards, detect_key_actions
 from kaoffline.envs import compute_reward
 from kaoffline.rl import contract_to_rows, lookup_rewards, predicted_rewards, sample_her_transitions, variant_rewards
+from kaoffline.rl.replay import UNKNOWN_KEY, EpisodeReplay
 
 P = 5
 
@@ -59,3 +60,35 @@ def test_predicted_rewards_touch_only_transitions_of_successful_episodes():
     unsuccessful = rel & ~r01.any(axis=1)
     np.testing.assert_array_equal(r[unsuccessful], b["r"][unsuccessful])
     assert (r[rel] != b["r"][rel]).any()
+
+
+def test_future_keys_are_worked_out_once_per_episode_and_goal_and_give_the_same_rewards():
+    ep = fake_episodes(20, seed=8)
+    replay = EpisodeReplay(obs_dim=ep["observation.state"].shape[-1], horizon=T, capacity=40 * T)
+    rows = contract_to_rows(ep)
+    rows["r_orig"] = ep["next.reward"][..., 0]
+    replay.store(rows)
+    seen = []
+
+    def counting_predictor(states, goals, actions):
+        seen.append(len(states))
+        return step_predictor(states, goals, actions)
+
+    cfg = AnnotateConfig(strategy="ca1", distribution_length=3, min_nominations=1)
+    rng = np.random.default_rng(2)
+    per_call = []
+    for _ in range(3):
+        b = sample_her_transitions(replay.episodes(), 1000, rng, compute_reward, "future", 0.8)
+        before = sum(seen)
+        cached = predicted_rewards(b, replay.episodes(), counting_predictor, cfg, compute_reward)
+        per_call.append(sum(seen) - before)
+        plain = predicted_rewards(b, rows, step_predictor, cfg, compute_reward)   # no future_keys: no cache
+        np.testing.assert_array_equal(cached, plain)
+        assert (cached != b["r"]).any()
+    # 20 episodes x T goal indices: each pair went through the predictor at most once
+    assert 0 < sum(per_call) <= 20 * T
+    assert per_call[1] + per_call[2] < per_call[0]
+    # storing a new episode in a row forgets what was worked out for the old one
+    assert (replay.data["future_keys"][:20] != UNKNOWN_KEY).any()
+    replay.store({k: v[:1] for k, v in rows.items()})
+    assert (replay.data["future_keys"][replay.next - 1] == UNKNOWN_KEY).all()

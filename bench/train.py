@@ -12,8 +12,8 @@ which is part of what it is.
 "ours" is the default `--precision auto` (bf16 hidden-layer products on CPUs with AMX or
 AVX512-BF16, fp32 elsewhere) and, beside it, fp32. Also timed: `--workers 2` with the rollouts in
 this process vs in two processes (wall seconds), and credit assignment in the loop (`--ca ca1`:
-`final` goals look the reassigned rewards up; `future` goals run the frozen predictor on every
-sampled episode) against no CA. CPU seconds of this process (the machine's speed wanders; a busy second core
+`final` goals look the reassigned rewards up; `future` goals run the frozen predictor on each
+(episode, goal index) pair the first time a minibatch draws it) against no CA. CPU seconds of this process (the machine's speed wanders; a busy second core
 does not count against a one-thread run); wall seconds printed beside them.
 """
 

@@ -10,6 +10,7 @@ targets once per cycle (`update_targets`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -96,6 +97,15 @@ def adam_step(opt: torch.optim.Adam) -> None:
                        weight_decay=group["weight_decay"], eps=group["eps"], maximize=group["maximize"])
 
 
+class ComputeWeights(NamedTuple):
+    """The four networks' weights in the compute dtype (`kaoffline.rl.backprop.MLPWeights`), in
+    the order `ddpg_losses_and_grads` takes them."""
+    actor: MLPWeights
+    critic: MLPWeights
+    actor_target: MLPWeights
+    critic_target: MLPWeights
+
+
 class DDPG:
     """Networks, targets, optimisers and normalisers of one DDPG+HER agent."""
 
@@ -114,8 +124,8 @@ class DDPG:
         self.o_norm = Normalizer(cfg.obs_dim, cfg.norm_eps, cfg.clip_obs, cfg.clip_norm)
         self.g_norm = Normalizer(cfg.goal_dim, cfg.norm_eps, cfg.clip_obs, cfg.clip_norm)
         dtype = torch.bfloat16 if cfg.precision == "bf16" else torch.float32
-        # actor, critic, actor target, critic target in the compute dtype (kaoffline.rl.backprop)
-        self._weights = [MLPWeights(net.net, dtype) for net in (self.actor, self.critic, self.actor_target, self.critic_target)]
+        self.weights = ComputeWeights(*(MLPWeights(net.net, dtype) for net in (self.actor, self.critic, self.actor_target,
+                                                                              self.critic_target)))
 
     def inputs(self, o: np.ndarray, g: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.concatenate([self.o_norm.normalize(o), self.g_norm.normalize(g)], axis=-1))
@@ -142,11 +152,10 @@ class DDPG:
         x, x2 = self.batch_inputs(batch)
         u = torch.from_numpy(np.ascontiguousarray(batch["u"], np.float32))
         r = torch.from_numpy(np.ascontiguousarray(batch["r"], np.float32))
-        actor, critic = self._weights[:2]
-        actor.refresh()
-        critic.refresh()
+        self.weights.actor.refresh()
+        self.weights.critic.refresh()
         with flushed_subnormals():
-            losses = ddpg_losses_and_grads(*self._weights, x, x2, u, r, gamma=cfg.gamma, clip_return=cfg.clip_return,
+            losses = ddpg_losses_and_grads(*self.weights, x, x2, u, r, gamma=cfg.gamma, clip_return=cfg.clip_return,
                                            max_u=cfg.max_u, action_l2=cfg.action_l2, loss_scale=loss_scale)
             adam_step(self.critic_opt)
             adam_step(self.actor_opt)
@@ -158,7 +167,7 @@ class DDPG:
         for net, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
             for p, tp in zip(net.parameters(), target.parameters()):
                 tp.mul_(self.cfg.polyak).add_(p, alpha=1.0 - self.cfg.polyak)
-        for w in self._weights[2:]:   # the targets change once per cycle: cast them once per cycle
+        for w in (self.weights.actor_target, self.weights.critic_target):   # they change once per cycle: cast once per cycle
             w.refresh()
 
     @torch.no_grad()
@@ -187,7 +196,7 @@ class DDPG:
     def load_state_dict(self, state: dict) -> None:
         for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
             getattr(self, name).load_state_dict(state[name])
-        for w in self._weights:
+        for w in self.weights:
             w.refresh()
         self.o_norm.load_state_dict(state["o_norm"])
         self.g_norm.load_state_dict(state["g_norm"])

@@ -33,9 +33,9 @@ def hand_written(agent: DDPG, x, x2, u, r, loss_scale: float):
     from kaoffline.rl.backprop import ddpg_losses_and_grads
 
     cfg = agent.cfg
-    for w in agent._weights:   # the agent's own compute-dtype weights, recast after any edit above
+    for w in agent.weights:   # the agent's own compute-dtype weights, recast after any edit above
         w.refresh()
-    losses = ddpg_losses_and_grads(*agent._weights, x, x2, u, r, gamma=cfg.gamma, clip_return=cfg.clip_return,
+    losses = ddpg_losses_and_grads(*agent.weights, x, x2, u, r, gamma=cfg.gamma, clip_return=cfg.clip_return,
                                    max_u=cfg.max_u, action_l2=cfg.action_l2, loss_scale=loss_scale)
     return (*losses, [p.grad for p in agent.critic.parameters()], [p.grad for p in agent.actor.parameters()])
 
@@ -72,7 +72,7 @@ def test_bf16_weights_follow_the_parameters():
     """The bf16 copies are recast for the main nets every update and for the targets at polyak."""
     agent = DDPG(DDPGConfig(obs_dim=25, precision="bf16"), seed=0)
     batch, *_ = batch_for(agent, np.random.default_rng(2))
-    actor, critic, actor_target, _ = agent._weights
+    actor, critic, actor_target, _ = agent.weights
     before = actor_target._low[0].clone()
     agent.update(batch)
     at_second_update = agent.actor.net[2].weight.detach().clone()

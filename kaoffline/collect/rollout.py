@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from functools import cache
+
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from kaoffline.envs import EPISODE_LENGTH, FetchEnv
 
@@ -27,11 +30,27 @@ def rollout_episodes(envs: list[FetchEnv], act_batch, seed: int, first_index: in
     return rollout_batch(envs, act_batch, [s for s, _ in seeds], [r for _, r in seeds])
 
 
+@cache
+def _blas() -> ThreadpoolController:
+    return ThreadpoolController()
+
+
 def rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs: list[np.random.Generator],
                   horizon: int = EPISODE_LENGTH) -> list[dict[str, np.ndarray]]:
     """Run one episode in each env in lockstep, actions for all from one `act_batch(obs list, rngs)
     -> (n, 4)` call per step (a trained policy then does one matrix product per layer, not n);
-    return the episodes in the dataset contract (float32 / bool arrays, T rows each)."""
+    return the episodes in the dataset contract (float32 / bool arrays, T rows each).
+
+    numpy's BLAS runs on one thread here: a policy forward on 2-10 rows gains nothing from
+    OpenBLAS's threads, and they spin between products on the cores the simulator and the learner
+    need (a 10-env test step: 2.4-2.9 ms with them, 1.2-1.3 ms without, the other core busy; the
+    same episodes, bit for bit)."""
+    with _blas().limit(limits=1, user_api="blas"):
+        return _rollout_batch(envs, act_batch, reset_seeds, rngs, horizon)
+
+
+def _rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs: list[np.random.Generator],
+                   horizon: int) -> list[dict[str, np.ndarray]]:
     n, d = len(envs), envs[0].obs_dim
     obs = [env.reset(seed=s) for env, s in zip(envs, reset_seeds)]
     states = np.empty((n, horizon + 1, d), np.float32)

@@ -106,10 +106,16 @@ def main() -> None:
         rows[f"ours {default} (default), future"] = our_epoch(args.cycles, args.seed, runs, her="future")
         if not args.skip_sb3:
             rows["SB3 DDPG+HER, future"] = sb3_epoch(args.cycles, args.seed)
+            # the same epoch again right after SB3's: the machine's speed drifts over a minute by
+            # up to ~10%, so the ratio takes the mean of the two measurements on either side of SB3's
+            rows[f"ours {default} (default), future, again"] = our_epoch(args.cycles, args.seed, runs, her="future")
+        else:
+            rows[f"ours {default} (default), future, again"] = rows[f"ours {default} (default), future"]
+        # each CA row right after the row it is compared with
+        rows["ours default, future, CA_1"] = our_epoch(args.cycles, args.seed, runs, her="future", ca="ca1", predictor=pred)
         rows["ours fp32, future"] = our_epoch(args.cycles, args.seed, runs, her="future", precision="fp32")
         rows["ours default, final, no CA"] = our_epoch(args.cycles, args.seed, runs, her="final")
         rows["ours default, final, CA_1"] = our_epoch(args.cycles, args.seed, runs, her="final", ca="ca1", predictor=pred)
-        rows["ours default, future, CA_1"] = our_epoch(args.cycles, args.seed, runs, her="future", ca="ca1", predictor=pred)
         if not args.skip_workers:
             for procs in (1, 2):
                 rows[f"ours default, 2 workers, {procs} proc"] = our_epoch(args.cycles, args.seed, runs, her="future",
@@ -122,10 +128,14 @@ def main() -> None:
     base = rows[f"ours {default} (default), future"][0]
     if "SB3 DDPG+HER, future" in rows:
         sb3 = rows["SB3 DDPG+HER, future"][0]
-        print(f"ours {default} (default) / SB3: {base / sb3:.3f} (target <= 1/3 = 0.333)   ours fp32 / SB3: {rows['ours fp32, future'][0] / sb3:.3f}")
-    print(f"CA_1 in the loop, final goals (lookup):      +{rows['ours default, final, CA_1'][0] / rows['ours default, final, no CA'][0] - 1:.0%} "
+        around = (base + rows[f"ours {default} (default), future, again"][0]) / 2
+        print(f"ours {default} (default) / SB3: {around / sb3:.3f} (mean of the two measurements around SB3's; "
+              f"target <= 1/3 = 0.333)   ours fp32 / SB3: {rows['ours fp32, future'][0] / sb3:.3f}")
+    print(f"CA_1 in the loop, final goals (lookup):      {rows['ours default, final, CA_1'][0] / rows['ours default, final, no CA'][0] - 1:+.0%} "
           f"epoch time (target <= 15%)")
-    print(f"CA_1 in the loop, future goals (predictor):  +{rows['ours default, future, CA_1'][0] / base - 1:.0%} epoch time")
+    again = rows[f"ours {default} (default), future, again"][0]
+    print(f"CA_1 in the loop, future goals (predictor):  {rows['ours default, future, CA_1'][0] / again - 1:+.0%} epoch time "
+          "(target <= 15%)")
     if not args.skip_workers:
         one, two = rows["ours default, 2 workers, 1 proc"][1], rows["ours default, 2 workers, 2 proc"][1]
         print(f"--workers 2, rollouts in 2 processes vs 1: {one / two:.2f}x faster (wall s: the rollout processes' CPU is not this process's)")

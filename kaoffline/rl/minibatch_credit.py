@@ -11,8 +11,8 @@ HER computed. Two ways to know the reassigned rewards:
   (`predicted_rewards`), as Algorithm 1 does. A relabelled goal is an achieved goal ag[j] of the
   same episode, so the key action is a function of (episode, j) and the frozen predictor: it is
   worked out the first time a minibatch draws the pair and kept in the replay's `future_keys`.
-  A minibatch draws ~200 relabelled pairs from (episodes x 50); after the first few cycles nearly
-  all of them have been drawn before, and the predictor runs on the new ones only.
+  An epoch of the paper's Push configuration samples ~410,000 relabelled transitions; the
+  predictor runs on ~4,800 pairs of them (about 48 for each new episode).
 """
 
 from __future__ import annotations

@@ -128,20 +128,25 @@ class DDPG:
                                                                               self.critic_target)))
 
     def inputs(self, o: np.ndarray, g: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(np.concatenate([self.o_norm.normalize(o), self.g_norm.normalize(g)], axis=-1))
+        """Normalised (o, g) rows, the actor's and critic's input."""
+        return self._normalised(np.concatenate([o, g], axis=-1).astype(np.float32))
 
     def batch_inputs(self, batch: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
-        """`inputs` of (o, g) and (o2, g) for a minibatch: the same float32 operations, done in place
-        in one buffer (~40 us an update instead of ~160 us of concatenations and temporaries)."""
+        """`inputs` of (o, g) and (o2, g) for a minibatch, both from one buffer."""
         n, d = batch["o"].shape
         x = np.empty((2 * n, d + self.cfg.goal_dim), np.float32)
         x[:n, :d], x[n:, :d], x[:n, d:], x[n:, d:] = batch["o"], batch["o2"], batch["g"], batch["g"]
+        return self._normalised(x).split(n)
+
+    def _normalised(self, x: np.ndarray) -> torch.Tensor:
+        """The normalisers' clip, standardise, clip on raw float32 (o, g) rows, in place (an update's
+        ~40 us instead of ~160 us of temporaries; the same float32 operations as `Normalizer.normalize`)."""
         cfg = self.cfg
         np.clip(x, -cfg.clip_obs, cfg.clip_obs, out=x)
         x -= np.concatenate([self.o_norm.mean, self.g_norm.mean])
         x /= np.concatenate([self.o_norm.std, self.g_norm.std])
         np.clip(x, -cfg.clip_norm, cfg.clip_norm, out=x)
-        return torch.from_numpy(x).split(n)
+        return torch.from_numpy(x)
 
     def update(self, batch: dict[str, np.ndarray], loss_scale: float = 1.0) -> tuple[float, float]:
         """One optimisation step on a HER (+CA) minibatch; returns (critic loss, actor loss).

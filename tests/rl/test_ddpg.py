@@ -59,7 +59,7 @@ def test_polyak_update():
         assert torch.allclose(t, 0.95 * b + 0.05 * p)
 
 
-def test_batch_inputs_are_the_normalised_inputs_bit_for_bit():
+def test_inputs_are_the_normalisers_outputs_bit_for_bit():
     agent = DDPG(DDPGConfig(obs_dim=4), seed=0)
     rng = np.random.default_rng(1)
     agent.o_norm.update(rng.normal(3.0, 2.0, (500, 4)))
@@ -67,6 +67,8 @@ def test_batch_inputs_are_the_normalised_inputs_bit_for_bit():
     batch = {"o": rng.normal(3.0, 50.0, (64, 4)).astype(np.float32), "o2": rng.normal(3.0, 500.0, (64, 4)).astype(np.float32),
              "g": rng.normal(-1.0, 1.0, (64, 3)).astype(np.float32)}
     x, x2 = agent.batch_inputs(batch)
-    assert torch.equal(x, agent.inputs(batch["o"], batch["g"]))
-    assert torch.equal(x2, agent.inputs(batch["o2"], batch["g"]))
+    g = agent.g_norm.normalize(batch["g"])
+    assert torch.equal(x, torch.from_numpy(np.concatenate([agent.o_norm.normalize(batch["o"]), g], axis=1)))
+    assert torch.equal(x2, torch.from_numpy(np.concatenate([agent.o_norm.normalize(batch["o2"]), g], axis=1)))
+    assert torch.equal(agent.inputs(batch["o"], batch["g"]), x)
     assert x2.abs().max() == 5.0   # clipped to +-clip_norm

@@ -97,9 +97,9 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="kaoffline-bench-train-"))
     (work / "runs").mkdir()
     runs = work / "runs"
-    from kaoffline.rl.config import native_bf16
+    from kaoffline.rl.config import resolve_precision
 
-    default = "bf16" if native_bf16() else "fp32"   # what `--precision auto` runs on this CPU
+    default = resolve_precision("auto")   # what the default `--precision auto` runs on this CPU
     try:
         pred = make_predictor(work)
         rows = {}

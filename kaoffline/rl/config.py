@@ -34,6 +34,11 @@ def native_bf16() -> bool:
     return " amx_bf16" in flags or " avx512_bf16" in flags
 
 
+def resolve_precision(precision: str) -> str:
+    """`auto` -> what runs here: bf16 where the CPU multiplies bf16 natively, else fp32."""
+    return ("bf16" if native_bf16() else "fp32") if precision == "auto" else precision
+
+
 class TrainError(DataError):
     """A bad `ka train policy` request."""
 
@@ -68,7 +73,7 @@ class PolicyTrainConfig:
     min_nominations: int = 2
 
     def resolved_precision(self) -> str:
-        return ("bf16" if native_bf16() else "fp32") if self.precision == "auto" else self.precision
+        return resolve_precision(self.precision)
 
     def rollout_processes(self) -> int:
         """Processes for the rollouts: `rollout_procs`, or one per worker up to the cores this

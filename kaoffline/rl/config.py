@@ -14,7 +14,7 @@ PROGRESS_COLUMNS = ("epoch", "test_success_rate", "train_success_rate", "mean_q"
                     "env_steps", "wall_time_s", "episodes_stored", "credited_share")
 # a change in any of these makes a run directory a different run: refuse to continue it
 RESUME_KEYS = ("env_id", "zone", "ca", "her", "mode", "workers", "seed", "datasets", "predictor", "cycles",
-               "episodes_per_worker", "batches", "batch_size", "replay_k", "precision",
+               "episodes_per_worker", "batches", "batch_size", "replay_k", "precision", "test_episodes", "buffer_size",
                # the replay keeps rewards and key actions worked out with these
                "distribution_length", "offset_length", "min_nominations")
 
@@ -61,9 +61,9 @@ class PolicyTrainConfig:
     episodes_per_worker: int = 2
     batches: int = 40
     batch_size: int = 256
-    test_episodes: int = 10          # per worker
+    test_episodes: int = 20          # per worker (the reference: n_test_rollouts 10 x rollout_batch_size 2)
     replay_k: int = 4                # relabel probability 1 - 1/(1+k) = 0.8
-    buffer_size: int = 1_000_000
+    buffer_size: int = 1_000_000     # transitions per worker (the reference: one 1e6 buffer in each MPI process)
     noise_eps: float = 0.2
     random_eps: float = 0.3
     precision: str = "auto"          # auto: bf16 where the CPU multiplies bf16 natively, else fp32

@@ -3,6 +3,7 @@ bad input a one-line error naming the file and the field."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -17,12 +18,18 @@ REPLAY_FIELDS = ("observation.state", "observation.achieved_goal", "observation.
 ANNOTATION_REWARDS = ("annotation.orig.reward", "annotation.final.reward")
 
 
-def load_replay_dataset(path: str | Path, env_id: str, obs_dim: int, need_annotation: str | None = None,
+# the annotation settings each strategy's rewards depend on (D is CA_1's, O is CA_2's; zone uses both)
+STRATEGY_KEYS = {"ca1": ("distribution_length", "min_nominations"), "ca2": ("offset_length", "min_nominations"),
+                 "zone": ("distribution_length", "offset_length", "min_nominations")}
+
+
+def load_replay_dataset(path: str | Path, env_id: str, obs_dim: int, need_annotation: dict | None = None,
                         horizon: int = 50) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict]:
     """(episodes in the contract (E, T, ...), replay rows, provenance) of one dataset.
 
-    `need_annotation` = a strategy name: the dataset must carry `annotation.<v>.reward` made
-    with that strategy; its rows then hold them as `r_orig` / `r_final`.
+    `need_annotation` = the run's credit settings (`strategy`, `distribution_length`,
+    `offset_length`, `min_nominations`, `predictor_sha256` or None): the dataset must carry
+    `annotation.<v>.reward` made with the same ones; its rows then hold them as `r_orig` / `r_final`.
     """
     path = Path(path)
     frames, meta, features = load_frames(path)
@@ -43,14 +50,31 @@ def load_replay_dataset(path: str | Path, env_id: str, obs_dim: int, need_annota
         raise DataError(f"{where}: episodes are {ep['action'].shape[1]} steps long, the replay buffer holds {horizon}-step episodes")
     rows = contract_to_rows(ep)
     if need_annotation:
-        for key in ANNOTATION_REWARDS:
-            if key not in frames:
-                raise DataError(f"{where}: no field {key!r}; credit assignment with --her final reads it from an annotated "
-                                f"dataset: make one with `ka annotate --dataset {path} --predictor PREDICTOR "
-                                f"--strategy {need_annotation} --out {path}-{need_annotation}`")
-        made_with = meta.get("annotation", {}).get("strategy")
-        if made_with and made_with != need_annotation:
-            raise DataError(f"{path / 'meta/kaoffline.json'}: annotation.strategy is {made_with!r}, but --ca is {need_annotation!r}")
+        check_annotation(path, frames, meta, need_annotation)
         rows["r_orig"] = ep["annotation.orig.reward"][..., 0]
         rows["r_final"] = ep["annotation.final.reward"][..., 0]
     return ep, rows, meta
+
+
+def check_annotation(path: Path, frames: dict, meta: dict, run: dict) -> None:
+    """The dataset's reassigned rewards are the ones this run would compute: same strategy, the
+    settings that strategy uses, and the same predictor (by the sha256 of its weights)."""
+    strategy = run["strategy"]
+    for key in ANNOTATION_REWARDS:
+        if key not in frames:
+            raise DataError(f"{path}: no field {key!r}; credit assignment with --her final reads it from an annotated "
+                            f"dataset: make one with `ka annotate --dataset {path} --predictor PREDICTOR "
+                            f"--strategy {strategy} --out {path}-{strategy}`")
+    made = meta.get("annotation", {})
+    where = path / "meta/kaoffline.json"
+    if made.get("strategy") != strategy:
+        raise DataError(f"{where}: annotation.strategy is {json.dumps(made.get('strategy'))}, but --ca is {json.dumps(strategy)}")
+    for key in STRATEGY_KEYS[strategy]:
+        if made.get(key) != run[key]:
+            flag = "--" + key.replace("_", "-")
+            raise DataError(f"{where}: annotation.{key} is {json.dumps(made.get(key))}, but this run has {flag} "
+                            f"{json.dumps(run[key])}; annotate again with the run's settings or give the run the dataset's")
+    sha = run.get("predictor_sha256")
+    if sha and made.get("predictor", {}).get("sha256") != sha:
+        raise DataError(f"{where}: annotation.predictor.sha256 is {json.dumps(made.get('predictor', {}).get('sha256'))}, "
+                        f"but --predictor has {json.dumps(sha)}: the dataset was annotated by another predictor")

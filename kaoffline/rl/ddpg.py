@@ -52,6 +52,15 @@ def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
     return nn.Sequential(*mods)
 
 
+def xavier_init(net: nn.Module) -> None:
+    """The reference's initialisation (baselines `her/util.py` `nn`: tf.layers.dense with
+    `xavier_initializer()` kernels, zero biases): weights U(-a, a), a = sqrt(6 / (fan_in + fan_out))."""
+    for m in net.modules():
+        if isinstance(m, nn.Linear):
+            nn.init.xavier_uniform_(m.weight)
+            nn.init.zeros_(m.bias)
+
+
 class Actor(nn.Module):
     def __init__(self, cfg: DDPGConfig):
         super().__init__()
@@ -113,6 +122,8 @@ class DDPG:
         self.cfg = cfg
         torch.manual_seed(seed)
         self.actor, self.critic = Actor(cfg), Critic(cfg)
+        for net in (self.actor, self.critic):
+            xavier_init(net)
         self.actor_target, self.critic_target = Actor(cfg), Critic(cfg)
         self.actor_target.load_state_dict(self.actor.state_dict())
         self.critic_target.load_state_dict(self.critic.state_dict())

@@ -14,6 +14,7 @@ checkpoint.
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import math
@@ -34,6 +35,7 @@ from kaoffline.rl.datasets import load_replay_dataset
 from kaoffline.rl.ddpg import DDPG, DDPGConfig
 from kaoffline.rl.her import relabel_probability, sample_her_transitions
 from kaoffline.rl.minibatch_credit import lookup_rewards, predicted_rewards, variant_rewards
+from kaoffline.rl.checkpoint import STATE_TREE, CheckpointError, load_replay, load_state, prune_replay_chunks, save_replay_chunk, save_state
 from kaoffline.rl.config import PROGRESS_COLUMNS, RESUME_KEYS, PolicyTrainConfig, TrainError
 from kaoffline.rl.replay import EpisodeReplay, contract_to_rows
 
@@ -55,8 +57,11 @@ def _atomic_dir(final: Path, write) -> None:
 def _last_checkpoint(run: Path) -> Path | None:
     """`checkpoints/last`, or the whole previous one when a swap was interrupted (see `_atomic_dir`)."""
     for p in (run / "checkpoints" / "last", run / "checkpoints" / ".last.old"):
-        if (p / "trainer.pt").exists():
+        if (p / STATE_TREE).exists():
             return p
+        if (p / "trainer.pt").exists():   # never unpickled: a pickle can run any code it holds
+            raise TrainError(f"{p / 'trainer.pt'}: a checkpoint in the pickle format of kaoffline <= 0.1, which is not "
+                             f"loaded (loading a pickle can run code); start the run again in another --out")
     return None
 
 
@@ -123,14 +128,18 @@ class Trainer:
         self.threshold = self.envs[0].distance_threshold
         self.reward_fn = lambda ag, g: compute_reward(ag, g, self.threshold)
         self.agent = DDPG(DDPGConfig(obs_dim=self.obs_dim, precision=cfg.precision), seed=cfg.seed)
-        self.replay = EpisodeReplay(self.obs_dim, capacity=cfg.buffer_size)
+        # one buffer_size buffer per worker, as the reference's one per MPI process: a 4-worker
+        # 200-epoch Slide run (4e6 transitions) never overwrites (7,614 bytes an episode: 0.61 GB)
+        self.replay = EpisodeReplay(self.obs_dim, capacity=cfg.buffer_size * cfg.workers)
+        self.replay_saved = 0   # episodes already in the replay chunks on disk
         self.acfg = AnnotateConfig(strategy=cfg.ca if cfg.ca != "none" else "ca1", distribution_length=cfg.distribution_length,
                                    offset_length=cfg.offset_length, min_nominations=cfg.min_nominations,
                                    threshold=self.threshold)
+        self.predictor_sha256 = None
         self.predict_tables = self._load_predictor() if cfg.predictor else None
         self.rng = np.random.default_rng([cfg.seed, 2])
         self.relabel_p = relabel_probability(cfg.replay_k)
-        self.epoch, self.env_steps, self.rollouts, self.history, self.best = 0, 0, 0, [], -1.0
+        self.epoch, self.env_steps, self.rollouts, self.history, self.best, self.best_epoch = 0, 0, 0, [], -1.0, 0
         self.wall = 0.0
         self.recorder = None
         self.pool = None   # started last, after everything that can refuse the run: no processes left behind
@@ -144,6 +153,7 @@ class Trainer:
 
         path = Path(self.cfg.predictor)
         model = load_predictor(path)
+        self.predictor_sha256 = hashlib.sha256((path / "model.safetensors").read_bytes()).hexdigest()
         if model.cfg.obs_dim != self.obs_dim:
             raise TrainError(f"{path / 'config.json'}: obs_dim is {model.cfg.obs_dim}, {self.cfg.env_id} observations have {self.obs_dim}")
         if model.cfg.env_id and model.cfg.env_id != self.cfg.env_id:
@@ -164,7 +174,10 @@ class Trainer:
         self.agent.g_norm.update(sample["g"])
 
     def load_datasets(self) -> None:
-        need = self.cfg.ca if (self.cfg.ca != "none" and self.cfg.her == "final") else None
+        cfg, need = self.cfg, None
+        if cfg.ca != "none" and cfg.her == "final":
+            need = {"strategy": cfg.ca, "distribution_length": cfg.distribution_length, "offset_length": cfg.offset_length,
+                    "min_nominations": cfg.min_nominations, "predictor_sha256": self.predictor_sha256}
         for path in self.cfg.datasets:
             episodes, rows, _ = load_replay_dataset(path, self.cfg.env_id, self.obs_dim, need_annotation=need)
             for start in range(0, len(rows["u"]), 1000):   # normaliser updates in rollout-sized pieces
@@ -245,31 +258,43 @@ class Trainer:
         if self.recorder is not None:
             self.record(self._recorded)
         extra = {"epoch": self.epoch, "test_success_rate": row["test_success_rate"]}
-        if row["test_success_rate"] > self.best:
-            self.best = row["test_success_rate"]
+        if row["test_success_rate"] >= self.best:   # the reference's `>=`: a tie goes to the later epoch
+            self.best, self.best_epoch = row["test_success_rate"], self.epoch
             _atomic_dir(self.run / "checkpoints" / "best", lambda f: write_policy(f, self.agent, self.cfg, extra))
-        state = {"agent": _to_torch(self.agent.state_dict()), "epoch": self.epoch, "env_steps": self.env_steps,
-                 "rollouts": self.rollouts, "best": self.best, "wall": self.wall,
-                 "rng": json.dumps(self.rng.bit_generator.state), "history": json.dumps(self.history)}
+        replay = self.replay
+        oldest = replay.stored - replay.size
+        state = {"agent": self.agent.state_dict(), "epoch": self.epoch, "env_steps": self.env_steps,
+                 "rollouts": self.rollouts, "best": self.best, "best_epoch": self.best_epoch, "wall": self.wall,
+                 "rng": self.rng.bit_generator.state, "history": self.history,
+                 "replay": {"size": replay.size, "stored": replay.stored,
+                            "future_keys": replay.data["future_keys"][np.arange(oldest, replay.stored) % replay.max_episodes]}}
+        chunks = self.run / "checkpoints" / "replay"
+        save_replay_chunk(chunks, replay, self.replay_saved)   # before `last`: what it commits is on disk
 
         def write_last(folder: Path) -> None:
-            torch.save(state, folder / "trainer.pt")
-            np.savez(folder / "replay.npz", **self.replay.state_dict())
+            save_state(folder, state)
             write_policy(folder, self.agent, self.cfg, extra)
 
         _atomic_dir(self.run / "checkpoints" / "last", write_last)
+        self.replay_saved = replay.stored
+        prune_replay_chunks(chunks, replay)
         write_progress(self.run, self.history)
         plot_curves({"run": self.history}, self.run / "curves.png", f"{self.cfg.env_id} ca={self.cfg.ca} her={self.cfg.her}")
 
     def restore(self, folder: Path) -> None:
-        state = torch.load(folder / "trainer.pt", weights_only=False)
-        self.agent.load_state_dict(_to_numpy_norms(state["agent"]))
-        self.epoch, self.env_steps, self.rollouts = state["epoch"], state["env_steps"], state["rollouts"]
-        self.best, self.wall = state["best"], state["wall"]
-        self.rng.bit_generator.state = json.loads(state["rng"])
-        self.history = json.loads(state["history"])
-        with np.load(folder / "replay.npz") as z:
-            self.replay.load_state_dict(dict(z))
+        state = load_state(folder)
+        try:
+            self.agent.load_state_dict(state["agent"])
+            self.epoch, self.env_steps, self.rollouts = state["epoch"], state["env_steps"], state["rollouts"]
+            self.best, self.best_epoch, self.wall = state["best"], state["best_epoch"], state["wall"]
+            self.rng.bit_generator.state = state["rng"]
+            self.history = state["history"]
+            replay = state["replay"]
+        except (KeyError, TypeError, ValueError, RuntimeError) as e:
+            raise CheckpointError(f"{folder / 'trainer.json'}: not the trainer state this version writes "
+                                  f"({type(e).__name__}: {str(e)[:100]})") from None
+        load_replay(self.run / "checkpoints" / "replay", self.replay, replay, replay["future_keys"])
+        self.replay_saved = self.replay.stored
 
     # -- recording ------------------------------------------------------------------------------
     def open_recorder(self) -> None:
@@ -287,20 +312,6 @@ class Trainer:
         skip = max(0, self.recorder.n_episodes - (self.rollouts - len(episodes)))
         if episodes[skip:]:
             self.recorder.append(episodes[skip:])
-
-
-def _to_torch(state):
-    if isinstance(state, dict):
-        return {k: _to_torch(v) for k, v in state.items()}
-    if isinstance(state, np.ndarray):
-        return torch.from_numpy(state.copy())
-    return state
-
-
-def _to_numpy_norms(state: dict) -> dict:
-    for k in ("o_norm", "g_norm"):
-        state[k] = {n: v.numpy() for n, v in state[k].items()}
-    return state
 
 
 def _check_resumable(run: Path, cfg: PolicyTrainConfig) -> None:

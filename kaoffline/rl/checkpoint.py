@@ -1,0 +1,156 @@
+"""A run's resumable state on disk, in formats whose loading cannot execute code.
+
+- `trainer.safetensors` + `trainer.json`: every array of the trainer's state (networks, Adam
+  moments, normalisers) in safetensors, and the rest (counters, rng state, history, Adam's
+  settings) as JSON whose tree names each array by key. Loading builds only dicts, lists,
+  tuples, numbers, strings and arrays: a shared run directory cannot run code on resume (a
+  pickle, `torch.load(weights_only=False)`, could).
+- `checkpoints/replay/<first>-<stop>.npz`: the replay buffer in append-only chunks, one per
+  epoch, holding the episodes stored with serial numbers first..stop-1. An epoch writes only its
+  new episodes (a 4-worker Slide run holds 4e6 transitions, ~0.6 GB, by its last epoch); a resume
+  reads the chunks up to the count the checkpoint committed. Loaded with `allow_pickle=False`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from kaoffline.data.schema import DataError
+from kaoffline.rl.replay import UNKNOWN_KEY, EpisodeReplay
+
+STATE_ARRAYS, STATE_TREE = "trainer.safetensors", "trainer.json"
+CHUNK_FIELDS = ("o", "ag", "g", "u", "r_orig", "r_final")   # fixed once stored; `future_keys` is saved whole
+
+
+class CheckpointError(DataError):
+    """A checkpoint that cannot be read back."""
+
+
+# -- a state tree <-> (JSON tree, arrays) --------------------------------------------------------
+def encode_tree(state, arrays: dict[str, np.ndarray], path: str = "") -> object:
+    """A JSON-able tree of `state`; its tensors and arrays go into `arrays` under their path.
+    Dicts keep int keys (Adam's state is keyed by parameter index) as [key, value] pairs."""
+    if isinstance(state, torch.Tensor):
+        arrays[path] = state.detach().cpu().numpy().copy()
+        return {"tensor": path}
+    if isinstance(state, np.ndarray):
+        arrays[path] = np.ascontiguousarray(state)
+        return {"array": path}
+    if isinstance(state, dict):
+        return {"dict": [[k, encode_tree(v, arrays, f"{path}/{k}")] for k, v in state.items()]}
+    if isinstance(state, (list, tuple)):
+        return {"tuple" if isinstance(state, tuple) else "list": [encode_tree(v, arrays, f"{path}/{i}") for i, v in enumerate(state)]}
+    if isinstance(state, (np.integer, np.floating, np.bool_)):
+        return state.item()
+    if state is None or isinstance(state, (bool, int, float, str)):
+        return state
+    raise TypeError(f"{path}: cannot store a {type(state).__name__} in a checkpoint")
+
+
+def decode_tree(node, arrays: dict[str, np.ndarray], where: str):
+    if isinstance(node, dict) and len(node) == 1:
+        [(kind, value)] = node.items()
+        if kind in ("tensor", "array"):
+            if value not in arrays:
+                raise CheckpointError(f"{where}: names the array {value!r}, which {STATE_ARRAYS} does not hold")
+            return torch.from_numpy(arrays[value]) if kind == "tensor" else arrays[value]
+        if kind == "dict":
+            return {k: decode_tree(v, arrays, where) for k, v in value}
+        if kind in ("list", "tuple"):
+            items = [decode_tree(v, arrays, where) for v in value]
+            return tuple(items) if kind == "tuple" else items
+        raise CheckpointError(f"{where}: unexpected entry {json.dumps(node)[:80]}")
+    if node is None or isinstance(node, (bool, int, float, str)):
+        return node
+    raise CheckpointError(f"{where}: unexpected entry {json.dumps(node)[:80]}")
+
+
+def save_state(folder: Path, state: dict) -> None:
+    from safetensors.numpy import save_file
+
+    arrays: dict[str, np.ndarray] = {}
+    tree = encode_tree(state, arrays)
+    save_file(arrays, str(folder / STATE_ARRAYS))
+    (folder / STATE_TREE).write_text(json.dumps(tree))
+
+
+def load_state(folder: Path) -> dict:
+    from safetensors import SafetensorError
+    from safetensors.numpy import load_file
+
+    where = folder / STATE_TREE
+    try:
+        tree = json.loads(where.read_text())
+        arrays = load_file(str(folder / STATE_ARRAYS))
+    except (OSError, ValueError, SafetensorError) as e:
+        raise CheckpointError(f"{where.parent}: the checkpoint cannot be read ({type(e).__name__}: {str(e)[:120]}); "
+                              f"start the run again in another --out") from None
+    state = decode_tree(tree, arrays, str(where))
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{where}: expected a trainer state (a JSON object)")
+    return state
+
+
+# -- the replay buffer in append-only chunks ------------------------------------------------------
+def _chunks(folder: Path) -> list[tuple[int, int, Path]]:
+    out = []
+    for p in folder.glob("*.npz") if folder.is_dir() else ():
+        first, _, stop = p.stem.partition("-")
+        if first.isdigit() and stop.isdigit():
+            out.append((int(first), int(stop), p))
+    return sorted(out)
+
+
+def save_replay_chunk(folder: Path, replay: EpisodeReplay, saved: int) -> None:
+    """Write the episodes stored since serial `saved` as one chunk (atomic: written beside, renamed)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    first = max(saved, replay.stored - replay.max_episodes)
+    if first >= replay.stored:
+        return
+    rows = np.arange(first, replay.stored) % replay.max_episodes
+    tmp = folder / f".{first:010d}-{replay.stored:010d}.tmp.npz"
+    np.savez(tmp, **{k: replay.data[k][rows] for k in CHUNK_FIELDS})
+    os.replace(tmp, folder / f"{first:010d}-{replay.stored:010d}.npz")
+
+
+def prune_replay_chunks(folder: Path, replay: EpisodeReplay) -> None:
+    """Drop chunks whose episodes have all been overwritten, and any beyond the committed count."""
+    oldest = replay.stored - replay.size
+    for first, stop, p in _chunks(folder):
+        if stop <= oldest or first >= replay.stored:
+            p.unlink()
+    for p in folder.glob(".*.tmp.npz"):
+        p.unlink()
+
+
+def load_replay(folder: Path, replay: EpisodeReplay, counters: dict, future_keys: np.ndarray | None) -> None:
+    """Fill `replay` with the committed episodes: serial s lives in row s % max_episodes."""
+    size, stored = int(counters["size"]), int(counters["stored"])
+    oldest = stored - size
+    covered = np.zeros(size, bool)
+    for first, stop, p in _chunks(folder):
+        lo, hi = max(first, oldest), min(stop, stored)
+        if lo >= hi:
+            continue
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                part = {k: z[k] for k in CHUNK_FIELDS}
+        except (OSError, ValueError, KeyError) as e:
+            raise CheckpointError(f"{p}: replay chunk cannot be read ({type(e).__name__}: {str(e)[:100]})") from None
+        if any(len(v) != stop - first for v in part.values()):
+            raise CheckpointError(f"{p}: holds {len(part['u'])} episodes, its name says {stop - first}")
+        rows = np.arange(lo, hi) % replay.max_episodes
+        for k, v in part.items():
+            replay.data[k][rows] = v[lo - first:hi - first]
+        covered[lo - oldest:hi - oldest] = True
+    if not covered.all():
+        missing = oldest + int(np.flatnonzero(~covered)[0])
+        raise CheckpointError(f"{folder}: no replay chunk holds episode {missing} (the checkpoint holds {oldest}..{stored - 1})")
+    replay.size, replay.stored, replay.next = size, stored, stored % replay.max_episodes
+    rows = np.arange(oldest, stored) % replay.max_episodes
+    replay.data["future_keys"][rows] = future_keys if future_keys is not None else UNKNOWN_KEY

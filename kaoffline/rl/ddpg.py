@@ -9,6 +9,7 @@ targets once per cycle (`update_targets`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -87,23 +88,38 @@ def target_q(reward: torch.Tensor, q_next: torch.Tensor, gamma: float, clip_retu
     return torch.clamp(y, -1.0 / (1.0 - gamma), 0.0) if clip_return else y
 
 
+def reference_eps(eps: float, beta2: float, step: int) -> float:
+    """The epsilon that makes torch's Adam the reference's MpiAdam (baselines `common/mpi_adam.py`):
+    MpiAdam steps theta -= lr sqrt(1 - b2^t) / (1 - b1^t) * m / (sqrt(v) + eps), i.e. eps is added
+    to the uncorrected sqrt(v); torch adds it to sqrt(v / (1 - b2^t)). Equal for eps / sqrt(1 - b2^t)."""
+    return eps / math.sqrt(1.0 - beta2 ** step)
+
+
 @torch.no_grad()
 def adam_step(opt: torch.optim.Adam) -> None:
-    """`opt.step()` of a fused Adam with one parameter group, without the Optimizer machinery
-    around it (~0.15 ms a call here, as long as the kernel): the same `_fused_adam_` kernel on the
-    optimizer's own state, so checkpoints are unchanged. `tests/rl` checks it equals `opt.step()`."""
+    """The reference's Adam step (`reference_eps`) with torch's fused Adam kernel, called without
+    the Optimizer machinery around it (~0.15 ms a call here, as long as the kernel) on the
+    optimizer's own state, so checkpoints are torch's. `tests/rl` checks it against MpiAdam's
+    recursion."""
     group = opt.param_groups[0]
     params = group["params"]
+    beta1, beta2 = group["betas"]
     if len(opt.param_groups) != 1 or not group["fused"] or any(p not in opt.state for p in params):
-        opt.step()   # first step (creates the state) or a configuration this shortcut does not cover
+        # first step (creates the state) or a configuration this shortcut does not cover
+        step = int(opt.state[params[0]]["step"]) + 1 if params[0] in opt.state else 1
+        eps, group["eps"] = group["eps"], reference_eps(group["eps"], beta2, step)
+        try:
+            opt.step()
+        finally:
+            group["eps"] = eps
         return
     state = [opt.state[p] for p in params]
     steps = [s["step"] for s in state]
     torch._foreach_add_(steps, 1)
-    beta1, beta2 = group["betas"]
     torch._fused_adam_(params, [p.grad for p in params], [s["exp_avg"] for s in state], [s["exp_avg_sq"] for s in state],
                        [], steps, amsgrad=group["amsgrad"], lr=group["lr"], beta1=beta1, beta2=beta2,
-                       weight_decay=group["weight_decay"], eps=group["eps"], maximize=group["maximize"])
+                       weight_decay=group["weight_decay"], eps=reference_eps(group["eps"], beta2, int(steps[0])),
+                       maximize=group["maximize"])
 
 
 class ComputeWeights(NamedTuple):

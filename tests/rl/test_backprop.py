@@ -84,8 +84,8 @@ def test_bf16_weights_follow_the_parameters():
     assert not torch.equal(actor_target._low[0], before)
 
 
-def test_adam_step_equals_the_optimizer_step():
-    from kaoffline.rl.ddpg import adam_step
+def test_adam_step_equals_the_optimizer_step_with_the_reference_eps():
+    from kaoffline.rl.ddpg import adam_step, reference_eps
 
     torch.manual_seed(0)
     nets = [torch.nn.Sequential(torch.nn.Linear(5, 7), torch.nn.ReLU(), torch.nn.Linear(7, 1)) for _ in range(2)]
@@ -96,6 +96,7 @@ def test_adam_step_equals_the_optimizer_step():
         for net in nets:
             for p, g in zip(net.parameters(), grads):
                 p.grad = g.clone()
+        opts[0].param_groups[0]["eps"] = reference_eps(1e-8, 0.999, step + 1)
         opts[0].step()
         adam_step(opts[1])
     for p, q in zip(nets[0].parameters(), nets[1].parameters()):

@@ -76,6 +76,22 @@ def our_epoch(cycles: int, seed: int, work: Path, **kw) -> tuple[float, float]:
     return cpu, wall
 
 
+def whole_process(work: Path, *args: str) -> float:
+    """Wall seconds of one `ka train policy --epochs 1` process, start-up and checkpoint included."""
+    import subprocess
+    import sys
+
+    out = work / f"run-{len(list(work.iterdir()))}"
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "kaoffline.cli.main", "train", "policy", "--out", str(out), "--epochs", "1",
+                    "--no-progress", *args], check=True, capture_output=True)
+    return time.perf_counter() - start
+
+
+SLIDE = ("--env", "FetchSlide-v4", "--workers", "4", "--her", "final")   # the paper's Slide configuration
+PUSH = ("--env", "FetchPush-v4")                                       # 1 worker, as SB3's epoch
+
+
 def make_predictor(work: Path) -> str:
     from kaoffline.collect import CollectConfig, collect
     from kaoffline.predictor.run import train_predictor
@@ -92,6 +108,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--skip-sb3", action="store_true")
     ap.add_argument("--skip-workers", action="store_true", help="skip the --workers 2 rows (rollouts in 1 vs 2 processes)")
+    ap.add_argument("--whole", action="store_true", help="also time whole `ka train policy --epochs 1` processes: the "
+                    "4-worker FetchSlide and the 1-worker FetchPush epoch against SB3's, in wall seconds")
     args = ap.parse_args()
     torch.set_num_threads(1)
     work = Path(tempfile.mkdtemp(prefix="kaoffline-bench-train-"))
@@ -102,10 +120,16 @@ def main() -> None:
     default = resolve_precision("auto")   # what the default `--precision auto` runs on this CPU
     try:
         pred = make_predictor(work)
-        rows = {}
+        rows, whole = {}, {}
+        if args.whole:   # whole `ka train policy --epochs 1` processes, on either side of SB3's epoch
+            whole["slide"] = [whole_process(runs, *SLIDE, "--cycles", str(args.cycles))]
+            whole["push"] = [whole_process(runs, *PUSH, "--cycles", str(args.cycles))]
         rows[f"ours {default} (default), future"] = our_epoch(args.cycles, args.seed, runs, her="future")
         if not args.skip_sb3:
             rows["SB3 DDPG+HER, future"] = sb3_epoch(args.cycles, args.seed)
+            if args.whole:
+                whole["push"].append(whole_process(runs, *PUSH, "--cycles", str(args.cycles)))
+                whole["slide"].append(whole_process(runs, *SLIDE, "--cycles", str(args.cycles)))
             # the same epoch again right after SB3's: the machine's speed drifts over a minute by
             # up to ~10%, so the ratio takes the mean of the two measurements on either side of SB3's
             rows[f"ours {default} (default), future, again"] = our_epoch(args.cycles, args.seed, runs, her="future")
@@ -125,6 +149,15 @@ def main() -> None:
     print(f"FetchPush-v4, 1 worker, one epoch of {args.cycles} cycles x (2 episodes + 40 x 256) + 10 test episodes")
     for name, (cpu, wall) in rows.items():
         print(f"  {name:34s} {cpu:7.1f} CPU s  {wall:7.1f} wall s")
+    if whole:
+        sb3_wall = rows["SB3 DDPG+HER, future"][1]
+        print(f"whole `ka train policy --epochs 1` processes (wall s, start-up and checkpoint included), before / after SB3's "
+              f"epoch ({sb3_wall:.1f} wall s):")
+        for name, target, what in (("slide", 0.4, "FetchSlide-v4, 4 workers, HER final, 50 x (8 episodes + 40 x 1024), 80 test episodes"),
+                                   ("push", 1 / 3, "FetchPush-v4, 1 worker, 50 x (2 episodes + 40 x 256), 20 test episodes")):
+            before, after = whole[name]
+            print(f"  {what}: {before:.1f} / {after:.1f} s -> {(before + after) / 2 / sb3_wall:.3f} of SB3's epoch "
+                  f"(target <= {target:.3f})")
     base = rows[f"ours {default} (default), future"][0]
     if "SB3 DDPG+HER, future" in rows:
         sb3 = rows["SB3 DDPG+HER, future"][0]

@@ -63,6 +63,8 @@ def add_policy_parser(what) -> None:
                          "~1.6x faster on CPUs with AMX or AVX512-BF16; auto (default): bf16 on those, else fp32")
     po.add_argument("--rollout-procs", type=int, default=d.rollout_procs,
                     help="processes stepping the rollouts (0: one per worker, up to the cores; 1: this process)")
+    po.add_argument("--learner-threads", type=int, default=d.learner_threads,
+                    help="threads of the updates (0: one per rollout process)")
     po.add_argument("--distribution-length", type=int, default=d.distribution_length, help="D of CA_1")
     po.add_argument("--offset-length", default="auto", help="O of CA_2: auto (up to the first success) or N")
     po.add_argument("--min-nominations", type=int, default=d.min_nominations)
@@ -108,7 +110,7 @@ def run_policy(args) -> int:
     cfg = PolicyTrainConfig(
         env_id=args.env_id, out=args.out, zone=args.zone, datasets=args.dataset, predictor=args.predictor, ca=args.ca,
         her=args.her, epochs=args.epochs, workers=args.workers, mode=args.mode, record=args.record, seed=args.seed,
-        cycles=args.cycles, batch_size=args.batch_size, precision=args.precision, rollout_procs=args.rollout_procs,
+        cycles=args.cycles, batch_size=args.batch_size, precision=args.precision, rollout_procs=args.rollout_procs, learner_threads=args.learner_threads,
         distribution_length=args.distribution_length,
         offset_length=None if args.offset_length == "auto" else int(args.offset_length), min_nominations=args.min_nominations)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn

@@ -15,6 +15,8 @@ PROGRESS_COLUMNS = ("epoch", "test_success_rate", "train_success_rate", "mean_q"
 # a change in any of these makes a run directory a different run: refuse to continue it
 RESUME_KEYS = ("env_id", "zone", "ca", "her", "mode", "workers", "seed", "datasets", "predictor", "cycles",
                "episodes_per_worker", "batches", "batch_size", "replay_k", "precision", "test_episodes", "buffer_size",
+               # the sums of a matrix product split over threads round differently: another count, other bits
+               "learner_threads",
                # the replay keeps rewards and key actions worked out with these
                "distribution_length", "offset_length", "min_nominations")
 
@@ -68,6 +70,7 @@ class PolicyTrainConfig:
     random_eps: float = 0.3
     precision: str = "auto"          # auto: bf16 where the CPU multiplies bf16 natively, else fp32
     rollout_procs: int = 0           # processes stepping the rollouts; 0: one per worker, up to the cores
+    learner_threads: int = 0         # threads of the updates (the rollouts are idle meanwhile); 0: as many as rollout processes
     distribution_length: int = 5     # D of CA_1 (the paper's Push setting)
     offset_length: int | None = None  # O of CA_2; None: every action up to the first success (the paper)
     min_nominations: int = 2
@@ -84,6 +87,11 @@ class PolicyTrainConfig:
             return self.rollout_procs
         return max(1, min(self.workers, len(os.sched_getaffinity(0))))
 
+    def resolved_learner_threads(self) -> int:
+        """The updates' threads: `learner_threads`, or one per rollout process (the cores the
+        rollouts use sit idle while the updates run)."""
+        return self.learner_threads or self.rollout_processes()
+
     def validate(self) -> None:
         from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
 
@@ -99,6 +107,7 @@ class PolicyTrainConfig:
             (self.mode == "online" or self.datasets, "--mode offline trains from datasets alone: give at least one --dataset"),
             (self.precision in PRECISIONS, f"--precision {self.precision}: expected one of {', '.join(PRECISIONS)}"),
             (self.rollout_procs >= 0, f"--rollout-procs {self.rollout_procs}: expected 0 (one per worker) or more"),
+            (self.learner_threads >= 0, f"--learner-threads {self.learner_threads}: expected 0 (one per rollout process) or more"),
             (self.ca == "none" or self.her != "none", "--ca needs HER goals: use --her future or --her final"),
         ]
         for ok, message in checks:

@@ -16,8 +16,15 @@ The names below load on first use (torch only comes in with the stages that need
 """
 
 import importlib
+import os
 
 __version__ = "0.1.0"
+
+# Read by torch's OpenMP runtime when torch loads (so: import kaoffline first). With more than one
+# learner thread, OpenMP's default spin-wait (300,000 spins at every barrier) stalls a core another
+# process needs: beside one busy process, the updates of a 4-worker epoch ran ~30x slower. 30,000
+# spins are as fast on an idle machine and ~6x less bad beside a busy one (docs/performance.md).
+os.environ.setdefault("GOMP_SPINCOUNT", "30000")
 
 _WHERE = {
     "make_env": "envs", "compute_reward": "envs", "reach_x": "envs", "goal_zone": "envs",

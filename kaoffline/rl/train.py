@@ -117,6 +117,7 @@ class Trainer:
     def __init__(self, cfg: PolicyTrainConfig):
         cfg.validate()
         cfg.precision = cfg.resolved_precision()   # config.json records what ran
+        self.threads_auto = cfg.learner_threads == 0   # a continued run keeps the count it started with
         cfg.learner_threads = cfg.resolved_learner_threads()
         self.cfg, self.run = cfg, Path(cfg.out)
         # the rollouts run in other processes (or between the updates): the updates may have the cores
@@ -334,8 +335,12 @@ class Trainer:
             self.recorder.append(episodes[skip:])
 
 
-def _check_resumable(run: Path, cfg: PolicyTrainConfig) -> None:
+def _check_resumable(run: Path, cfg: PolicyTrainConfig, threads_auto: bool) -> None:
     saved = json.loads((run / "config.json").read_text())
+    if threads_auto and isinstance(saved.get("learner_threads"), int) and saved["learner_threads"] > 0:
+        # `--learner-threads 0` continues with the run's own count, whatever the cores here: the same bits
+        cfg.learner_threads = saved["learner_threads"]
+        torch.set_num_threads(cfg.learner_threads)
     for key in RESUME_KEYS:
         if saved.get(key) != asdict(cfg).get(key):
             raise TrainError(f"{run / 'config.json'}: this run directory holds a run with {key}={json.dumps(saved.get(key))}, "
@@ -355,9 +360,10 @@ def _train(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle) -> dict
     run = trainer.run
     last = _last_checkpoint(run)
     if last is not None:
-        _check_resumable(run, cfg)
+        _check_resumable(run, cfg, trainer.threads_auto)
         trainer.restore(last)
         resumed = trainer.epoch
+        write_progress(run, trainer.history)   # a kill between `last` and progress.csv left it an epoch short
     else:
         if run.exists() and any(p.name not in ("checkpoints",) for p in run.iterdir()) and not (run / "config.json").exists():
             raise TrainError(f"{run}: exists and is not a `ka train policy` run directory; choose another --out")

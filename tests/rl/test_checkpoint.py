@@ -147,3 +147,16 @@ def test_annotated_dataset_must_match_the_runs_credit_settings(tmp_path):
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and says in r.stderr, r.stderr
         assert "kaoffline.json" in r.stderr
     ka(*base, "--out", tmp_path / "ok", "--predictor", tmp_path / "p")   # the matching settings train
+
+
+def test_resume_repairs_progress_and_keeps_the_runs_thread_count(tmp_path):
+    run = tmp_path / "run"
+    train_policy(tiny(run, epochs=2, learner_threads=2))
+    lines = (run / "progress.csv").read_text().splitlines()
+    (run / "progress.csv").write_text("\n".join(lines[:-1]) + "\n")      # killed after `last`, before progress.csv
+    summary = train_policy(tiny(run, epochs=2))                          # auto threads: continues with the run's 2
+    assert summary["resumed_from_epoch"] == 2
+    assert [r["epoch"] for r in csv.DictReader((run / "progress.csv").open())] == ["1", "2"]
+    assert json.loads((run / "config.json").read_text())["learner_threads"] == 2
+    with pytest.raises(Exception, match="learner_threads"):
+        train_policy(tiny(run, epochs=3, learner_threads=1))

@@ -145,7 +145,6 @@ class Trainer:
         self.epoch, self.env_steps, self.rollouts, self.history, self.best, self.best_epoch = 0, 0, 0, [], -1.0, 0
         self.wall = 0.0
         self.recorder = None
-        self.sampler = None
         self.pool = None   # started last, after everything that can refuse the run: no processes left behind
         if procs > 1:
             from kaoffline.collect.parallel import RolloutPool
@@ -201,21 +200,6 @@ class Trainer:
                 batch["r"] = predicted_rewards(batch, episodes, self.predict_tables, self.acfg, self.reward_fn)
         return batch
 
-    def batches(self, n: int):
-        """`n` minibatches, in the order `sample` draws them, each drawn in a second thread while
-        the update before it runs (numpy's gathers and torch's kernels let go of the GIL). The
-        replay does not change during a cycle's updates, so the batches are the same ones."""
-        if self.sampler is None:
-            from concurrent.futures import ThreadPoolExecutor
-
-            self.sampler = ThreadPoolExecutor(1, thread_name_prefix="her-sampler")
-        future = self.sampler.submit(self.sample)
-        for i in range(n):
-            batch = future.result()
-            if i + 1 < n:
-                future = self.sampler.submit(self.sample)
-            yield batch
-
     # -- rollouts -------------------------------------------------------------------------------
     def collect_episodes(self, n: int, explore: bool, first_index: int, stream: int) -> list[dict]:
         d = self.agent.cfg
@@ -227,9 +211,6 @@ class Trainer:
         return rollout_episodes(self.envs[:n], policy.act_batch, self.cfg.seed + stream, first_index)
 
     def close(self) -> None:
-        if self.sampler is not None:
-            self.sampler.shutdown()
-            self.sampler = None
         if self.pool is not None:
             self.pool.close()
             self.pool = None
@@ -249,7 +230,8 @@ class Trainer:
                 if self.recorder is not None:
                     recorded += eps
                 self.store({k: np.stack([e[k] for e in eps]) for k in eps[0]})
-            for batch in self.batches(cfg.batches):
+            for _ in range(cfg.batches):
+                batch = self.sample()
                 credited.append(float(np.mean(batch["r"] != batch["r_her"])))
                 losses.append(self.agent.update(batch, loss_scale=cfg.workers))
             self.agent.update_targets()

@@ -1,0 +1,403 @@
+"""The experiment spec of `ka reproduce`: a TOML file in, a validated grid of runs out (pure).
+
+    spec = load_spec("experiments/paper.toml")
+    runs = plan_runs(spec, out="runs/paper", only=["slide"], seeds=[0])
+
+A spec has `[defaults]` (keys every experiment takes unless it sets them), named predictor
+recipes `[predictors.NAME]` and `[experiments.NAME]`. Every key is checked before anything runs;
+a bad one is a `SpecError` naming the file, the table and the key.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import os
+import re
+import tomllib
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from kaoffline.data.schema import DataError
+from kaoffline.rl.config import CA_STRATEGIES, PRECISIONS, PolicyTrainConfig
+from kaoffline.rl.her import HER_STRATEGIES
+
+
+class SpecError(DataError):
+    """A bad `ka reproduce` spec or selection: one line naming the file and the key.
+    (`kaoffline.errors.KaError` is a tuple of classes, so this derives from one of them.)"""
+
+
+EXPERIMENT_KEYS = ("env", "zone", "workers", "her", "methods", "distribution_length", "offset_length",
+                   "min_nominations", "epochs", "seeds", "eval_episodes")
+OPTIONAL_KEYS = {"predictor": None, "priority": 0, "paper": {}}
+# the training settings a spec may change (tests use them for tiny runs); the rest are the paper's
+TRAINING_KEYS = ("cycles", "batches", "batch_size", "test_episodes", "episodes_per_worker", "precision", "learner_threads")
+DATASET_KEYS = {"policy": None, "episodes": None, "seed": None, "noise_std": 0.0, "random_eps": 0.0, "zone": "all"}
+PREDICTOR_TRAIN_KEYS = {"epochs": None, "lr": None, "seed": None, "batch_size": 128, "horizon": 50}
+# keys an experiment may change between invocations on one --out: they add, drop or extend runs
+# without changing any run that exists (epochs: a run continues to the new count)
+FREE_KEYS = ("methods", "seeds", "epochs", "priority", "paper")
+RESERVED_NAMES = ("predictors", "report", "ray")
+# the PolicyTrainConfig fields every run's spec decides
+RUN_FIELDS = ("env_id", "zone", "ca", "her", "workers", "seed", "datasets", "predictor", "distribution_length",
+              "offset_length", "min_nominations")
+NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
+
+
+@dataclass
+class Run:
+    """One training run of the grid: `--out/<experiment>/<method>-s<seed>`."""
+    experiment: str
+    method: str
+    seed: int
+    dir: str                  # absolute: Ray workers run in other folders (and, on a cluster, machines)
+    train: dict               # PolicyTrainConfig keyword arguments
+    env: str
+    zone: str
+    workers: int
+    epochs: int
+    eval_episodes: int
+    predictor_key: str | None  # the predictor this run needs (`--out/predictors/<key>`), if any
+    spec_keys: list[str]      # the PolicyTrainConfig fields the spec decides (the rest: the trainer's defaults)
+
+    @property
+    def id(self) -> str:
+        return f"{self.experiment}/{self.method}-s{self.seed}"
+
+
+# -- checks -------------------------------------------------------------------------------------
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+class _Where:
+    """Names the file and the table in every message."""
+
+    def __init__(self, path: str, table: str):
+        self.prefix = f"{path}: [{table}]"
+
+    def fail(self, key: str, message: str):
+        raise SpecError(f"{self.prefix}{' ' + key if key else ''}: {message}")
+
+    def pos_int(self, key: str, v, zero_ok: bool = False) -> int:
+        if not _is_int(v) or v < (0 if zero_ok else 1):
+            self.fail(key, f"{v!r}: expected a {'non-negative' if zero_ok else 'positive'} whole number")
+        return v
+
+    def choice(self, key: str, v, options, what: str) -> str:
+        if v not in options:
+            self.fail(key, f"unknown {what} {v!r}, expected one of {', '.join(options)}")
+        return v
+
+    def known_keys(self, table: dict, allowed, prefix: str = "") -> None:
+        for k in table:
+            if k not in allowed:
+                self.fail(prefix + k, f"unknown key, expected one of {', '.join(allowed)}")
+
+
+def _table(where: _Where, key: str, v) -> dict:
+    if not isinstance(v, dict):
+        where.fail(key, f"expected a table, got {type(v).__name__}")
+    return v
+
+
+def _check_dataset(where: _Where, key: str, d) -> dict:
+    from kaoffline.envs import ZONES
+
+    d = _table(where, key, d)
+    where.known_keys(d, DATASET_KEYS, prefix=f"{key}.")
+    out = {k: d.get(k, default) for k, default in DATASET_KEYS.items()}
+    for k in ("policy", "episodes", "seed"):
+        if k not in d:
+            where.fail(f"{key}.{k}", "missing")
+    if not isinstance(out["policy"], str) or not (out["policy"] == "random" or out["policy"].startswith("scripted")):
+        where.fail(f"{key}.policy", f"{out['policy']!r}: expected random or a scripted expert "
+                                    "(scripted, scripted-strike, scripted-random-strike)")
+    where.pos_int(f"{key}.episodes", out["episodes"])
+    where.pos_int(f"{key}.seed", out["seed"], zero_ok=True)
+    for k in ("noise_std", "random_eps"):
+        if not _is_number(out[k]) or out[k] < 0:
+            where.fail(f"{key}.{k}", f"{out[k]!r}: expected a non-negative number")
+        out[k] = float(out[k])
+    where.choice(f"{key}.zone", out["zone"], ZONES, "zone")
+    return out
+
+
+def _check_recipe(path: str, name: str, recipe) -> dict:
+    where = _Where(path, f"predictors.{name}")
+    recipe = _table(where, "", recipe)
+    where.known_keys(recipe, ("datasets", "train"))
+    for k in ("datasets", "train"):
+        if k not in recipe:
+            where.fail(k, "missing")
+    if not isinstance(recipe["datasets"], list) or not recipe["datasets"]:
+        where.fail("datasets", "expected a non-empty list of {policy, episodes, seed, ...} tables")
+    datasets = [_check_dataset(where, f"datasets[{i}]", d) for i, d in enumerate(recipe["datasets"])]
+    t = _table(where, "train", recipe["train"])
+    where.known_keys(t, PREDICTOR_TRAIN_KEYS, prefix="train.")
+    train = {k: t.get(k, default) for k, default in PREDICTOR_TRAIN_KEYS.items()}
+    for k in ("epochs", "lr", "seed"):
+        if k not in t:
+            where.fail(f"train.{k}", "missing")
+    for k in ("epochs", "batch_size", "horizon"):
+        where.pos_int(f"train.{k}", train[k])
+    where.pos_int("train.seed", train["seed"], zero_ok=True)
+    if not _is_number(train["lr"]) or train["lr"] <= 0:
+        where.fail("train.lr", f"{train['lr']!r}: expected a positive number")
+    train["lr"] = float(train["lr"])
+    return {"datasets": datasets, "train": train}
+
+
+def predictor_key(recipe: dict, env: str) -> str:
+    """The folder name of a predictor: the hash of what it is built from (recipe + env), so every
+    experiment with the same recipe shares one, and a changed recipe never reuses an old one."""
+    canonical = json.dumps({"env": env, "datasets": recipe["datasets"], "train": recipe["train"]},
+                           sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+
+def _check_experiment(path: str, name: str, exp: dict, recipes: dict) -> dict:
+    from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
+
+    where = _Where(path, name)
+    if not NAME.match(name) or name in RESERVED_NAMES:
+        raise SpecError(f"{path}: [experiments.{name}]: the name must be letters, digits, - and _ "
+                        f"(it names a folder), and none of {', '.join(RESERVED_NAMES)}")
+    where.known_keys(exp, (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS))
+    for k in EXPERIMENT_KEYS:
+        if k not in exp:
+            where.fail(k, "missing (set it here or in [defaults])")
+    e = {k: exp[k] for k in EXPERIMENT_KEYS}
+    where.choice("env", e["env"], FETCH_ENV_IDS, "env")
+    where.choice("zone", e["zone"], ZONES, "zone")
+    if e["zone"] != "all" and e["env"] not in ZONED_ENV_IDS:
+        where.fail("zone", f"{e['env']} has no goal zones (only {', '.join(ZONED_ENV_IDS)})")
+    where.pos_int("workers", e["workers"])
+    where.choice("her", e["her"], HER_STRATEGIES, "her strategy")
+    if not isinstance(e["methods"], list) or not e["methods"]:
+        where.fail("methods", f"expected a non-empty list of {', '.join(CA_STRATEGIES)}")
+    for m in e["methods"]:
+        where.choice("methods", m, CA_STRATEGIES, "method")
+    if len(set(e["methods"])) != len(e["methods"]):
+        where.fail("methods", "a method is listed twice")
+    where.pos_int("distribution_length", e["distribution_length"])
+    if e["offset_length"] != "auto" and not (_is_int(e["offset_length"]) and e["offset_length"] > 0):
+        where.fail("offset_length", f"{e['offset_length']!r}: expected \"auto\" (up to the first success) or a positive whole number")
+    where.pos_int("min_nominations", e["min_nominations"])
+    where.pos_int("epochs", e["epochs"])
+    if not isinstance(e["seeds"], list) or not e["seeds"]:
+        where.fail("seeds", "expected a non-empty list of whole numbers")
+    for s in e["seeds"]:
+        where.pos_int("seeds", s, zero_ok=True)
+    if len(set(e["seeds"])) != len(e["seeds"]):
+        where.fail("seeds", "a seed is listed twice")
+    where.pos_int("eval_episodes", e["eval_episodes"])
+    priority = exp.get("priority", 0)
+    if not _is_int(priority):
+        where.fail("priority", f"{priority!r}: expected a whole number (lower runs first)")
+    e["priority"] = priority
+
+    # only what the spec sets: the rest follows the trainer's defaults (its resume check guards them)
+    training = {k: exp[k] for k in TRAINING_KEYS if k in exp}
+    for k, v in training.items():
+        where.choice(k, v, PRECISIONS, "precision") if k == "precision" else where.pos_int(k, v)
+    e["training"] = training
+
+    pname = exp.get("predictor")
+    if pname is None:
+        if any(m != "none" for m in e["methods"]):
+            where.fail("predictor", f"missing: the methods {', '.join(m for m in e['methods'] if m != 'none')} "
+                                    "credit with a predictor; name one of the [predictors.*] recipes")
+        e["predictor"] = None
+    else:
+        if pname not in recipes:
+            where.fail("predictor", f"unknown predictor {pname!r}, expected one of {', '.join(recipes) or '(none defined)'}")
+        recipe = recipes[pname]
+        # the recipe's scripted experts must exist for this env: refuse now, not minutes into a build
+        from kaoffline.collect.collector import CollectConfig, CollectError
+
+        for i, ds in enumerate(recipe["datasets"]):
+            try:
+                CollectConfig(env_id=e["env"], out="", episodes=ds["episodes"], policy=ds["policy"], zone=ds["zone"],
+                              seed=ds["seed"], noise_std=ds["noise_std"], random_eps=ds["random_eps"]).validate()
+            except CollectError as err:
+                raise SpecError(f"{path}: [predictors.{pname}] datasets[{i}] (for [{name}], {e['env']}): "
+                                f"{str(err).removeprefix('--')}") from None
+        e["predictor"] = {"name": pname, "key": predictor_key(recipe, e["env"]), **copy.deepcopy(recipe)}
+
+    paper = _table(where, "paper", exp.get("paper", {}))
+    for m, v in paper.items():
+        where.choice(f"paper.{m}", m, CA_STRATEGIES, "method")
+        if not (isinstance(v, list) and len(v) == 2 and all(_is_number(x) for x in v)):
+            where.fail(f"paper.{m}", f"{v!r}: expected [mean, std] in percent")
+    e["paper"] = {m: [float(v[0]), float(v[1])] for m, v in paper.items()}
+    return e
+
+
+def parse_spec(text: str, path: str) -> dict:
+    """TOML text -> the resolved spec: {"experiments": {name: every key filled in}}."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(f"{path}: not valid TOML: {e}") from None
+    top = _Where(path, "top level")
+    top.known_keys(raw, ("defaults", "predictors", "experiments"))
+    defaults = _table(_Where(path, "defaults"), "", raw.get("defaults", {}))
+    _Where(path, "defaults").known_keys(defaults, (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS))
+    recipes = {name: _check_recipe(path, name, r)
+               for name, r in _table(_Where(path, "predictors"), "", raw.get("predictors", {})).items()}
+    experiments = _table(_Where(path, "experiments"), "", raw.get("experiments", {}))
+    if not experiments:
+        raise SpecError(f"{path}: [experiments]: missing (expected at least one [experiments.NAME] table)")
+    resolved = {}
+    for name, exp in experiments.items():
+        exp = {**copy.deepcopy(defaults), **_table(_Where(path, name), "", exp)}
+        resolved[name] = _check_experiment(path, name, exp, recipes)
+    return {"experiments": resolved}
+
+
+def load_spec(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise SpecError(f"{path}: cannot read the spec ({e.strerror or e})") from None
+    return parse_spec(text, str(path))
+
+
+# -- the run list -------------------------------------------------------------------------------
+def parse_list(option: str, text: str | None, cast=str) -> list | None:
+    """`--only slide,slide-far` / `--seeds 0,1` -> a list (None: not given)."""
+    if text is None:
+        return None
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    try:
+        values = [cast(t) for t in items]
+    except ValueError:
+        raise SpecError(f"{option} {text}: expected a comma-separated list of {'whole numbers' if cast is int else 'names'}") from None
+    if not values:
+        raise SpecError(f"{option} {text!r}: empty")
+    return values
+
+
+def select(spec: dict, path: str, only: list[str] | None, seeds: list[int] | None, epochs: int | None) -> dict:
+    """The spec cut down to `--only` experiments and `--seeds`, with `--epochs` applied."""
+    experiments = spec["experiments"]
+    for name in only or []:
+        if name not in experiments:
+            raise SpecError(f"--only {name}: no such experiment in {path}, expected one of {', '.join(experiments)}")
+    if epochs is not None and (not _is_int(epochs) or epochs <= 0):
+        raise SpecError(f"--epochs {epochs}: expected a positive whole number")
+    chosen = {}
+    for name, e in experiments.items():
+        if only is not None and name not in only:
+            continue
+        e = copy.deepcopy(e)
+        if seeds is not None:
+            e["seeds"] = [s for s in e["seeds"] if s in seeds]
+        if epochs is not None:
+            e["epochs"] = epochs
+        if e["seeds"]:
+            chosen[name] = e
+    for s in seeds or []:
+        if not any(s in e["seeds"] for e in chosen.values()):
+            raise SpecError(f"--seeds {s}: no selected experiment has seed {s} in {path}")
+    return {"experiments": chosen}
+
+
+def plan_runs(spec: dict, out: str | Path) -> list[Run]:
+    """Every run of the spec, in the order they should start: by priority, then seed (seed 0 of
+    every experiment before seed 1 of any), then the file's order of experiments and methods.
+    Each run's PolicyTrainConfig is validated here."""
+    from kaoffline.rl.config import TrainError
+
+    out = Path(os.path.abspath(out))
+    runs = []
+    for name, e in spec["experiments"].items():
+        for method in e["methods"]:
+            for seed in e["seeds"]:
+                run_dir = out / name / f"{method}-s{seed}"
+                key = e["predictor"]["key"] if e["predictor"] and method != "none" else None
+                cfg = PolicyTrainConfig(
+                    env_id=e["env"], out=str(run_dir), zone=e["zone"], ca=method, her=e["her"], epochs=e["epochs"],
+                    workers=e["workers"], seed=seed, predictor=str(predictor_dir(out, key)) if key else None,
+                    distribution_length=e["distribution_length"],
+                    offset_length=None if e["offset_length"] == "auto" else e["offset_length"],
+                    min_nominations=e["min_nominations"], **e["training"])
+                try:
+                    cfg.validate()
+                except TrainError as err:
+                    raise SpecError(f"[{name}] {method} seed {seed}: {err}") from None
+                decided = [*RUN_FIELDS, *(k for k, v in e["training"].items() if (k, v) != ("precision", "auto"))]
+                runs.append(Run(experiment=name, method=method, seed=seed, dir=str(run_dir), train=asdict(cfg),
+                                env=e["env"], zone=e["zone"], workers=e["workers"], epochs=e["epochs"],
+                                eval_episodes=e["eval_episodes"], predictor_key=key, spec_keys=decided))
+    order = {name: i for i, name in enumerate(spec["experiments"])}
+    return sorted(runs, key=lambda r: (spec["experiments"][r.experiment]["priority"], r.seed, order[r.experiment],
+                                       spec["experiments"][r.experiment]["methods"].index(r.method)))
+
+
+def predictor_root(out: str | Path, key: str) -> Path:
+    return Path(os.path.abspath(out)) / "predictors" / key
+
+
+def predictor_dir(out: str | Path, key: str) -> Path:
+    return predictor_root(out, key) / "predictor"
+
+
+# -- one --out, one grid ------------------------------------------------------------------------
+def _first_difference(a, b, where: str = "") -> tuple[str, object, object] | None:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in list(a) + [k for k in b if k not in a]:
+            if k in ("name", "key") and where == "predictor":
+                continue   # a label and a hash: the recipe's content is compared below, key by key
+            d = _first_difference(a.get(k), b.get(k), f"{where}.{k}" if where else k)
+            if d:
+                return d
+        return None
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        for i, (x, y) in enumerate(zip(a, b)):
+            d = _first_difference(x, y, f"{where}[{i}]")
+            if d:
+                return d
+        return None
+    return None if a == b else (where, a, b)
+
+
+def check_same_grid(stored: dict, spec: dict, stored_path: str, spec_path: str) -> None:
+    """Refuse a spec that changes a run an --out already holds: every key of an experiment in both
+    must match, except those that only add, drop or extend runs (FREE_KEYS)."""
+    for name, e in spec["experiments"].items():
+        old = stored.get("experiments", {}).get(name)
+        if old is None:
+            continue
+        a = {k: v for k, v in old.items() if k not in FREE_KEYS}
+        b = {k: v for k, v in e.items() if k not in FREE_KEYS}
+        d = _first_difference(a, b)
+        if d:
+            key, was, now = d
+            raise SpecError(f"{stored_path}: [{name}] {key} is {json.dumps(was)} there, {json.dumps(now)} in {spec_path}: "
+                            f"this --out holds runs of the other setting; choose another --out")
+
+
+def recorded_grid(stored: dict | None, spec: dict, selected: dict, epochs_given: bool) -> dict:
+    """What --out/spec.json records after this invocation. Experiments of earlier invocations that
+    this spec leaves out stay (a later spec that brings one back is still checked against what is
+    on disk). `epochs` is the target last asked of an experiment's runs: --epochs for the
+    selected ones, else the spec's; an experiment left out by --only keeps its recorded target."""
+    before = (stored or {}).get("experiments", {})
+    experiments = copy.deepcopy(before)
+    for name, e in spec["experiments"].items():
+        e = copy.deepcopy(e)
+        if name in selected["experiments"] and epochs_given:
+            e["epochs"] = selected["experiments"][name]["epochs"]
+        elif name not in selected["experiments"] and name in before:
+            e["epochs"] = before[name]["epochs"]
+        experiments[name] = e
+    return {"experiments": experiments}

@@ -1,0 +1,131 @@
+"""Shared by the `ka reproduce` tests: a tiny spec, a private Ray temp dir, the command line."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+# FetchReach, 2 methods x 2 seeds, 2 epochs of 2 cycles: a few seconds of training per run
+TINY_SPEC = """
+[defaults]
+her = "final"
+distribution_length = 5
+offset_length = "auto"
+min_nominations = 2
+epochs = 2
+eval_episodes = 10
+cycles = 2
+batches = 2
+test_episodes = 2
+episodes_per_worker = 2
+precision = "fp32"
+
+[predictors.tiny]
+datasets = [{ policy = "random", episodes = 6, seed = 1 }]
+train = { epochs = 1, lr = 1e-3, seed = 0 }
+
+[experiments.reach]
+env = "FetchReach-v4"
+zone = "all"
+workers = 1
+methods = ["none", "ca1"]
+seeds = [0, 1]
+predictor = "tiny"
+paper = { none = [90.0, 1.0], ca1 = [95.0, 2.0] }
+"""
+
+
+def write_spec(folder: Path, text: str = TINY_SPEC, name: str = "tiny.toml") -> Path:
+    path = Path(folder) / name
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture
+def tiny_spec(tmp_path) -> Path:
+    return write_spec(tmp_path)
+
+
+def ray_processes(ray_tmp: str) -> list[int]:
+    """Pids of the processes of the Ray sessions under `ray_tmp`: Ray renames its processes
+    (`ray::...`), so they are found by the files they hold open there, or their command line."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit() or int(proc.name) == os.getpid():
+            continue
+        try:
+            if ray_tmp in (proc / "cmdline").read_bytes().decode(errors="replace"):
+                pids.append(int(proc.name))
+                continue
+            for fd in (proc / "fd").iterdir():
+                if os.readlink(fd).startswith(ray_tmp):
+                    pids.append(int(proc.name))
+                    break
+        except OSError:
+            continue
+    return pids
+
+
+def kill_ray_processes(ray_tmp: str) -> None:
+    for pid in ray_processes(ray_tmp):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+
+
+@pytest.fixture
+def ray_tmp():
+    """A short private RAY_TMPDIR (Ray's Unix socket paths must stay under 108 characters); the
+    processes of its sessions are ended after the test, by pid."""
+    path = tempfile.mkdtemp(prefix="kr", dir="/tmp")
+    yield path
+    kill_ray_processes(path)
+    shutil.rmtree(path, ignore_errors=True)
+
+
+def ka_env(ray_tmp: str) -> dict:
+    return {**os.environ, "RAY_TMPDIR": ray_tmp, "PYTHONUNBUFFERED": "1"}
+
+
+def ka_reproduce(ray_tmp: str, *args, timeout: float = 400) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "kaoffline.cli.main", "reproduce", *map(str, args)], capture_output=True,
+                          text=True, env=ka_env(ray_tmp), timeout=timeout)
+
+
+def start_ka_reproduce(ray_tmp: str, *args) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "kaoffline.cli.main", "reproduce", *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ka_env(ray_tmp))
+
+
+def epochs_of(run_dir: Path) -> list[int]:
+    path = Path(run_dir) / "progress.csv"
+    if not path.exists():
+        return []
+    return [int(line.split(",")[0]) for line in path.read_text().splitlines()[1:] if line]
+
+
+def wait_for(cond, timeout: float, what: str, poll: float = 0.1) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(poll)
+
+
+def one_line_error(r: subprocess.CompletedProcess, *words: str) -> str:
+    assert r.returncode != 0, r.stdout + r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]

@@ -1,0 +1,129 @@
+"""`ka reproduce` end to end on a local Ray: a tiny FetchReach grid (2 methods x 2 seeds), real
+envs, real Tune trials; and the refusals that must come before Ray starts."""
+
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from conftest import tree_bytes
+from reproduce_helpers import (
+    TINY_SPEC,
+    epochs_of,
+    ka_reproduce,
+    kill_ray_processes,
+    one_line_error,
+    ray_processes,
+    ray_tmp,  # noqa: F401  (a fixture)
+    write_spec,
+)
+
+
+@pytest.fixture(scope="module")
+def grid(tmp_path_factory):
+    """One real invocation of the tiny grid; the tests below look at what it left."""
+    ray_dir = tempfile.mkdtemp(prefix="kr", dir="/tmp")
+    root = tmp_path_factory.mktemp("grid")
+    spec, out = write_spec(root), root / "out"
+    start = time.monotonic()
+    r = ka_reproduce(ray_dir, spec, "--out", out, "--no-progress")
+    seconds = time.monotonic() - start
+    yield {"spec": spec, "out": out, "result": r, "seconds": seconds, "ray_tmp": ray_dir}
+    kill_ray_processes(ray_dir)
+    shutil.rmtree(ray_dir, ignore_errors=True)
+
+
+@pytest.mark.timeout(600)
+def test_tiny_grid_trains_evaluates_and_reports(grid):
+    r, out = grid["result"], grid["out"]
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "done: 4 runs trained and evaluated" in r.stdout
+    assert "Traceback" not in r.stderr and "ERROR" not in r.stderr, r.stderr
+    for run in ("none-s0", "ca1-s0", "none-s1", "ca1-s1"):
+        d = out / "reach" / run
+        assert epochs_of(d) == [1, 2], run
+        for which in ("best", "last"):
+            ev = json.loads((d / f"eval-{which}" / "eval.json").read_text())
+            assert ev["n_episodes"] == 10 and ev["env_id"] == "FetchReach-v4"
+            assert ev["policy"] == str(d / "checkpoints" / which)
+            assert json.loads((d / f"eval-{which}" / "evaluated.json").read_text())["epochs_trained"] == 2
+        config = json.loads((d / "config.json").read_text())
+        assert config["seed"] == int(run[-1]) and config["ca"] == run.split("-")[0] and config["her"] == "final"
+        assert config["cycles"] == 2 and config["epochs"] == 2 and config["datasets"] == []
+    # the CA runs share the one predictor built for the recipe
+    predictors = list((out / "predictors").iterdir())
+    assert [p.name for p in predictors if not p.name.startswith(".")] == [
+        json.loads((out / "reach" / "ca1-s0" / "config.json").read_text())["predictor"].split("/")[-2]]
+    assert json.loads((out / "reach" / "none-s0" / "config.json").read_text())["predictor"] is None
+    # the report: one row per method, next to the paper's numbers
+    results = pd.read_csv(out / "report" / "results.csv")
+    assert list(results.method) == ["none", "ca1"] and list(results.best_n) == [2, 2]
+    md = (out / "report" / "report.md").read_text()
+    assert "| none | 90.00 +- 1.00 |" in md and "| ca1 | 95.00 +- 2.00 |" in md
+    assert (out / "report" / "reach" / "curves.png").exists()
+    assert json.loads((out / "spec.json").read_text())["experiments"]["reach"]["methods"] == ["none", "ca1"]
+    assert ray_processes(grid["ray_tmp"]) == []   # Ray shut down with the command
+    print(f"tiny grid: {grid['seconds']:.0f} s")
+
+
+def _runs_and_predictors(out):
+    # not the report (rebuilt), Tune's folder, or the lock files (they name their last holder)
+    return {p: b for p, b in tree_bytes(out).items() if not p.startswith(("report", "ray")) and not p.endswith(".lock")}
+
+
+@pytest.mark.timeout(120)
+def test_second_invocation_does_nothing_and_says_so(grid):
+    before = _runs_and_predictors(grid["out"])
+    r = ka_reproduce(grid["ray_tmp"], grid["spec"], "--out", grid["out"], "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("nothing to do: all 4 selected runs are finished"), r.stdout
+    assert len(list((grid["out"] / "ray").iterdir())) == 1, "a second Tune experiment"
+    assert _runs_and_predictors(grid["out"]) == before
+    r = ka_reproduce(grid["ray_tmp"], grid["spec"], "--out", grid["out"], "--report-only")
+    assert r.returncode == 0 and "report rebuilt" in r.stdout, r.stderr
+
+
+@pytest.mark.timeout(120)
+def test_an_out_of_another_spec_is_refused_naming_the_first_difference(grid, tmp_path):
+    other = write_spec(tmp_path, TINY_SPEC.replace("batches = 2", "batches = 3").replace("min_nominations = 2", "min_nominations = 3"))
+    before = tree_bytes(grid["out"])
+    r = ka_reproduce(grid["ray_tmp"], other, "--out", grid["out"], "--no-progress")
+    one_line_error(r, f"{grid['out']}/spec.json", "[reach] min_nominations is 2 there, 3 in", "choose another --out")
+    assert tree_bytes(grid["out"]) == before
+
+
+@pytest.mark.timeout(60)
+def test_spec_error_never_starts_ray_and_is_one_line(tmp_path, ray_tmp):
+    bad = write_spec(tmp_path, TINY_SPEC.replace('methods = ["none", "ca1"]', 'methods = ["none", "ca3"]'))
+    r = ka_reproduce(ray_tmp, bad, "--out", tmp_path / "out")
+    line = one_line_error(r, str(bad), "[reach] methods: unknown method 'ca3', expected one of none, ca1, ca2, zone")
+    assert line.startswith("ka reproduce: error: ")
+    assert r.returncode == 2
+    assert not (tmp_path / "out").exists()
+    assert not list(Path(ray_tmp).iterdir()), "a Ray session was started"
+    for args, words in ((("--only", "reach,slide"), ("--only slide: no such experiment",)),
+                        (("--seeds", "0,x"), ("--seeds 0,x: expected a comma-separated list of whole numbers",)),
+                        (("--epochs", "0"), ("--epochs 0",)),
+                        (("--report-only",), ("spec.json: missing",))):
+        r = ka_reproduce(ray_tmp, write_spec(tmp_path), "--out", tmp_path / "out", *args)
+        one_line_error(r, *words)
+        assert not (tmp_path / "out").exists()
+    assert not list(Path(ray_tmp).iterdir())
+
+
+@pytest.mark.timeout(60)
+def test_unreachable_address_is_one_line_within_seconds(tmp_path, ray_tmp):
+    import socket
+
+    with socket.socket() as s:   # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    start = time.monotonic()
+    r = ka_reproduce(ray_tmp, write_spec(tmp_path), "--out", tmp_path / "out", "--address", f"127.0.0.1:{port}")
+    assert time.monotonic() - start < 20
+    one_line_error(r, f"--address 127.0.0.1:{port}: no Ray cluster answers there")
+    assert not (tmp_path / "out").exists()

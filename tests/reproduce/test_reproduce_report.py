@@ -1,0 +1,108 @@
+"""The report from run directories written by hand (the trainer's progress.csv writer, the
+evaluator's eval.json summary): numbers, partial runs, zones, budget, figures."""
+
+import json
+
+import numpy as np
+import pandas as pd
+
+from kaoffline.data.lerobot_io import write_json_atomic
+from kaoffline.evaluate.core import success_summary
+from kaoffline.reproduce.report import moving_average, write_report
+from kaoffline.reproduce.runs import run_state
+from kaoffline.reproduce.spec import parse_spec, plan_runs
+from kaoffline.rl.train import write_progress
+
+SPEC = """
+[predictors.p]
+datasets = [{ policy = "random", episodes = 4, seed = 0 }]
+train = { epochs = 1, lr = 1e-3, seed = 0 }
+
+[experiments.slide]
+env = "FetchSlide-v4"
+zone = "all"
+workers = 4
+her = "final"
+methods = ["none", "ca1"]
+distribution_length = 5
+offset_length = "auto"
+min_nominations = 2
+epochs = 8
+seeds = [0, 1]
+eval_episodes = 40
+predictor = "p"
+paper = { none = [61.37, 1.29], ca1 = [68.77, 1.34] }
+"""
+
+# x of a goal decides its zone (the arm reaches x ~1.42 at y 0.75): 20 near, 20 far
+GOALS = np.array([[1.2, 0.75, 0.42]] * 20 + [[1.6, 0.75, 0.42]] * 20)
+
+
+def fake_run(run, epochs_done: int, success: np.ndarray | None, wall_per_epoch: float = 2.0) -> None:
+    """A run directory as the trainer and the evaluator leave it."""
+    from pathlib import Path
+
+    d = Path(run.dir)
+    d.mkdir(parents=True)
+    write_json_atomic(d / "config.json", {**run.train, "rollout_procs": 2})
+    write_progress(d, [{"epoch": e, "test_success_rate": e / 10, "train_success_rate": 0.0, "mean_q": -e / 2, "actor_loss": 0.0,
+                        "critic_loss": 0.0, "env_steps": 100 * e, "wall_time_s": wall_per_epoch * e, "episodes_stored": e,
+                        "credited_share": 0.0} for e in range(1, epochs_done + 1)])
+    if success is None:
+        return
+    for which, s in (("best", success), ("last", success[::-1] & False)):
+        out = d / f"eval-{which}"
+        out.mkdir()
+        distance = np.where(s, 0.01, 0.3)
+        np.savez(out / "episodes.npz", goal=GOALS, success=s, final_distance=distance)
+        write_json_atomic(out / "eval.json", success_summary(s, GOALS, distance))
+        write_json_atomic(out / "evaluated.json", {"epochs_trained": epochs_done, "checkpoint": which})
+
+
+def test_report_of_finished_and_partial_runs(tmp_path):
+    spec = parse_spec(SPEC, "s.toml")
+    runs = {r.id: r for r in plan_runs(spec, tmp_path)}
+    near_far = lambda near, far: np.array([True] * near + [False] * (20 - near) + [True] * far + [False] * (20 - far))  # noqa: E731
+    fake_run(runs["slide/none-s0"], 8, near_far(16, 4))        # 50% (near 80%, far 20%)
+    fake_run(runs["slide/none-s1"], 8, near_far(12, 8))        # 50%
+    fake_run(runs["slide/ca1-s0"], 8, near_far(20, 10))        # 75%
+    fake_run(runs["slide/ca1-s1"], 5, None)                    # interrupted at epoch 5 of 8
+    assert run_state(runs["slide/ca1-s1"]).label == "epoch 5/8" and run_state(runs["slide/none-s0"]).finished
+    # an evaluation of fewer epochs than the run has is stale: the run is not finished
+    write_json_atomic(tmp_path / "slide" / "ca1-s0" / "eval-last" / "evaluated.json", {"epochs_trained": 7})
+    assert run_state(runs["slide/ca1-s0"]).label == "trained, evaluation pending"
+    write_json_atomic(tmp_path / "slide" / "ca1-s0" / "eval-last" / "evaluated.json", {"epochs_trained": 8})
+
+    report = write_report(spec, list(runs.values()), tmp_path, "s.toml")
+    results = pd.read_csv(report / "results.csv")
+    assert list(results.method) == ["none", "ca1"]
+    none, ca1 = results.iloc[0], results.iloc[1]
+    assert (none.best_mean, none.best_std, none.best_n, none.paper_mean) == (50.0, 0.0, 2, 61.37)
+    assert (ca1.best_mean, ca1.best_n, ca1.unfinished) == (75.0, 1, "s1: epoch 5/8")
+    assert none.last_mean == 0.0
+
+    md = (report / "report.md").read_text()
+    assert "| none | 61.37 +- 1.29 | 50.00 +- 0.00 (n=2) | 0.00 +- 0.00 | 8 epochs x 4 workers, 2 seeds, 40 eval episodes |" in md
+    assert "| ca1 | 68.77 +- 1.34 | 75.00 +- 0.00 (n=1) (s1: epoch 5/8) |" in md
+    # per zone: near 80 and 60 -> 70 +- 10; pooled 28 of 40
+    assert "| none | 70.0 +- 10.0 (n=2); pooled 70.0 [" in md and "] of 40 | 30.0 +- 10.0 (n=2); pooled 30.0 [" in md
+    assert "2-epoch moving average" in md   # 8 epochs: a quarter of them
+
+    table = pd.read_csv(report / "runs.csv")
+    partial = table[table.run == "slide/ca1-s1"].iloc[0]
+    assert (partial.epochs_done, partial.finished, partial.wall_time_s, partial.cpus) == (5, False, 10.0, 2)
+    assert np.isclose(table.cpu_hours.sum(), (3 * 16 + 10) * 2 / 3600)
+    assert "CPU-hours" in md and "Planning the whole grid" in md
+    for name in ("curves.png", "dot-maps-none.png", "failure-distance-none.png", "dot-maps-ca1.png"):
+        assert (report / "slide" / name).stat().st_size > 1000, name
+    # a second build replaces the first whole
+    (report / "stale.txt").write_text("x")
+    assert not (write_report(spec, list(runs.values()), tmp_path, "s.toml") / "stale.txt").exists()
+    assert not list(tmp_path.glob(".report*"))
+    assert json.loads(json.dumps(results.to_dict()))   # plain values
+
+
+def test_moving_average_matches_its_definition():
+    x = np.array([0, 1, 1, 0, 1.0])
+    np.testing.assert_allclose(moving_average(x, 2), [0, 0.5, 1, 0.5, 0.5])
+    np.testing.assert_allclose(moving_average(x, 50), np.cumsum(x) / np.arange(1, 6))

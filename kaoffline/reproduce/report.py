@@ -69,19 +69,23 @@ def gather(runs: list[Run]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _mean_std(values: pd.Series) -> tuple[float, float, int]:
+def mean_std(values: pd.Series) -> tuple[float, float, int]:
+    """(mean, sample std (n - 1 in the denominator: with 2-3 seeds the population std understates
+    the spread by 1.2-1.4x), n) of the finished seeds; std is NaN for one seed."""
     v = values.dropna().to_numpy()
-    return (float(v.mean()), float(v.std()), len(v)) if len(v) else (np.nan, np.nan, 0)
+    if not len(v):
+        return (np.nan, np.nan, 0)
+    return (float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else np.nan, len(v))
 
 
 def summarize(spec: dict, runs: pd.DataFrame) -> pd.DataFrame:
     """One row per experiment and method: best and last policy success over the finished seeds
-    (mean, population std, n) next to the paper's, and which runs are not finished."""
+    (mean, sample std, n) next to the paper's, and which runs are not finished."""
     rows = []
     for name, e in spec["experiments"].items():
         for method in e["methods"]:
             mine = runs[(runs.experiment == name) & (runs.method == method)] if len(runs) else runs
-            best, last = _mean_std(mine.best_success), _mean_std(mine.last_success)
+            best, last = mean_std(mine.best_success), mean_std(mine.last_success)
             paper = e["paper"].get(method, [np.nan, np.nan])
             unfinished = [f"s{r.seed}: {r.status}" for r in mine.itertuples() if not r.finished]
             rows.append({"experiment": name, "method": method, "paper_mean": paper[0], "paper_std": paper[1],
@@ -94,7 +98,9 @@ def summarize(spec: dict, runs: pd.DataFrame) -> pd.DataFrame:
 
 # -- markdown -----------------------------------------------------------------------------------
 def _pm(mean: float, std: float) -> str:
-    return "-" if np.isnan(mean) else f"{mean:.2f} +- {std:.2f}"
+    if np.isnan(mean):
+        return "-"
+    return f"{mean:.2f}" if np.isnan(std) else f"{mean:.2f} +- {std:.2f}"
 
 
 def md_table(header: list[str], rows: list[list]) -> str:
@@ -129,9 +135,10 @@ def zones_table(runs: pd.DataFrame, spec: dict, experiment: str) -> str:
             if not n:
                 cells.append("-")
                 continue
-            mean, std, seeds = _mean_std(mine[f"{zone}_success"])
+            mean, std, seeds = mean_std(mine[f"{zone}_success"])
             lo, hi = wilson_interval(k, n)
-            cells.append(f"{mean:.1f} +- {std:.1f} (n={seeds}); pooled {100 * k / n:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] of {n}")
+            spread = f"{mean:.1f}" if np.isnan(std) else f"{mean:.1f} +- {std:.1f}"
+            cells.append(f"{spread} (n={seeds}); pooled {100 * k / n:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] of {n}")
         rows.append(cells)
     return md_table(["method", "near: mean +- std over seeds; pooled [95% interval] of episodes", "far"], rows)
 
@@ -242,7 +249,7 @@ def write_report(spec: dict, runs: list[Run], out: str | Path, spec_path: str) -
     md = [f"# ka reproduce: {spec_path}", "",
           f"{n_done} of {len(runs)} runs finished. Success in percent on each run's evaluation episodes "
           "(the same goals for every run: seed 0 of the evaluation stream), mean +- std over the finished seeds "
-          "(population std), n = seeds; `ours best` is `checkpoints/best` (the epoch of the best test success), "
+          "(sample std over seeds), n = seeds; `ours best` is `checkpoints/best` (the epoch of the best test success), "
           "`ours last` is `checkpoints/last`. The paper's numbers are its Tables 1-3.", ""]
     for name, e in spec["experiments"].items():
         folder = tmp / name

@@ -100,6 +100,10 @@ def check_resumable(run: Run) -> None:
         if key in run.spec_keys and saved.get(key) != run.train.get(key):
             raise SpecError(f"{path}: this run directory holds a run with {key}={json.dumps(saved.get(key))}, the spec "
                             f"asks for {key}={json.dumps(run.train.get(key))}; choose another --out (or the spec it was run with)")
+    done = run_state(run).epochs_done
+    if done > run.epochs:   # the report would show its numbers under the smaller budget
+        raise SpecError(f"{Path(run.dir) / 'progress.csv'}: {run.id} has trained {done} epochs, more than the {run.epochs} "
+                        f"asked; ask for {done} or more (--epochs), or use another --out")
 
 
 def lock_path(run: Run) -> Path:

@@ -7,8 +7,9 @@
   pickle, `torch.load(weights_only=False)`, could).
 - `checkpoints/replay/<first>-<stop>.npz`: the replay buffer in append-only chunks, one per
   epoch, holding the episodes stored with serial numbers first..stop-1. An epoch writes only its
-  new episodes (a 4-worker Slide run holds 4e6 transitions, ~0.6 GB, by its last epoch); a resume
-  reads the chunks up to the count the checkpoint committed. Loaded with `allow_pickle=False`.
+  new episodes (a 4-worker Slide run holds 4e6 transitions, ~0.6 GB, by its last epoch); the
+  checkpoint names the chunks it commits, and a resume reads those alone. Loaded with
+  `allow_pickle=False`.
 """
 
 from __future__ import annotations
@@ -106,37 +107,47 @@ def _chunks(folder: Path) -> list[tuple[int, int, Path]]:
     return sorted(out)
 
 
-def save_replay_chunk(folder: Path, replay: EpisodeReplay, saved: int) -> None:
-    """Write the episodes stored since serial `saved` as one chunk (atomic: written beside, renamed)."""
+def save_replay_chunk(folder: Path, replay: EpisodeReplay, saved: int, committed: list[list[int]]) -> list[list[int]]:
+    """Write the episodes stored since serial `saved` as one chunk (atomic: written beside,
+    renamed); return the (first, stop) of the chunks the next checkpoint commits: those of
+    `committed` still holding a held episode, and the new one."""
     folder.mkdir(parents=True, exist_ok=True)
+    oldest = replay.stored - replay.size
+    keep = [[a, b] for a, b in committed if b > oldest]
     first = max(saved, replay.stored - replay.max_episodes)
     if first >= replay.stored:
-        return
+        return keep
     rows = np.arange(first, replay.stored) % replay.max_episodes
     tmp = folder / f".{first:010d}-{replay.stored:010d}.tmp.npz"
     np.savez(tmp, **{k: replay.data[k][rows] for k in CHUNK_FIELDS})
     os.replace(tmp, folder / f"{first:010d}-{replay.stored:010d}.npz")
+    return keep + [[first, replay.stored]]
 
 
-def prune_replay_chunks(folder: Path, replay: EpisodeReplay) -> None:
-    """Drop chunks whose episodes have all been overwritten, and any beyond the committed count."""
-    oldest = replay.stored - replay.size
+def prune_replay_chunks(folder: Path, committed: list[list[int]]) -> None:
+    """Drop every chunk the checkpoint does not commit: overwritten ones, and any an interrupted
+    epoch left."""
+    keep = {(a, b) for a, b in committed}
     for first, stop, p in _chunks(folder):
-        if stop <= oldest or first >= replay.stored:
+        if (first, stop) not in keep:
             p.unlink()
     for p in folder.glob(".*.tmp.npz"):
         p.unlink()
 
 
 def load_replay(folder: Path, replay: EpisodeReplay, counters: dict, future_keys: np.ndarray | None) -> None:
-    """Fill `replay` with the committed episodes: serial s lives in row s % max_episodes."""
+    """Fill `replay` with the committed episodes (the chunks `counters["chunks"]` names):
+    serial s lives in row s % max_episodes."""
     size, stored = int(counters["size"]), int(counters["stored"])
     oldest = stored - size
     covered = np.zeros(size, bool)
-    for first, stop, p in _chunks(folder):
+    for first, stop in counters["chunks"]:
+        p = folder / f"{int(first):010d}-{int(stop):010d}.npz"
         lo, hi = max(first, oldest), min(stop, stored)
         if lo >= hi:
             continue
+        if covered[lo - oldest:hi - oldest].any():
+            raise CheckpointError(f"{p}: overlaps another committed replay chunk")
         try:
             with np.load(p, allow_pickle=False) as z:
                 part = {k: z[k] for k in CHUNK_FIELDS}

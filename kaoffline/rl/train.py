@@ -134,7 +134,7 @@ class Trainer:
         # one buffer_size buffer per worker, as the reference's one per MPI process: a 4-worker
         # 200-epoch Slide run (4e6 transitions) never overwrites (7,614 bytes an episode: 0.61 GB)
         self.replay = EpisodeReplay(self.obs_dim, capacity=cfg.buffer_size * cfg.workers)
-        self.replay_saved = 0   # episodes already in the replay chunks on disk
+        self.replay_saved, self.replay_chunks = 0, []   # episodes already in chunks on disk; the chunks committed
         self.acfg = AnnotateConfig(strategy=cfg.ca if cfg.ca != "none" else "ca1", distribution_length=cfg.distribution_length,
                                    offset_length=cfg.offset_length, min_nominations=cfg.min_nominations,
                                    threshold=self.threshold)
@@ -266,21 +266,21 @@ class Trainer:
             _atomic_dir(self.run / "checkpoints" / "best", lambda f: write_policy(f, self.agent, self.cfg, extra))
         replay = self.replay
         oldest = replay.stored - replay.size
+        chunks = self.run / "checkpoints" / "replay"
+        committed = save_replay_chunk(chunks, replay, self.replay_saved, self.replay_chunks)   # before `last` commits it
         state = {"agent": self.agent.state_dict(), "epoch": self.epoch, "env_steps": self.env_steps,
                  "rollouts": self.rollouts, "best": self.best, "best_epoch": self.best_epoch, "wall": self.wall,
                  "rng": self.rng.bit_generator.state, "history": self.history,
-                 "replay": {"size": replay.size, "stored": replay.stored,
+                 "replay": {"size": replay.size, "stored": replay.stored, "chunks": committed,
                             "future_keys": replay.data["future_keys"][np.arange(oldest, replay.stored) % replay.max_episodes]}}
-        chunks = self.run / "checkpoints" / "replay"
-        save_replay_chunk(chunks, replay, self.replay_saved)   # before `last`: what it commits is on disk
 
         def write_last(folder: Path) -> None:
             save_state(folder, state)
             write_policy(folder, self.agent, self.cfg, extra)
 
         _atomic_dir(self.run / "checkpoints" / "last", write_last)
-        self.replay_saved = replay.stored
-        prune_replay_chunks(chunks, replay)
+        self.replay_saved, self.replay_chunks = replay.stored, committed
+        prune_replay_chunks(chunks, committed)
         write_progress(self.run, self.history)
         plot_curves({"run": self.history}, self.run / "curves.png", f"{self.cfg.env_id} ca={self.cfg.ca} her={self.cfg.her}")
 
@@ -293,10 +293,11 @@ class Trainer:
             self.rng.bit_generator.state = state["rng"]
             self.history = state["history"]
             replay = state["replay"]
+            load_replay(self.run / "checkpoints" / "replay", self.replay, replay, replay["future_keys"])
+            self.replay_chunks = [[int(a), int(b)] for a, b in replay["chunks"]]
         except (KeyError, TypeError, ValueError, RuntimeError) as e:
             raise CheckpointError(f"{folder / 'trainer.json'}: not the trainer state this version writes "
                                   f"({type(e).__name__}: {str(e)[:100]})") from None
-        load_replay(self.run / "checkpoints" / "replay", self.replay, replay, replay["future_keys"])
         self.replay_saved = self.replay.stored
 
     # -- recording ------------------------------------------------------------------------------
@@ -350,6 +351,8 @@ def _train(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle) -> dict
         if run.exists() and any(p.name not in ("checkpoints",) for p in run.iterdir()) and not (run / "config.json").exists():
             raise TrainError(f"{run}: exists and is not a `ka train policy` run directory; choose another --out")
         run.mkdir(parents=True, exist_ok=True)
+        # no checkpoint to continue: whatever an attempt killed before its first one left is not this run's
+        shutil.rmtree(run / "checkpoints", ignore_errors=True)
         write_json_atomic(run / "config.json", asdict(cfg))
         trainer.load_datasets()
         resumed = 0

@@ -19,6 +19,7 @@ from reproduce_helpers import (
     one_line_error,
     ray_processes,
     ray_tmp,  # noqa: F401  (a fixture)
+    wait_for,
     write_spec,
 )
 
@@ -66,7 +67,8 @@ def test_tiny_grid_trains_evaluates_and_reports(grid):
     assert "| none | 90.00 +- 1.00 |" in md and "| ca1 | 95.00 +- 2.00 |" in md
     assert (out / "report" / "reach" / "curves.png").exists()
     assert json.loads((out / "spec.json").read_text())["experiments"]["reach"]["methods"] == ["none", "ca1"]
-    assert ray_processes(grid["ray_tmp"]) == []   # Ray shut down with the command
+    # Ray shut down with the command: its last helper processes exit within seconds (longer on a busy machine)
+    wait_for(lambda: ray_processes(grid["ray_tmp"]) == [], 60, "Ray's processes to exit after the command")
     print(f"tiny grid: {grid['seconds']:.0f} s")
 
 

@@ -8,7 +8,7 @@ import pandas as pd
 
 from kaoffline.data.lerobot_io import write_json_atomic
 from kaoffline.evaluate.core import success_summary
-from kaoffline.reproduce.report import moving_average, write_report
+from kaoffline.reproduce.report import mean_std, moving_average, write_report
 from kaoffline.reproduce.runs import run_state
 from kaoffline.reproduce.spec import parse_spec, plan_runs
 from kaoffline.rl.train import write_progress
@@ -83,9 +83,9 @@ def test_report_of_finished_and_partial_runs(tmp_path):
 
     md = (report / "report.md").read_text()
     assert "| none | 61.37 +- 1.29 | 50.00 +- 0.00 (n=2) | 0.00 +- 0.00 | 8 epochs x 4 workers, 2 seeds, 40 eval episodes |" in md
-    assert "| ca1 | 68.77 +- 1.34 | 75.00 +- 0.00 (n=1) (s1: epoch 5/8) |" in md
-    # per zone: near 80 and 60 -> 70 +- 10; pooled 28 of 40
-    assert "| none | 70.0 +- 10.0 (n=2); pooled 70.0 [" in md and "] of 40 | 30.0 +- 10.0 (n=2); pooled 30.0 [" in md
+    assert "| ca1 | 68.77 +- 1.34 | 75.00 (n=1) (s1: epoch 5/8) |" in md
+    # per zone: near 80 and 60 -> 70 +- 14.1 (sample std: sqrt((10^2 + 10^2) / 1)); pooled 28 of 40
+    assert "| none | 70.0 +- 14.1 (n=2); pooled 70.0 [" in md and "] of 40 | 30.0 +- 14.1 (n=2); pooled 30.0 [" in md
     assert "2-epoch moving average" in md   # 8 epochs: a quarter of them
 
     table = pd.read_csv(report / "runs.csv")
@@ -106,3 +106,24 @@ def test_moving_average_matches_its_definition():
     x = np.array([0, 1, 1, 0, 1.0])
     np.testing.assert_allclose(moving_average(x, 2), [0, 0.5, 1, 0.5, 0.5])
     np.testing.assert_allclose(moving_average(x, 50), np.cumsum(x) / np.arange(1, 6))
+
+
+def test_mean_and_sample_std_over_seeds():
+    mean, std, n = mean_std(pd.Series([40.0, 60.0, np.nan]))       # an unfinished seed is left out
+    assert (mean, n) == (50.0, 2) and abs(std - 14.142135623730951) < 1e-12   # sqrt(((-10)^2 + 10^2) / (2 - 1))
+    mean, std, n = mean_std(pd.Series([70.0]))
+    assert (mean, n) == (70.0, 1) and np.isnan(std)
+
+
+def test_a_budget_below_what_a_run_trained_is_refused(tmp_path):
+    import pytest
+
+    from kaoffline.reproduce.runs import check_resumable
+    from kaoffline.reproduce.spec import SpecError
+
+    runs = {r.id: r for r in plan_runs(parse_spec(SPEC, "s.toml"), tmp_path)}
+    fake_run(runs["slide/none-s0"], 8, None)
+    check_resumable(runs["slide/none-s0"])                                  # 8 of 8: fine
+    short = {r.id: r for r in plan_runs(parse_spec(SPEC.replace("epochs = 8", "epochs = 5"), "s.toml"), tmp_path)}
+    with pytest.raises(SpecError, match="trained 8 epochs, more than the 5 asked"):
+        check_resumable(short["slide/none-s0"])

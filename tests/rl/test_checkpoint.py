@@ -80,21 +80,44 @@ def test_resume_restores_the_replay_and_the_rng_bit_for_bit(tmp_path):
     assert {k: v for k, v in a.items() if k != "wall_time_s"} == {k: v for k, v in b.items() if k != "wall_time_s"}
 
 
-def test_a_chunk_of_an_uncommitted_epoch_is_ignored(tmp_path):
-    t = Trainer(tiny(tmp_path / "run"))
+def _chunk_names(run):
+    return sorted(tuple(int(x) for x in p.stem.split("-")) for p in (run / "checkpoints/replay").glob("*.npz"))
+
+
+def test_chunks_of_an_uncommitted_epoch_or_an_earlier_attempt_are_never_read(tmp_path):
+    from kaoffline.rl.checkpoint import save_replay_chunk
+
+    run = tmp_path / "run"
+    t = Trainer(tiny(run, epochs=3))
     t.run_epoch()
     t.save()
     stored = t.replay.stored
-    t.replay.store({k: t.replay.data[k][:3].copy() for k in ("o", "ag", "g", "u")})
+    # an epoch that wrote its chunk and was killed before `last`: more episodes than a real epoch stores
+    t.replay.store({k: np.full_like(t.replay.data[k][:9], 7.0) for k in ("o", "ag", "g", "u")})
+    save_replay_chunk(run / "checkpoints/replay", t.replay, 0, [])         # (0, stored + 9): overlaps everything
+    t2 = Trainer(tiny(run, epochs=3))
+    t2.restore(run / "checkpoints/last")
+    assert t2.replay.stored == stored and not (t2.replay.data["o"][:stored] == 7.0).any()
+    for _ in range(2):
+        t2.run_epoch()
+        t2.save()
+    names = _chunk_names(run)
+    assert all(b <= c for (_, b), (c, _) in zip(names, names[1:]))           # disjoint: the leftover is gone
+    t3 = Trainer(tiny(run, epochs=3))
+    t3.restore(run / "checkpoints/last")
+    for k, v in _replay_arrays(t2).items():
+        np.testing.assert_array_equal(_replay_arrays(t3)[k], v, err_msg=k)
+
+
+def test_a_fresh_start_drops_what_an_attempt_killed_before_its_first_checkpoint_left(tmp_path):
     from kaoffline.rl.checkpoint import save_replay_chunk
 
-    save_replay_chunk(tmp_path / "run/checkpoints/replay", t.replay, stored)   # written, then killed before `last`
-    t2 = Trainer(tiny(tmp_path / "run"))
-    t2.restore(tmp_path / "run/checkpoints/last")
-    assert t2.replay.stored == stored
-    t2.run_epoch()
-    t2.save()
-    assert all(int(p.stem.split("-")[0]) < t2.replay.stored for p in (tmp_path / "run/checkpoints/replay").glob("*.npz"))
+    run = tmp_path / "run"
+    t = Trainer(tiny(run, cycles=3))
+    t.run_epoch()
+    save_replay_chunk(run / "checkpoints/replay", t.replay, 0, [])          # then killed: no `last`
+    train_policy(tiny(run, epochs=2))                                        # another run in the same --out
+    assert _chunk_names(run) == [(0, 4), (4, 8)]                             # 2 cycles x 2 episodes an epoch
 
 
 def test_a_pickled_checkpoint_is_never_loaded(tmp_path):

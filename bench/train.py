@@ -3,7 +3,9 @@
     .venv/bin/python bench/train.py --cycles 50          # needs: uv sync --group bench
 
 The paper's FetchPush configuration, 1 worker: an epoch is `cycles` x (2 episodes + 40 batches of
-256) and 10 deterministic test episodes; both sides use 3 x 256 ReLU actor and critic, Adam 1e-3,
+256) and 10 deterministic test episodes (in process; `--whole` runs whole `ka train policy
+--epochs 1` processes with the trainer's defaults: 20 test episodes per worker, and the paper's
+4-worker FetchSlide configuration); both sides use 3 x 256 ReLU actor and critic, Adam 1e-3,
 gamma 0.98, HER `future` with k = 4, one learner thread. SB3 runs `learn(cycles x 100 steps)` with
 train_freq = 2 episodes and gradient_steps = 40, then 10 test episodes. SB3 has no once-per-cycle
 polyak (it averages after every gradient step, tau = 0.05): that costs it 40x more target updates,
@@ -66,7 +68,8 @@ def our_epoch(cycles: int, seed: int, work: Path, **kw) -> tuple[float, float]:
     from kaoffline.rl import PolicyTrainConfig, Trainer
 
     out = work / f"run-{len(list(work.iterdir()))}"
-    trainer = Trainer(PolicyTrainConfig(env_id="FetchPush-v4", out=str(out), cycles=cycles, seed=seed, **kw))
+    # 10 test episodes, as SB3's epoch here (the trainer's default is the reference's 20 per worker)
+    trainer = Trainer(PolicyTrainConfig(env_id="FetchPush-v4", out=str(out), cycles=cycles, seed=seed, test_episodes=10, **kw))
     if trainer.pool is not None:
         trainer.pool.wait_ready()   # process start-up is not part of an epoch
     try:

@@ -161,7 +161,7 @@ def _run_grid(runs, pending, states, selected, out: Path, address, max_failures:
         say(f"ka reproduce: {len(pending)} of {len(runs)} runs to do on {'the cluster at ' + address if address else 'this machine'} "
             f"({cores} CPUs{' on the largest node' if address else ''})")
         _build_predictors(pending, selected, out, cores, say, ray, build_predictor)
-        cpus = {r.id: min(r.workers, cores) for r in pending}
+        cpus = {r.id: min(r.trial_cpus or r.workers, cores) for r in pending}
         payload = {r.id: asdict(r) for r in pending}
         trainable = tune.with_resources(tune.with_parameters(train_run, runs=payload, cpus=cpus),
                                         lambda config: {"cpu": cpus[config["run"]]})

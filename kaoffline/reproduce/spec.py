@@ -31,14 +31,14 @@ class SpecError(DataError):
 
 EXPERIMENT_KEYS = ("env", "zone", "workers", "her", "methods", "distribution_length", "offset_length",
                    "min_nominations", "epochs", "seeds", "eval_episodes")
-OPTIONAL_KEYS = {"predictor": None, "priority": 0, "paper": {}}
+OPTIONAL_KEYS = {"predictor": None, "priority": 0, "paper": {}, "trial_cpus": None}
 # the training settings a spec may change (tests use them for tiny runs); the rest are the paper's
 TRAINING_KEYS = ("cycles", "batches", "batch_size", "test_episodes", "episodes_per_worker", "precision", "learner_threads")
 DATASET_KEYS = {"policy": None, "episodes": None, "seed": None, "noise_std": 0.0, "random_eps": 0.0, "zone": "all"}
 PREDICTOR_TRAIN_KEYS = {"epochs": None, "lr": None, "seed": None, "batch_size": 128, "horizon": 50}
 # keys an experiment may change between invocations on one --out: they add, drop or extend runs
 # without changing any run that exists (epochs: a run continues to the new count)
-FREE_KEYS = ("methods", "seeds", "epochs", "priority", "paper")
+FREE_KEYS = ("methods", "seeds", "epochs", "priority", "paper", "trial_cpus")
 RESERVED_NAMES = ("predictors", "report", "ray")
 # the PolicyTrainConfig fields every run's spec decides
 RUN_FIELDS = ("env_id", "zone", "ca", "her", "workers", "seed", "datasets", "predictor", "distribution_length",
@@ -59,6 +59,7 @@ class Run:
     workers: int
     epochs: int
     eval_episodes: int
+    trial_cpus: int | None     # CPUs a trial asks for; None: min(workers, cores)
     predictor_key: str | None  # the predictor this run needs (`--out/predictors/<key>`), if any
     spec_keys: list[str]      # the PolicyTrainConfig fields the spec decides (the rest: the trainer's defaults)
 
@@ -202,6 +203,11 @@ def _check_experiment(path: str, name: str, exp: dict, recipes: dict) -> dict:
     if not _is_int(priority):
         where.fail("priority", f"{priority!r}: expected a whole number (lower runs first)")
     e["priority"] = priority
+    # the CPUs a trial asks Ray for (its rollout processes); None: min(workers, the node's cores)
+    trial_cpus = exp.get("trial_cpus")
+    if trial_cpus is not None:
+        where.pos_int("trial_cpus", trial_cpus)
+    e["trial_cpus"] = trial_cpus
 
     # only what the spec sets: the rest follows the trainer's defaults (its resume check guards them)
     training = {k: exp[k] for k in TRAINING_KEYS if k in exp}
@@ -337,7 +343,8 @@ def plan_runs(spec: dict, out: str | Path) -> list[Run]:
                 decided = [*RUN_FIELDS, *(k for k, v in e["training"].items() if (k, v) != ("precision", "auto"))]
                 runs.append(Run(experiment=name, method=method, seed=seed, dir=str(run_dir), train=asdict(cfg),
                                 env=e["env"], zone=e["zone"], workers=e["workers"], epochs=e["epochs"],
-                                eval_episodes=e["eval_episodes"], predictor_key=key, spec_keys=decided))
+                                eval_episodes=e["eval_episodes"], trial_cpus=e.get("trial_cpus"), predictor_key=key,
+                                spec_keys=decided))
     order = {name: i for i, name in enumerate(spec["experiments"])}
     return sorted(runs, key=lambda r: (spec["experiments"][r.experiment]["priority"], r.seed, order[r.experiment],
                                        spec["experiments"][r.experiment]["methods"].index(r.method)))

@@ -79,6 +79,7 @@ def _bad(text: str, tmp_path) -> str:
     # a default is checked in the experiment that takes it
     ('her = "final"', 'her = "past"', "[reach] her: unknown her strategy 'past', expected one of future, final, none"),
     ('workers = 1', 'workers = 0', "[reach] workers: 0: expected a positive whole number"),
+    ('workers = 1', 'workers = 1\ntrial_cpus = 0', "[reach] trial_cpus: 0: expected a positive whole number"),
     ('offset_length = "auto"', 'offset_length = "soon"', "[reach] offset_length: 'soon': expected \"auto\""),
     ('seeds = [0, 1]', 'seeds = [0, 0]', "[reach] seeds: a seed is listed twice"),
     ('predictor = "tiny"', 'predictor = "huge"', "[reach] predictor: unknown predictor 'huge', expected one of tiny"),
@@ -130,3 +131,10 @@ def test_recorded_epochs_are_the_last_asked():
     only_reach = parse_spec(TINY_SPEC, "b.toml")
     third = recorded_grid(second, only_reach, select(only_reach, "b", None, None, None), epochs_given=False)
     assert set(third["experiments"]) == {"other", "reach"}
+
+
+def test_trial_cpus_decide_the_trials_resources_and_may_change(tmp_path):
+    spec = parse_spec(TINY_SPEC.replace('workers = 1', 'workers = 1\ntrial_cpus = 1'), "s.toml")
+    assert {r.trial_cpus for r in plan_runs(spec, tmp_path)} == {1}
+    assert {r.trial_cpus for r in plan_runs(parse_spec(TINY_SPEC, "s.toml"), tmp_path)} == {None}
+    check_same_grid(recorded_grid(None, spec, spec, False), parse_spec(TINY_SPEC, "s.toml"), "spec.json", "s.toml")

@@ -1,6 +1,6 @@
 """The paper's formulas (section III-B), one function each, numpy in and numpy out.
 
-Indexing (DESIGN.md): `table[t, j]` is the prediction made from input t = (s_t, g, a_t) of the
+Indexing: `table[t, j]` is the prediction made from input t = (s_t, g, a_t) of the
 converted reward at index i = t + j, i.e. P_{t, r_{t+j}}; p = table.shape[1] is the prediction
 length. Rewards are per transition: `rewards[t]` is r_t, the reward of action a_t.
 

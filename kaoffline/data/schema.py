@@ -16,7 +16,7 @@ class DataError(ValueError):
 
 
 def collect_features(obs_dim: int = 25) -> dict[str, dict]:
-    """LeRobot feature spec of a collected dataset (DESIGN.md, data contract)."""
+    """LeRobot feature spec of a collected dataset: the data contract (README, "A frame is one transition")."""
     f32, boolean = "float32", "bool"
     return {
         "observation.state": {"dtype": f32, "shape": (obs_dim,), "names": None},

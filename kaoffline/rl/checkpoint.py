@@ -4,7 +4,7 @@
   moments, normalisers) in safetensors, and the rest (counters, rng state, history, Adam's
   settings) as JSON whose tree names each array by key. Loading builds only dicts, lists,
   tuples, numbers, strings and arrays: a shared run directory cannot run code on resume (a
-  pickle, `torch.load(weights_only=False)`, could).
+  pickled state could).
 - `checkpoints/replay/<first>-<stop>.npz`: the replay buffer in append-only chunks, one per
   epoch, holding the episodes stored with serial numbers first..stop-1. An epoch writes only its
   new episodes (a 4-worker Slide run holds 4e6 transitions, ~0.6 GB, by its last epoch); the

@@ -117,7 +117,7 @@ def save_replay_chunk(folder: Path, replay: EpisodeReplay, saved: int, committed
     first = max(saved, replay.stored - replay.max_episodes)
     if first >= replay.stored:
         return keep
-    rows = np.arange(first, replay.stored) % replay.max_episodes
+    rows = replay.rows(first, replay.stored)
     tmp = folder / f".{first:010d}-{replay.stored:010d}.tmp.npz"
     np.savez(tmp, **{k: replay.data[k][rows] for k in CHUNK_FIELDS})
     os.replace(tmp, folder / f"{first:010d}-{replay.stored:010d}.npz")
@@ -139,6 +139,9 @@ def load_replay(folder: Path, replay: EpisodeReplay, counters: dict, future_keys
     """Fill `replay` with the committed episodes (the chunks `counters["chunks"]` names):
     serial s lives in row s % max_episodes."""
     size, stored = int(counters["size"]), int(counters["stored"])
+    if size != min(stored, replay.max_episodes):
+        raise CheckpointError(f"{folder}: the checkpoint holds {size} of {stored} episodes, a buffer of "
+                              f"{replay.max_episodes} would hold {min(stored, replay.max_episodes)}")
     oldest = stored - size
     covered = np.zeros(size, bool)
     for first, stop in counters["chunks"]:
@@ -155,13 +158,12 @@ def load_replay(folder: Path, replay: EpisodeReplay, counters: dict, future_keys
             raise CheckpointError(f"{p}: replay chunk cannot be read ({type(e).__name__}: {str(e)[:100]})") from None
         if any(len(v) != stop - first for v in part.values()):
             raise CheckpointError(f"{p}: holds {len(part['u'])} episodes, its name says {stop - first}")
-        rows = np.arange(lo, hi) % replay.max_episodes
+        rows = replay.rows(lo, hi)
         for k, v in part.items():
             replay.data[k][rows] = v[lo - first:hi - first]
         covered[lo - oldest:hi - oldest] = True
     if not covered.all():
         missing = oldest + int(np.flatnonzero(~covered)[0])
         raise CheckpointError(f"{folder}: no replay chunk holds episode {missing} (the checkpoint holds {oldest}..{stored - 1})")
-    replay.size, replay.stored, replay.next = size, stored, stored % replay.max_episodes
-    rows = np.arange(oldest, stored) % replay.max_episodes
-    replay.data["future_keys"][rows] = future_keys if future_keys is not None else UNKNOWN_KEY
+    replay.stored = stored
+    replay.data["future_keys"][replay.rows(oldest, stored)] = future_keys if future_keys is not None else UNKNOWN_KEY

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 
-FIELDS = ("o", "ag", "g", "u", "r_orig", "r_final", "future_keys")
 UNKNOWN_KEY = -2   # a `future_keys` entry not worked out yet
 
 
@@ -37,19 +36,15 @@ class EpisodeReplay:
                      "g": np.empty((n, t, goal_dim), np.float32), "u": np.empty((n, t, action_dim), np.float32),
                      "r_orig": np.empty((n, t), np.float32), "r_final": np.empty((n, t), np.float32),
                      "future_keys": np.empty((n, t + 1), np.int16)}
-        self.size = 0          # episodes held
-        self.next = 0          # row the next episode goes to
         self.stored = 0        # episodes ever stored
 
     def store(self, rows: dict[str, np.ndarray]) -> np.ndarray:
         """Store E episodes (row layout); returns the rows they went to."""
         e = len(rows["u"])
-        idx = (self.next + np.arange(e)) % self.max_episodes
+        idx = self.rows(self.stored, self.stored + e)
         for k, v in rows.items():
             self.data[k][idx] = v
         self.data["future_keys"][idx] = UNKNOWN_KEY   # a new episode in the row: nothing worked out for it yet
-        self.next = int((self.next + e) % self.max_episodes)
-        self.size = min(self.size + e, self.max_episodes)
         self.stored += e
         return idx
 
@@ -58,18 +53,19 @@ class EpisodeReplay:
         return {k: v[: self.size] for k, v in self.data.items()}
 
     @property
+    def size(self) -> int:
+        """Episodes held."""
+        return min(self.stored, self.max_episodes)
+
+    @property
+    def next(self) -> int:
+        """The row the next episode goes to."""
+        return self.stored % self.max_episodes
+
+    def rows(self, first: int, stop: int) -> np.ndarray:
+        """The rows holding the episodes stored first..stop-1 (counted from the first ever stored)."""
+        return np.arange(first, stop) % self.max_episodes
+
+    @property
     def transitions(self) -> int:
         return self.size * self.horizon
-
-    def state_dict(self) -> dict[str, np.ndarray]:
-        out = {k: v[: self.size].copy() for k, v in self.data.items()}
-        out["counters"] = np.array([self.size, self.next, self.stored], np.int64)
-        return out
-
-    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        self.size, self.next, self.stored = (int(x) for x in state["counters"])
-        for k in FIELDS:
-            if k == "future_keys" and k not in state:   # a checkpoint from before the field existed
-                self.data[k][: self.size] = UNKNOWN_KEY
-                continue
-            self.data[k][: self.size] = state[k]

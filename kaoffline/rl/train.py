@@ -272,7 +272,7 @@ class Trainer:
                  "rollouts": self.rollouts, "best": self.best, "best_epoch": self.best_epoch, "wall": self.wall,
                  "rng": self.rng.bit_generator.state, "history": self.history,
                  "replay": {"size": replay.size, "stored": replay.stored, "chunks": committed,
-                            "future_keys": replay.data["future_keys"][np.arange(oldest, replay.stored) % replay.max_episodes]}}
+                            "future_keys": replay.data["future_keys"][replay.rows(oldest, replay.stored)]}}
 
         def write_last(folder: Path) -> None:
             save_state(folder, state)

@@ -11,6 +11,7 @@ The pipeline, stage by stage (each a subpackage; each imports only the ones abov
     annotate   dataset -> annotated dataset: annotate_dataset
     rl         DDPG+HER with credit assignment in the minibatch: train_policy
     evaluate   success statistics and the paper's pictures: evaluate_policy
+    frames     pandas tables of datasets and eval outputs: episodes_frame, steps_frame, eval_frame
 
 The names below load on first use (torch only comes in with the stages that need it).
 """
@@ -38,6 +39,7 @@ _WHERE = {
     "AnnotateConfig": "annotate", "annotate_dataset": "annotate",
     "PolicyTrainConfig": "rl", "train_policy": "rl",
     "evaluate_policy": "evaluate",
+    "episodes_frame": "frames", "steps_frame": "frames", "eval_frame": "frames",
 }
 
 __all__ = sorted(_WHERE)

@@ -4,7 +4,8 @@ A policy is any object with `act(obs, rng) -> float32 (4,)` in [-1, 1] and `rese
 episodes; `obs` is the env's dict (`observation`, `achieved_goal`, `desired_goal`).
 """
 
-from kaoffline.policies.base import ExplorationWrapper, Policy, PolicyError, RandomPolicy, load_policy, make_policy
+from kaoffline.policies.base import ExplorationWrapper, Policy, PolicyError, RandomPolicy
+from kaoffline.policies.factory import load_policy, make_policy
 from kaoffline.policies.scripted import PushExpert, SlideExpert, scripted_policy
 
 __all__ = [

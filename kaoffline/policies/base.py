@@ -1,9 +1,8 @@
-"""The policy interface, the random policy, exploration noise, and the factory `make_policy`."""
+"""The policy interface, the random policy and exploration noise (the factory is `factory.make_policy`)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -55,30 +54,3 @@ class ExplorationWrapper:
         if self.noise_std:
             action = action + rng.normal(0.0, self.noise_std, 4)
         return np.clip(action, -1.0, 1.0).astype(np.float32)
-
-
-def load_policy(path: str | Path, env_id: str) -> Policy:
-    """A trained policy from a `ka train policy` run directory (its best checkpoint) or checkpoint folder."""
-    from kaoffline.policies.trained import read_policy
-
-    path = Path(path)
-    if not path.exists():
-        raise PolicyError(f"{path}: no such policy checkpoint (expected random, scripted or a checkpoint folder)")
-    return read_policy(path, env_id)
-
-
-def make_policy(spec: str, env_id: str, noise_std: float = 0.0, random_eps: float = 0.0) -> Policy:
-    """`random`, `scripted` (the env's expert), `scripted-strike` (FetchSlide: one hit),
-    `scripted-random-strike` (FetchSlide: one hit of a strength drawn at the hit) or a
-    checkpoint path, wrapped with exploration."""
-    from kaoffline.policies.scripted import scripted_policy
-
-    if spec == "random":
-        base: Policy = RandomPolicy()
-    elif spec.startswith("scripted"):
-        base = scripted_policy(env_id, spec)
-    else:
-        base = load_policy(spec, env_id)
-    if noise_std or random_eps:
-        return ExplorationWrapper(base, noise_std=noise_std, random_eps=random_eps)
-    return base

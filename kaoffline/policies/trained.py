@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from kaoffline.policies.base import PolicyError
+
 POLICY_WEIGHTS = "policy.safetensors"
 POLICY_CONFIG = "config.json"
 
@@ -78,16 +80,12 @@ def policy_checkpoint(path: str | Path) -> Path:
     for candidate in (path, path / "checkpoints" / "best", path / "checkpoints" / "last"):
         if (candidate / POLICY_WEIGHTS).is_file():
             return candidate
-    from kaoffline.policies.base import PolicyError
-
     raise PolicyError(f"{path}: no {POLICY_WEIGHTS} here or under checkpoints/best (expected a `ka train policy` run "
                       f"directory or checkpoint)")
 
 
 def read_policy(path: str | Path, env_id: str | None = None) -> TrainedPolicy:
     from safetensors.numpy import load_file
-
-    from kaoffline.policies.base import PolicyError
 
     ckpt = policy_checkpoint(path)
     config = json.loads((ckpt / POLICY_CONFIG).read_text())

@@ -8,12 +8,34 @@
 #
 # GRID (default /work/grid/paper) lives outside the checkout: a new checkout of the repo drops
 # ignored folders like runs/, and the grid's checkpoints are far too large to commit.
+#
+# The grid runs from a frozen copy of the code, a git worktree of the commit it was first started
+# at (recorded in $GRID/code.commit), with its own venv: edits to this checkout never reach a
+# trial that starts or resumes later, so every run of the grid is made by one version of the
+# trainer. To move the grid to newer code on purpose, edit code.commit (resume keys still apply).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+REPO=$PWD
 GRID=${GRID:-/work/grid/paper}
 LOG="$(dirname "$GRID")/$(basename "$GRID").log"
 SPEC=experiments/paper.toml
-KA=.venv/bin/ka
+
+frozen_code() {  # prints the frozen worktree's path, creating it (and its venv) when missing
+  mkdir -p "$GRID"
+  [ -f "$GRID/code.commit" ] || git -C "$REPO" rev-parse HEAD >"$GRID/code.commit"
+  local commit; commit=$(cat "$GRID/code.commit")
+  local code; code="$(dirname "$GRID")/code"
+  if [ -d "$code" ] && [ "$(git -C "$code" rev-parse HEAD)" != "$commit" ]; then
+    echo "grid: $code is at $(git -C "$code" rev-parse --short HEAD), $GRID/code.commit says ${commit:0:12}: remove one of them" >&2; exit 2
+  fi
+  if [ ! -x "$code/.venv/bin/ka" ]; then
+    git -C "$REPO" worktree prune
+    [ -d "$code" ] || git -C "$REPO" worktree add --detach "$code" "$commit" >&2
+    (cd "$code" && (python3 -m uv --version >/dev/null 2>&1 || python3 -m pip install -q uv) \
+      && python3 -m uv sync --frozen --inexact --compile-bytecode -q) >&2
+  fi
+  echo "$code"
+}
 export HF_HUB_OFFLINE=1 MUJOCO_GL=egl
 
 driver_pids() { pgrep -f "ka reproduce $SPEC --out $GRID( |$)" || true; }
@@ -21,10 +43,10 @@ driver_pids() { pgrep -f "ka reproduce $SPEC --out $GRID( |$)" || true; }
 case "${1:-status}" in
   start)
     if [ -n "$(driver_pids)" ]; then echo "grid: already running (pid $(driver_pids | tr '\n' ' '))"; exit 0; fi
-    mkdir -p "$(dirname "$GRID")"
+    code=$(frozen_code)
     # setsid + nohup: the grid outlives this shell; stdin from /dev/null so nothing waits on a terminal
-    setsid nohup "$KA" reproduce "$SPEC" --out "$GRID" --no-progress >>"$LOG" 2>&1 </dev/null &
-    echo "grid: started (log $LOG)"
+    (cd "$code" && setsid nohup .venv/bin/ka reproduce "$SPEC" --out "$GRID" --no-progress >>"$LOG" 2>&1 </dev/null &)
+    echo "grid: started from $code at $(cut -c1-12 "$GRID/code.commit") (log $LOG)"
     ;;
   stop)
     pids=$(driver_pids)
@@ -40,7 +62,7 @@ case "${1:-status}" in
     [ -f "$LOG" ] && tail -n 5 "$LOG"
     ;;
   export)
-    "$KA" reproduce "$SPEC" --out "$GRID" --report-only >/dev/null
+    (cd "$(frozen_code)" && .venv/bin/ka reproduce "$SPEC" --out "$GRID" --report-only >/dev/null)
     dest=results/paper
     rm -rf "$dest.tmp" && mkdir -p "$dest.tmp/runs"
     cp -r "$GRID/report/." "$dest.tmp/report"

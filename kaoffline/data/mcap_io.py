@@ -1,8 +1,13 @@
 """MCAP recordings of transitions, viewable in Foxglove, lossless to and from LeRobot.
 
-Channels (JSON encoding, JSON-schema):
-  /kaoffline/transition   one message per step: every contract field + episode_index, frame_index
-  /scene/goal, /scene/object, /scene/gripper   foxglove.PoseInFrame in frame "world"
+Channels:
+  /kaoffline/transition   JSON (JSON-schema), one message per step: every contract field + episode_index,
+                          frame_index; the only channel read back
+  /scene                  foxglove.SceneUpdate: table, object (box, or puck for FetchSlide), goal sphere
+                          (radius = the success threshold) and gripper, for Foxglove's 3D panel
+  /scene/goal, /scene/object, /scene/gripper   foxglove.PoseInFrame
+The Foxglove channels carry Foxglove's official protobuf schemas and encodings, from foxglove-sdk; all
+are in frame "world" (MuJoCo's world frame) and show s_t, the state the step's action was taken in.
 Metadata record "kaoffline": the run's provenance, each value JSON-encoded.
 
 A recording is a folder of `episodes-NNNNNN.mcap` files (one per written batch, each written under a
@@ -12,7 +17,9 @@ Floats are written as the float64 repr of the float32 value, which reads back bi
 
 from __future__ import annotations
 
+import functools
 import json
+import math
 import os
 from pathlib import Path
 
@@ -21,21 +28,24 @@ import numpy as np
 from kaoffline.data.schema import FPS, DataError
 
 TRANSITION_TOPIC = "/kaoffline/transition"
-SCENE_TOPICS = {"/scene/goal": "observation.desired_goal", "/scene/object": "next.observation.achieved_goal"}
+SCENE_TOPIC = "/scene"
+SCENE_TOPICS = {"/scene/goal": "observation.desired_goal", "/scene/object": "observation.achieved_goal"}
 GRIPPER_TOPIC = "/scene/gripper"
+FRAME = "world"
 FRAME_NS = 1_000_000_000 // FPS
 BATCH_RECORD = "kaoffline.batch"  # metadata: which episodes a file holds, so counting reads no messages
 
-_POSE_SCHEMA = {
-    "title": "foxglove.PoseInFrame", "type": "object",
-    "properties": {
-        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
-        "frame_id": {"type": "string"},
-        "pose": {"type": "object", "properties": {
-            "position": {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}},
-            "orientation": {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}}},
-    },
-}
+# The scene's geometry is read from the env's own MuJoCo XML in gymnasium-robotics (assets/fetch/).
+_FETCH_XML = {"FetchReach": "reach.xml", "FetchPush": "push.xml", "FetchPickAndPlace": "pick_and_place.xml",
+              "FetchSlide": "slide.xml"}
+DEFAULT_DISTANCE_THRESHOLD = 0.05  # every Fetch env's success radius (gymnasium-robotics fetch_env.py)
+# Fingers, measured on the MuJoCo model (robot.xml has them only as body/geom offsets in the gripper's
+# frame): each finger box's centre sits at the grip site + (0, +-(_FINGER_Y + its joint position), _FINGER_Z),
+# world-axis-aligned with these full extents (the mocap weld holds the gripper pointing down); the right
+# finger, first of the observation's pair of finger joints, is on +y.
+_FINGER_Y, _FINGER_Z, _FINGER_SIZE = 0.0079, 0.02, (0.027, 0.014, 0.077)
+_COLORS = {"table": (0.55, 0.45, 0.35, 1.0), "object": (0.15, 0.35, 0.85, 1.0), "goal": (0.9, 0.1, 0.1, 0.35),
+           "gripper": (0.3, 0.3, 0.3, 1.0)}
 
 
 def _transition_schema(features: dict) -> dict:
@@ -46,10 +56,106 @@ def _transition_schema(features: dict) -> dict:
     return {"title": "kaoffline.Transition", "type": "object", "properties": props, "required": list(props)}
 
 
-def _pose(ns: int, xyz) -> bytes:
-    return json.dumps({"timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}, "frame_id": "world",
-                       "pose": {"position": dict(zip("xyz", map(float, xyz))),
-                                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}).encode()
+def _task(meta: dict, features: dict) -> str:
+    """"FetchPush" etc. from the provenance's env id; without one, Reach is told by its 10-long observation."""
+    task = str(meta.get("env_id", "")).split("-")[0]
+    if task in _FETCH_XML:
+        return task
+    return "FetchReach" if features["observation.state"]["shape"][0] == 10 else ""
+
+
+@functools.lru_cache(maxsize=None)
+def _fetch_geometry(task: str) -> dict:
+    """{"table": (centre, full size), "object": (geom type, full size)} from the env's XML (entries absent
+    where the env has none or its XML is not found: the scene then goes without them)."""
+    import importlib.util
+    import xml.etree.ElementTree as ET
+
+    spec = importlib.util.find_spec("gymnasium_robotics")  # locates the package without importing it
+    if task not in _FETCH_XML or spec is None or not spec.submodule_search_locations:
+        return {}
+    xml = Path(list(spec.submodule_search_locations)[0]) / "envs/assets/fetch" / _FETCH_XML[task]
+    if not xml.is_file():
+        return {}
+    root, out = ET.parse(xml).getroot(), {}
+    floats = lambda text: [float(v) for v in text.split()]  # noqa: E731
+    table = root.find(".//body[@name='table0']")
+    if table is not None and table.find("geom") is not None:
+        out["table"] = (floats(table.get("pos")), [2 * v for v in floats(table.find("geom").get("size"))])
+    obj = root.find(".//geom[@name='object0']")
+    if obj is not None:
+        kind, size = obj.get("type", "sphere"), floats(obj.get("size"))
+        # MuJoCo sizes are half-extents; a cylinder's are (radius, half-height)
+        out["object"] = (kind, [2 * size[0], 2 * size[0], 2 * size[1]] if kind == "cylinder" else [2 * v for v in size])
+    return out
+
+
+def _euler_to_quat(euler) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of the Fetch observation's object rotation: the inverse of gymnasium-robotics'
+    rotations.mat2euler (its euler2quat, written out here so that writing never imports the env package)."""
+    ai, aj, ak = euler[2] / 2, -euler[1] / 2, euler[0] / 2
+    si, sj, sk = math.sin(ai), math.sin(aj), math.sin(ak)
+    ci, cj, ck = math.cos(ai), math.cos(aj), math.cos(ak)
+    cc, cs, sc, ss = ci * ck, ci * sk, si * ck, si * sk
+    return (cj * cs - sj * sc, -(cj * ss + sj * cc), cj * sc - sj * cs, cj * cc + sj * ss)
+
+
+class _Scene:
+    """Foxglove messages of one recording's steps, built with foxglove-sdk's message classes."""
+
+    def __init__(self, meta: dict, features: dict, where: Path):
+        from foxglove import messages as fm
+
+        self.fm = fm
+        self.task = _task(meta, features)
+        self.geometry = _fetch_geometry(self.task)
+        self.has_object = self.task != "FetchReach" and features["observation.state"]["shape"][0] >= 14
+        threshold = meta.get("distance_threshold", DEFAULT_DISTANCE_THRESHOLD)
+        if not isinstance(threshold, (int, float)) or isinstance(threshold, bool) or not threshold > 0:
+            raise DataError(f"{where}: provenance field 'distance_threshold' (the goal sphere's radius): "
+                            f"expected a positive number, got {threshold!r}")
+        self.goal_size = 2 * float(threshold)
+        self.colors = {k: fm.Color(r=r, g=g, b=b, a=a) for k, (r, g, b, a) in _COLORS.items()}
+
+    def _pose(self, xyz, quat=(0.0, 0.0, 0.0, 1.0)):
+        fm = self.fm
+        x, y, z = map(float, xyz)
+        qx, qy, qz, qw = quat
+        return fm.Pose(position=fm.Vector3(x=x, y=y, z=z), orientation=fm.Quaternion(x=qx, y=qy, z=qz, w=qw))
+
+    def _vec(self, size):
+        return self.fm.Vector3(x=float(size[0]), y=float(size[1]), z=float(size[2]))
+
+    def timestamp(self, ns: int):
+        return self.fm.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
+
+    def pose_in_frame(self, ns: int, xyz) -> bytes:
+        return self.fm.PoseInFrame(timestamp=self.timestamp(ns), frame_id=FRAME, pose=self._pose(xyz)).encode()
+
+    def update(self, ns: int, state, goal) -> bytes:
+        """The scene at one step: `state` the observation vector, `goal` the desired goal."""
+        fm, ts, c = self.fm, self.timestamp(ns), self.colors
+        entity = lambda id, **kw: fm.SceneEntity(timestamp=ts, frame_id=FRAME, id=id, **kw)  # noqa: E731
+        entities = []
+        if "table" in self.geometry:
+            centre, size = self.geometry["table"]
+            entities.append(entity("table", cubes=[fm.CubePrimitive(pose=self._pose(centre), size=self._vec(size), color=c["table"])]))
+        if self.has_object:
+            kind, size = self.geometry.get("object", ("box", (0.05, 0.05, 0.05)))
+            prim = dict(pose=self._pose(state[3:6], _euler_to_quat(state[11:14])), size=self._vec(size), color=c["object"])
+            shape = {"cylinders": [fm.CylinderPrimitive(**prim, bottom_scale=1.0, top_scale=1.0)]} if kind == "cylinder" \
+                else {"cubes": [fm.CubePrimitive(**prim)]}
+            entities.append(entity("object", **shape))
+        entities.append(entity("goal", spheres=[fm.SpherePrimitive(pose=self._pose(goal), size=self._vec([self.goal_size] * 3),
+                                                                   color=c["goal"])]))
+        if len(state) >= 3:  # every Fetch observation starts with the grip site's position
+            grip = [float(v) for v in state[:3]]
+            fingers = state[9:11] if self.has_object else state[3:5]
+            cubes = [fm.CubePrimitive(pose=self._pose([grip[0], grip[1] + side * (_FINGER_Y + float(q)), grip[2] + _FINGER_Z]),
+                                      size=self._vec(_FINGER_SIZE), color=c["gripper"]) for side, q in zip((1, -1), fingers)]
+            entities.append(entity("gripper", cubes=cubes, spheres=[
+                fm.SpherePrimitive(pose=self._pose(grip), size=self._vec([0.015] * 3), color=c["gripper"])]))
+        return fm.SceneUpdate(entities=entities).encode()
 
 
 def write_mcap(path: Path, episodes: list[dict[str, np.ndarray]], first_episode: int, features: dict, meta: dict) -> None:
@@ -57,15 +163,18 @@ def write_mcap(path: Path, episodes: list[dict[str, np.ndarray]], first_episode:
     from mcap.writer import Writer
 
     path = Path(path)
+    scene = _Scene(meta, features, path)  # checks the provenance it draws on before anything is written
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "wb") as f:
         w = Writer(f)
         w.start(profile="", library="kaoffline")
         tschema = w.register_schema("kaoffline.Transition", "jsonschema", json.dumps(_transition_schema(features)).encode())
-        pschema = w.register_schema("foxglove.PoseInFrame", "jsonschema", json.dumps(_POSE_SCHEMA).encode())
+        official = {name: getattr(scene.fm, name).get_schema() for name in ("SceneUpdate", "PoseInFrame")}
+        fschema = {name: w.register_schema(s.name, s.encoding, s.data) for name, s in official.items()}
         tchan = w.register_channel(TRANSITION_TOPIC, "json", tschema)
-        pchans = {t: w.register_channel(t, "json", pschema) for t in [*SCENE_TOPICS, GRIPPER_TOPIC]}
+        schan = w.register_channel(SCENE_TOPIC, "protobuf", fschema["SceneUpdate"])
+        pchans = {t: w.register_channel(t, "protobuf", fschema["PoseInFrame"]) for t in [*SCENE_TOPICS, GRIPPER_TOPIC]}
         keys = list(features)
         for e, ep in enumerate(episodes):
             index = first_episode + e
@@ -74,10 +183,13 @@ def write_mcap(path: Path, episodes: list[dict[str, np.ndarray]], first_episode:
                 ns = (index * len(ep[keys[0]]) + t) * FRAME_NS
                 msg = {"episode_index": index, "frame_index": t, **{k: columns[k][t] for k in keys}}
                 w.add_message(tchan, log_time=ns, publish_time=ns, data=json.dumps(msg).encode())
+                state = columns["observation.state"][t]
+                w.add_message(schan, log_time=ns, publish_time=ns,
+                              data=scene.update(ns, state, columns["observation.desired_goal"][t]))
                 for topic, key in SCENE_TOPICS.items():
-                    w.add_message(pchans[topic], log_time=ns, publish_time=ns, data=_pose(ns, columns[key][t]))
-                w.add_message(pchans[GRIPPER_TOPIC], log_time=ns, publish_time=ns,
-                              data=_pose(ns, columns["next.observation.state"][t][:3]))
+                    w.add_message(pchans[topic], log_time=ns, publish_time=ns, data=scene.pose_in_frame(ns, columns[key][t]))
+                if len(state) >= 3:
+                    w.add_message(pchans[GRIPPER_TOPIC], log_time=ns, publish_time=ns, data=scene.pose_in_frame(ns, state[:3]))
         w.add_metadata("kaoffline", {k: json.dumps(v) for k, v in meta.items()})
         w.add_metadata(BATCH_RECORD, {"first_episode": str(first_episode), "episodes": str(len(episodes))})
         w.finish()

@@ -10,13 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
+from kaoffline.data.reader import read_frames, read_info, read_provenance
+
 CARD = "README.md"
 
 
 def dataset_counts(root: Path) -> dict:
     """Episodes, frames and success counts (last step / any step), per goal variant for annotations."""
-    from kaoffline.data.lerobot_io import read_frames, read_info
-
     info = read_info(root)
     names = set(info["features"])
     cols = [c for c in ("next.success", "annotation.orig.key_action", "annotation.final.key_action",
@@ -44,8 +44,6 @@ def _pct(k: int, n: int) -> str:
 
 
 def dataset_card(root: Path, repo_id: str | None = None) -> str:
-    from kaoffline.data.lerobot_io import read_info, read_provenance
-
     root = Path(root)
     info, meta = read_info(root), read_provenance(root)
     counts = dataset_counts(root)

@@ -6,17 +6,12 @@ from pathlib import Path
 
 import numpy as np
 
-from kaoffline.data.lerobot_io import (
-    DEFAULT_FEATURES,
-    LeRobotWriter,
-    read_frames,
-    read_info,
-    read_provenance,
-    split_episodes,
-    stack_episodes,
-)
+from kaoffline.data.episodes import frames_to_episodes, stack_episodes
+from kaoffline.data.layout import DEFAULT_FEATURES
 from kaoffline.data.mcap_io import read_mcap, write_mcap
+from kaoffline.data.reader import read_frames, read_info, read_provenance
 from kaoffline.data.schema import DataError
+from kaoffline.data.writer import LeRobotWriter
 
 
 def is_mcap(path: Path) -> bool:
@@ -53,7 +48,7 @@ def load_episodes(src: Path) -> tuple[list[dict], dict, dict]:
     if is_mcap(src):
         return read_mcap(src)
     frames, meta, features = _lerobot_frames(src)
-    return split_episodes(frames, features), meta, features
+    return frames_to_episodes(frames, features), meta, features
 
 
 def convert(src: Path, dst: Path, batch: int = 100) -> dict:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from kaoffline.data.card import dataset_card, write_card
-from kaoffline.data.lerobot_io import read_provenance
+from kaoffline.data.reader import read_provenance
 from kaoffline.data.schema import DataError
 
 

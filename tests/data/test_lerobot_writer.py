@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 import kaoffline.data.lerobot_io as lio
+import kaoffline.data.writer as writer
 from conftest import load_lerobot
 from kaoffline.data import LeRobotWriter, collect_features, read_frames
 
@@ -18,17 +19,17 @@ def test_crash_inside_an_append_then_resume_has_no_duplicate(tmp_path, monkeypat
     root, feats = tmp_path / "ds", collect_features(25)
     w = LeRobotWriter(root, feats, "t/ds", meta={})
     w.append(_episodes(3, 0))
-    real = lio.write_json_atomic
+    real = writer.write_json_atomic  # the name the writer calls between its renames
 
     def dying(path, obj):
         if str(path).endswith(crash_before):
             raise KeyboardInterrupt  # stands in for kill -9 between two renames
         real(path, obj)
 
-    monkeypatch.setattr(lio, "write_json_atomic", dying)
+    monkeypatch.setattr(writer, "write_json_atomic", dying)
     with pytest.raises(KeyboardInterrupt):
         w.append(_episodes(2, 1))
-    monkeypatch.setattr(lio, "write_json_atomic", real)
+    monkeypatch.setattr(writer, "write_json_atomic", real)
     committed = 3 if crash_before == "meta/info.json" else 5
     assert load_lerobot(root).num_episodes == committed
     w2 = LeRobotWriter.open_for_append(root, feats, "t/ds", meta={})

@@ -133,7 +133,7 @@ def main() -> None:
 
     datasets.disable_progress_bars()
     from kaoffline.collect import episode_seeds
-    from kaoffline.data import collect_features, read_frames, split_episodes
+    from kaoffline.data import collect_features, frames_to_episodes, read_frames
     from kaoffline.data.lerobot_io import LeRobotWriter
 
     n, steps = args.episodes, args.episodes * 50
@@ -159,7 +159,7 @@ def main() -> None:
             t_c2 += collect_run(args.env, n, 2, tmp / f"w2-{r}")[0] / 2
         writes1 = [w / 2 for w in writes1]
         frames = read_frames(tmp / "w1-0")
-        episodes = split_episodes(frames, [k for k in frames if "." in k or k == "action"])[: args.native_episodes]
+        episodes = frames_to_episodes(frames, [k for k in frames if "." in k or k == "action"])[: args.native_episodes]
         t_native = lerobot_native_write(episodes, tmp / "native")
         writer = LeRobotWriter(tmp / "bulk", collect_features(25), "bench/bulk", meta={})
         t = time.perf_counter()

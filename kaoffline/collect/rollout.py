@@ -52,7 +52,7 @@ def rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs:
 def _rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs: list[np.random.Generator],
                    horizon: int) -> list[dict[str, np.ndarray]]:
     n, d = len(envs), envs[0].obs_dim
-    obs = [env.reset(seed=s) for env, s in zip(envs, reset_seeds)]
+    obs = [env.reset(seed=s)[0] for env, s in zip(envs, reset_seeds)]
     states = np.empty((n, horizon + 1, d), np.float32)
     achieved = np.empty((n, horizon + 1, 3), np.float32)
     actions = np.empty((n, horizon, 4), np.float32)
@@ -64,11 +64,12 @@ def _rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs
     for t in range(horizon):
         u = np.asarray(act_batch(obs, rngs), dtype=np.float32)
         for i, env in enumerate(envs):
-            step = env.step(u[i])
-            obs[i] = step.obs
+            # the horizon ends the episode, not `truncated`: `horizon` may differ from the env's limit
+            o, r, _, _, info = env.step(u[i])
+            obs[i] = o
             actions[i, t] = u[i]
-            states[i, t + 1], achieved[i, t + 1] = step.obs["observation"], step.obs["achieved_goal"]
-            rewards[i, t], success[i, t], contact[i, t] = step.reward, step.success, step.contact
+            states[i, t + 1], achieved[i, t + 1] = o["observation"], o["achieved_goal"]
+            rewards[i, t], success[i, t], contact[i, t] = r, info["is_success"], info["contact"]
     done = np.zeros((horizon, 1), bool)
     done[-1] = True
     return [{

@@ -1,15 +1,26 @@
 """MuJoCo Fetch environments with a lean step path, goal zones and contact ground truth.
 
     from kaoffline.envs import make_env
-    env = make_env("FetchSlide-v4", zone="far", seed=0)
-    obs = env.reset(seed=0)
-    step = env.step(env.action_space_sample())   # FetchStep(obs, reward, success, contact)
+    env = make_env("FetchSlide-v4", zone="far")
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    info["is_success"], info["contact"]
 
-`FetchEnv` wraps the gymnasium-robotics env (model, reset and goal sampling stay theirs, so the
-same seed gives the same episode) and replaces `step`: gymnasium-robotics builds observations
+    import gymnasium, kaoffline.envs                    # registers kaoffline/Fetch*-v4
+    env = gymnasium.make("kaoffline/FetchSlideFar-v4")  # the same env behind gymnasium's wrappers
+
+`FetchEnv` is a `gymnasium.Env` with the goal-env interface of gymnasium-robotics (Dict
+observation of observation/achieved_goal/desired_goal, `compute_reward(achieved, desired, info)`
+on batches). It wraps the gymnasium-robotics env (model, reset and goal sampling stay theirs, so
+the same seed gives the same episode) and replaces `step`: gymnasium-robotics builds observations
 through name lookups and generic helpers on every call, which costs about as much as the physics.
 The replacement does the same arithmetic on precomputed indices; `tests/envs` checks it equals
 gymnasium-robotics to the bit.
+
+Episodes end by truncation only (Fetch never terminates). `make_env` counts the 50 steps inside
+the env, with no wrappers on the step path; `gymnasium.make` builds it without that count and
+applies gymnasium's own `TimeLimit(50)` instead, so the limit is applied once either way and
+`gymnasium.make(..., max_episode_steps=N)` works as for any registered env.
 """
 
 from __future__ import annotations
@@ -17,14 +28,24 @@ from __future__ import annotations
 import math
 import os
 import warnings
-from dataclasses import dataclass
 
+import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 
 from kaoffline.envs.zones import ZONES, goal_in_zone
 
 FETCH_ENV_IDS = ("FetchReach-v4", "FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4")
 ZONED_ENV_IDS = ("FetchSlide-v4",)
+# gymnasium ids registered on import of kaoffline.envs: (gymnasium-robotics env, goal zone)
+GYMNASIUM_IDS = {
+    "kaoffline/FetchReach-v4": ("FetchReach-v4", "all"),
+    "kaoffline/FetchPush-v4": ("FetchPush-v4", "all"),
+    "kaoffline/FetchPickAndPlace-v4": ("FetchPickAndPlace-v4", "all"),
+    "kaoffline/FetchSlide-v4": ("FetchSlide-v4", "all"),
+    "kaoffline/FetchSlideNear-v4": ("FetchSlide-v4", "near"),
+    "kaoffline/FetchSlideFar-v4": ("FetchSlide-v4", "far"),
+}
 EPISODE_LENGTH = 50
 N_SUBSTEPS = 20
 GRIPPER_BODIES = ("robot0:gripper_link", "robot0:r_gripper_finger_link", "robot0:l_gripper_finger_link")
@@ -36,14 +57,6 @@ GRIPPER_TRAVEL_M = 0.08
 
 class EnvError(ValueError):
     """A bad environment request (unknown id, zone on an env without zones)."""
-
-
-@dataclass(frozen=True)
-class FetchStep:
-    obs: dict[str, np.ndarray]
-    reward: float
-    success: bool
-    contact: bool
 
 
 def compute_reward(achieved_goal, desired_goal, threshold: float = 0.05) -> np.ndarray:
@@ -66,8 +79,6 @@ def register_fetch_envs() -> None:
     import contextlib
     import io
 
-    import gymnasium as gym
-
     # gymnasium-robotics prints a notice about the Adroit envs to stderr on import; not ours to show
     with warnings.catch_warnings(), contextlib.redirect_stderr(io.StringIO()):
         warnings.simplefilter("ignore")
@@ -76,13 +87,19 @@ def register_fetch_envs() -> None:
         gym.register_envs(gymnasium_robotics)
 
 
-def _gym_env(env_id: str):
-    import gymnasium as gym
+def register_gymnasium_ids() -> None:
+    """Register GYMNASIUM_IDS with gymnasium (once; a second import does not re-register)."""
+    for gym_id, (env_id, zone) in GYMNASIUM_IDS.items():
+        if gym_id not in gym.registry:
+            gym.register(gym_id, entry_point="kaoffline.envs.fetch:FetchEnv", max_episode_steps=EPISODE_LENGTH,
+                         kwargs={"env_id": env_id, "zone": zone, "max_episode_steps": None})
 
+
+def _gym_env(env_id: str, render_mode: str | None = None):
     register_fetch_envs()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return gym.make(env_id)
+        return gym.make(env_id, render_mode=render_mode)
 
 
 _EPS4 = np.finfo(np.float64).eps * 4.0
@@ -99,21 +116,34 @@ def _mat2euler(m) -> tuple[float, float, float]:
     return 0.0, -np.arctan2(-m[2], cy), -np.arctan2(-m[3], m[4])
 
 
-class FetchEnv:
-    """One Fetch env: gymnasium-robotics' model and reset, a lean step, zones, contact truth."""
+class FetchEnv(gym.Env):
+    """One Fetch env: gymnasium-robotics' model and reset, a lean step, zones, contact truth.
 
-    def __init__(self, env_id: str, zone: str = "all", seed: int | None = None):
+    `max_episode_steps`: `truncated` is True from that step on (None: never, for a TimeLimit
+    wrapper to decide). `render_mode`: None or "rgb_array" (gymnasium-robotics' renderer).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    def __init__(self, env_id: str, zone: str = "all", seed: int | None = None,
+                 max_episode_steps: int | None = EPISODE_LENGTH, render_mode: str | None = None):
         if env_id not in FETCH_ENV_IDS:
             raise EnvError(f"unknown env id {env_id!r}: expected one of {', '.join(FETCH_ENV_IDS)}")
         if zone not in ZONES:
             raise EnvError(f"unknown zone {zone!r}: expected one of {', '.join(ZONES)}")
         if zone != "all" and env_id not in ZONED_ENV_IDS:
             raise EnvError(f"--zone {zone} needs an env with goal zones ({', '.join(ZONED_ENV_IDS)}); {env_id} has none")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise EnvError(f"render_mode {render_mode!r}: expected None or one of {', '.join(self.metadata['render_modes'])}")
+        if max_episode_steps is not None and max_episode_steps < 1:
+            raise EnvError(f"max_episode_steps {max_episode_steps}: expected None or a positive step count")
+        os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering, whichever way the env is built
         import mujoco
 
         self.env_id, self.zone = env_id, zone
+        self.max_episode_steps, self.render_mode = max_episode_steps, render_mode
         self._mj = mujoco
-        self.gym_env = _gym_env(env_id)
+        self.gym_env = _gym_env(env_id, render_mode)
         self.sim = self.gym_env.unwrapped
         m = self.model = self.sim.model
         self.data = self.sim.data
@@ -121,6 +151,10 @@ class FetchEnv:
         self.distance_threshold = float(self.sim.distance_threshold)
         self.dt = N_SUBSTEPS * m.opt.timestep
         self.obs_dim = 25 if self.has_object else 10
+        # the spaces of gymnasium-robotics' env, own objects (seeding ours leaves theirs alone)
+        box = lambda n: spaces.Box(-np.inf, np.inf, shape=(n,), dtype="float64")  # noqa: E731
+        self.observation_space = spaces.Dict(dict(desired_goal=box(3), achieved_goal=box(3), observation=box(self.obs_dim)))
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype="float32")
 
         name2id = mujoco.mj_name2id
         self._grip_site = name2id(m, mujoco.mjtObj.mjOBJ_SITE, "robot0:grip")
@@ -148,28 +182,52 @@ class FetchEnv:
             self._gate_radii = m.geom_rbound[grip_geoms] + m.geom_rbound[obj_geoms].max() + GRIPPER_TRAVEL_M
         self.goal = np.zeros(3)
         self.initial_gripper_xpos = np.asarray(self.sim.initial_gripper_xpos).copy()
-        self._obs = None
+        self._obj_velp = np.zeros(3)  # object-vs-gripper velocity * dt of the last observation (contact gate)
+        self._elapsed = 0
         self.exact_contact = False  # True: scan every substep, no distance gate (tests compare the two)
         self.track_contact = True   # False: no contact scan at all (`contact` is always False); ~15% faster steps
         if seed is not None:
             self.reset(seed=seed)
 
+    # -- the random generator: gymnasium-robotics' ----------------------------------------------
+    # Initial states and goals are drawn by the wrapped env's generator, so `np_random` (and the
+    # `_np_random` that gymnasium's checks read) is that generator, seeded by `reset(seed=...)`.
+    @property
+    def _np_random(self):
+        return self.sim._np_random
+
+    @_np_random.setter
+    def _np_random(self, value) -> None:
+        self.sim._np_random = value
+
+    @property
+    def _np_random_seed(self):
+        return self.sim._np_random_seed
+
+    @_np_random_seed.setter
+    def _np_random_seed(self, value) -> None:
+        self.sim._np_random_seed = value
+
     # -- reset ------------------------------------------------------------------------------
-    def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
-        """gymnasium-robotics' reset; in a zone, goals are redrawn from the env's RNG until inside."""
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict[str, np.ndarray], dict]:
+        """gymnasium-robotics' reset; in a zone, goals are redrawn from the env's RNG until inside.
+        `options` is accepted and unused (as in gymnasium-robotics)."""
         self.sim.reset(seed=seed)
         goal = self.sim.goal
         while not goal_in_zone(goal, self.zone):
             goal = self.sim._sample_goal().copy()
         self.sim.goal = self.goal = goal
-        self._obs = self._observe()
-        return self._obs
+        self._elapsed = 0
+        return self._observe(), {}
 
     # -- step -------------------------------------------------------------------------------
-    def step(self, action) -> FetchStep:
-        """Apply `action` (4,), run 20 substeps, return the observation, reward, success, contact."""
+    def step(self, action) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
+        """Apply `action` (4,), run 20 substeps; (obs, reward, terminated, truncated, info) with
+        info = {"is_success": bool, "contact": bool (gripper-object contact in any substep)}."""
         m, d, mj = self.model, self.data, self._mj
         action = np.clip(action, -1.0, 1.0)
+        if action.shape != (4,):
+            raise EnvError(f"action of shape {action.shape}: expected (4,)")
         pos_delta = action[:3] * 0.05
         if m.nu:
             gripper = action[3] if not self.sim.block_gripper else 0.0
@@ -186,13 +244,31 @@ class FetchEnv:
         if self.sim.block_gripper:
             d.qpos[self._finger_qpos] = 0.0
             mj.mj_forward(m, d)
-        obs = self._obs = self._observe()
+        obs = self._observe()
         dist = float(np.linalg.norm(obs["achieved_goal"] - self.goal))  # the same expression as gymnasium-robotics
-        return FetchStep(obs, 0.0 if dist <= self.distance_threshold else -1.0, dist < self.distance_threshold, contact)
+        self._elapsed += 1
+        truncated = self.max_episode_steps is not None and self._elapsed >= self.max_episode_steps
+        return (obs, 0.0 if dist <= self.distance_threshold else -1.0, False, truncated,
+                {"is_success": dist < self.distance_threshold, "contact": contact})
+
+    # -- the goal-env interface (gymnasium-robotics' GoalEnv), as HER relabelling calls it -----------
+    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray:
+        """Sparse reward on (..., 3) batches, float32; `info` is unused."""
+        return compute_reward(achieved_goal, desired_goal, self.distance_threshold)
+
+    def compute_terminated(self, achieved_goal, desired_goal, info) -> bool:
+        return False  # Fetch tasks continue at the goal (as in gymnasium-robotics)
+
+    def compute_truncated(self, achieved_goal, desired_goal, info) -> bool:
+        return False  # a time limit, not a function of the goals (as in gymnasium-robotics)
+
+    def render(self):
+        """An RGB frame (render_mode="rgb_array"); None without a render mode."""
+        return None if self.render_mode is None else self.sim.render()
 
     def _contact_possible(self) -> bool:
-        o = self._obs["observation"]
-        rel_disp = math.sqrt(o[14] * o[14] + o[15] * o[15] + o[16] * o[16])  # object-vs-gripper velp * dt
+        v = self._obj_velp
+        rel_disp = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
         gaps = self.data.geom_xpos[self._grip_geoms] - self.data.geom_xpos[self._obj_geom]
         return bool((np.einsum("ij,ij->i", gaps, gaps) < (self._gate_radii + 2.0 * rel_disp) ** 2).any())
 
@@ -213,7 +289,7 @@ class FetchEnv:
         object_pos = d.site_xpos[self._obj_site].copy()
         object_rot = _mat2euler(d.site_xmat[self._obj_site])
         mj.mj_jacSite(m, d, self._jacp_obj, self._jacr_obj, self._obj_site)
-        object_velp = (self._jacp_obj @ d.qvel) * dt - grip_velp
+        object_velp = self._obj_velp = (self._jacp_obj @ d.qvel) * dt - grip_velp
         object_velr = (self._jacr_obj @ d.qvel) * dt
         obs = np.concatenate([grip_pos, object_pos, object_pos - grip_pos, gripper_state, object_rot,
                               object_velp, object_velr, grip_velp, gripper_vel])
@@ -228,8 +304,8 @@ class FetchEnv:
 
 
 def make_env(env_id: str, zone: str = "all", seed: int | None = None) -> FetchEnv:
-    """A Fetch env (FetchReach/Push/PickAndPlace/Slide-v4) with goals restricted to `zone`."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    """A Fetch env (FetchReach/Push/PickAndPlace/Slide-v4) with goals restricted to `zone`,
+    truncating at step 50, unwrapped (the pipeline's fast path)."""
     return FetchEnv(env_id, zone=zone, seed=seed)
 
 

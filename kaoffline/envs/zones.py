@@ -1,10 +1,12 @@
 """Goal zones of FetchSlide: `near` = goals the arm can reach, `far` = goals beyond its reach.
 
-The boundary is the arm's measured horizontal reach at table height: `measure_reach` drives the
-gripper of FetchSlide-v4 along +x at fixed y until it stops advancing and records the farthest x
-of the grip site. `REACH_X_BY_Y` holds that measurement (regenerate it with
-`python -m kaoffline.envs.zones`; a slow test checks it still holds). A goal (x, y) is `near`
+The boundary is the arm's measured horizontal reach at table height: `kaoffline.envs.reach.
+measure_reach` drives the gripper of FetchSlide-v4 along +x at fixed y until it stops advancing and
+records the farthest x of the grip site. `REACH_X_BY_Y` holds that measurement (regenerate it with
+`python -m kaoffline.envs.reach`; a slow test checks it still holds). A goal (x, y) is `near`
 when x <= reach_x(y), `far` otherwise.
+
+Plain numpy, no simulator: `kaoffline.envs.fetch` imports this module, never the reverse.
 """
 
 from __future__ import annotations
@@ -34,30 +36,3 @@ def goal_in_zone(goal, zone: str) -> bool:
     if zone == "all":
         return True
     return bool(goal_zone(goal) == zone)
-
-
-def measure_reach(ys=REACH_Y, steps: int = 60) -> np.ndarray:
-    """Drive FetchSlide's gripper to each y, then along +x at full speed; the farthest x reached."""
-    from kaoffline.envs.fetch import FetchEnv
-
-    env = FetchEnv("FetchSlide-v4")
-    out = []
-    for y in ys:
-        env.reset(seed=0)
-        for _ in range(steps):  # move to the target y first, at table height
-            dy = np.clip((y - env.gripper_pos()[1]) / 0.05, -1, 1)
-            env.step(np.array([0.0, dy, 0.0, 0.0], dtype=np.float32))
-        best = -np.inf
-        for _ in range(steps):
-            dy = np.clip((y - env.gripper_pos()[1]) / 0.05, -1, 1)
-            env.step(np.array([1.0, dy, 0.0, 0.0], dtype=np.float32))
-            best = max(best, env.gripper_pos()[0])
-        out.append(best)
-    return np.array(out)
-
-
-if __name__ == "__main__":
-    xs = measure_reach()
-    for y, x in zip(REACH_Y, xs):
-        print(f"y={y:.2f}  reach_x={x:.4f}")
-    print("REACH_X_BY_Y =", np.round(xs, 4).tolist())

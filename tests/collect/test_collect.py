@@ -10,7 +10,7 @@ import pytest
 
 from conftest import ka, load_lerobot, tree_bytes
 from kaoffline.collect import CollectConfig, collect
-from kaoffline.data import read_frames, read_provenance, split_episodes
+from kaoffline.data import frames_to_episodes, read_frames, read_provenance
 from kaoffline.envs import compute_reward
 
 
@@ -38,7 +38,7 @@ def test_loads_with_plain_lerobot_dataset(push_dataset):
 def test_rewards_and_transitions_are_consistent(push_dataset):
     f = read_frames(push_dataset)
     np.testing.assert_array_equal(f["next.reward"][:, 0], compute_reward(f["next.observation.achieved_goal"], f["observation.desired_goal"]))
-    for ep in split_episodes(f, f.keys()):
+    for ep in frames_to_episodes(f, f.keys()):
         np.testing.assert_array_equal(ep["next.observation.state"][:-1], ep["observation.state"][1:])
         np.testing.assert_array_equal(ep["next.observation.achieved_goal"][:-1], ep["observation.achieved_goal"][1:])
         assert ep["next.done"][:, 0].tolist() == [False] * 49 + [True]

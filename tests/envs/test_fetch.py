@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from kaoffline.envs import FETCH_ENV_IDS, EnvError, compute_reward, make_env
+from kaoffline.envs import EnvError, FetchEnv, compute_reward, make_env
 
 
 def _gym(env_id):
@@ -12,23 +12,7 @@ def _gym(env_id):
     return gym.make(env_id)
 
 
-@pytest.mark.parametrize("env_id", FETCH_ENV_IDS)
-def test_fast_step_equals_gymnasium_robotics(env_id):
-    fast, ref = make_env(env_id), _gym(env_id)
-    rng = np.random.default_rng(0)
-    for episode in range(3):
-        obs = fast.reset(seed=episode)
-        ref_obs, _ = ref.reset(seed=episode)
-        for key in ref_obs:
-            np.testing.assert_array_equal(obs[key], ref_obs[key])
-        for _ in range(50):
-            action = rng.uniform(-1, 1, 4).astype(np.float32)
-            step = fast.step(action)
-            ref_obs, ref_reward, _, _, info = ref.step(action)
-            for key in ref_obs:
-                np.testing.assert_array_equal(step.obs[key], ref_obs[key], err_msg=key)
-            assert step.reward == ref_reward
-            assert step.success == bool(info["is_success"])
+# The step path against gymnasium-robotics, to the bit: tests/envs/test_gymnasium_api.py
 
 
 def test_compute_reward_equals_env_on_batches():
@@ -46,20 +30,19 @@ def _end_of_step_contact(env) -> bool:
 
 
 def _lockstep(env_a, env_b, policy, episodes: int):
-    """Both envs stepped with the same actions (the policy sees env_a); yields their steps."""
+    """Both envs stepped with the same actions (the policy sees env_a); yields their step infos."""
     from kaoffline.collect import episode_seeds
 
     for i in range(episodes):
         seed, rng = episode_seeds(0, i)
-        obs = env_a.reset(seed=seed)
+        obs, _ = env_a.reset(seed=seed)
         env_b.reset(seed=seed)
         policy.reset()
         for _ in range(50):
             action = policy.act(obs, rng)
-            s1, s2 = env_a.step(action), env_b.step(action)
-            np.testing.assert_array_equal(s1.obs["observation"], s2.obs["observation"])
-            yield s1, s2
-            obs = s1.obs
+            (obs, *_, info_a), (obs_b, *_, info_b) = env_a.step(action), env_b.step(action)
+            np.testing.assert_array_equal(obs["observation"], obs_b["observation"])
+            yield info_a, info_b
 
 
 @pytest.mark.parametrize("env_id, policy_name", [("FetchSlide-v4", "scripted"), ("FetchPush-v4", "random")])
@@ -73,9 +56,9 @@ def test_contact_truth_catches_hits_inside_one_step_and_gate_misses_none(env_id,
     policy = make_policy(policy_name, env_id, noise_std=0.3 if policy_name == "scripted" else 0.0)
     inside_only = total = 0
     for s1, s2 in _lockstep(gated, exact, policy, 12 if policy_name == "scripted" else 40):
-        assert s1.contact == s2.contact
-        total += s2.contact
-        inside_only += s2.contact and not _end_of_step_contact(exact)
+        assert s1["contact"] == s2["contact"]
+        total += s2["contact"]
+        inside_only += s2["contact"] and not _end_of_step_contact(exact)
     assert total > 0
     if policy_name == "scripted":
         assert inside_only > 0
@@ -88,8 +71,8 @@ def test_untracked_contact_changes_nothing_but_the_flag():
     untracked.track_contact = False
     contacts = 0
     for s1, s2 in _lockstep(tracked, untracked, make_policy("scripted", "FetchPush-v4", noise_std=0.3), 3):
-        assert not s2.contact
-        contacts += s1.contact
+        assert not s2["contact"]
+        contacts += s1["contact"]
     assert contacts > 0
 
 
@@ -98,3 +81,9 @@ def test_bad_env_requests():
         make_env("FetchFoo-v4")
     with pytest.raises(EnvError, match="no|none"):
         make_env("FetchPush-v4", zone="far")
+    with pytest.raises(EnvError, match="render_mode 'human'"):
+        FetchEnv("FetchPush-v4", render_mode="human")
+    with pytest.raises(EnvError, match="max_episode_steps 0"):
+        FetchEnv("FetchPush-v4", max_episode_steps=0)
+    with pytest.raises(EnvError, match=r"action of shape \(3,\)"):
+        make_env("FetchPush-v4", seed=0).step(np.zeros(3, np.float32))

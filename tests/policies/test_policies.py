@@ -9,7 +9,7 @@ from kaoffline.policies.base import PolicyError
 
 def test_random_and_exploration_stay_in_the_action_box():
     rng = np.random.default_rng(0)
-    obs = make_env("FetchPush-v4").reset(seed=0)
+    obs, _ = make_env("FetchPush-v4").reset(seed=0)
     acts = np.array([RandomPolicy().act(obs, rng) for _ in range(500)])
     assert acts.dtype == np.float32 and acts.min() >= -1 and acts.max() <= 1 and acts.std() > 0.5
     noisy = ExplorationWrapper(make_policy("scripted", "FetchPush-v4"), noise_std=5.0)

@@ -1,4 +1,4 @@
-"""`ka annotate`: key actions and reassigned rewards into a new LeRobot dataset.
+r"""`ka annotate`: key actions and reassigned rewards into a new LeRobot dataset.
 
     ka annotate --dataset datasets/slide --predictor runs/predictor --strategy ca2 --out datasets/slide-ca2
     ka annotate --dataset datasets/push --predictor runs/push-pred --strategy ca1 --distribution-length 5 \
@@ -10,37 +10,29 @@ annotation.<v>.predicted_reward (p), .key_action, .credited, .reward. The input 
 
 from __future__ import annotations
 
-import argparse
-
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("annotate", help="detect key actions and reassign rewards", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--dataset", required=True, help="a LeRobot dataset or an MCAP recording")
+    sub.add_parser("annotate", help="detect key actions and reassign rewards", description=__doc__, fill=_options)
+
+
+def _options(p) -> None:
+    from kaoffline.credit import CreditConfig
+    from kaoffline.settings import add_dataclass_arguments
+
+    p.add_argument("--dataset", required=True, help="a LeRobot dataset or an MCAP recording (only read)")
     p.add_argument("--predictor", required=True, help="a folder from `ka train predictor`")
-    p.add_argument("--strategy", required=True, choices=["ca1", "ca2", "zone"])
-    p.add_argument("--distribution-length", type=int, default=5, help="D of CA_1")
-    p.add_argument("--offset-length", default="auto", help="O of CA_2: auto (up to the first success) or N")
-    p.add_argument("--min-nominations", type=int, default=2)
-    p.add_argument("--out", required=True)
+    add_dataclass_arguments(p, CreditConfig, overrides={"strategy": {"required": True}})
+    p.add_argument("--out", required=True, help="the annotated dataset to write (must not exist)")
 
 
 def run(args) -> int:
-    from kaoffline.annotate import AnnotateConfig, annotate_dataset
-    from kaoffline.data.schema import DataError
+    from kaoffline.credit import CreditConfig
+    from kaoffline.settings import config_from_args
 
-    offset = None
-    if args.offset_length != "auto":
-        try:
-            offset = int(args.offset_length)
-        except ValueError:
-            raise DataError(f"--offset-length {args.offset_length}: expected auto or a positive number") from None
-        if offset <= 0:
-            raise DataError(f"--offset-length {offset}: expected auto or a positive number")
-    if args.distribution_length <= 0 or args.min_nominations <= 0:
-        raise DataError("--distribution-length and --min-nominations: expected positive numbers")
-    cfg = AnnotateConfig(strategy=args.strategy, distribution_length=args.distribution_length, offset_length=offset,
-                         min_nominations=args.min_nominations)
+    cfg = config_from_args(CreditConfig, args)
+    cfg.validate()   # before torch loads and anything is read or written
+    from kaoffline.annotate import annotate_dataset
+
     r = annotate_dataset(args.dataset, args.predictor, args.out, cfg)
     print(f"annotated {r['episodes']} episodes ({r['frames']} frames) with {args.strategy}: {r['out']}")
     for v in ("orig", "final"):

@@ -1,4 +1,4 @@
-"""`ka collect`: roll out a behaviour policy into a LeRobot v3 dataset and/or an MCAP recording.
+r"""`ka collect`: roll out a behaviour policy into a LeRobot v3 dataset and/or an MCAP recording.
 
     ka collect --env FetchSlide-v4 --zone far --policy scripted --episodes 200 --seed 0 \
         --out datasets/slide-far --format both --workers 2
@@ -11,29 +11,24 @@ from pathlib import Path
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("collect", help="collect env rollouts into a dataset", description=__doc__,
-                       formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
-    p.add_argument("--env", required=True, dest="env_id", help="FetchReach-v4 | FetchPush-v4 | FetchPickAndPlace-v4 | FetchSlide-v4")
-    p.add_argument("--zone", default="all", help="all | near | far (goal zones of FetchSlide-v4)")
-    p.add_argument("--policy", default="random",
-                   help="random | scripted | scripted-strike | scripted-random-strike (FetchSlide) | PATH to a policy checkpoint")
-    p.add_argument("--episodes", type=int, required=True)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, help="output folder (continued if it holds the same kind of run)")
-    p.add_argument("--format", default="lerobot", choices=["lerobot", "mcap", "both"])
-    p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--noise-std", type=float, default=0.0, help="Gaussian action noise")
-    p.add_argument("--random-eps", type=float, default=0.0, help="probability of a uniform random action")
-    p.add_argument("--flush-every", type=int, default=100, help="episodes per written batch")
-    p.add_argument("--no-progress", action="store_true")
+    sub.add_parser("collect", help="collect env rollouts into a dataset", description=__doc__, fill=_options)
+
+
+def _options(p) -> None:
+    from kaoffline.collect import CollectConfig
+    from kaoffline.settings import add_dataclass_arguments
+
+    add_dataclass_arguments(p, CollectConfig)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args) -> int:
-    from kaoffline.collect import CollectConfig, collect
+    from kaoffline.collect import CollectConfig, CollectError, collect
+    from kaoffline.settings import check_fields, config_from_args
 
-    cfg = CollectConfig(env_id=args.env_id, out=args.out, episodes=args.episodes, policy=args.policy, zone=args.zone,
-                        seed=args.seed, format=args.format, workers=args.workers, noise_std=args.noise_std,
-                        random_eps=args.random_eps, flush_every=args.flush_every)
+    cfg = config_from_args(CollectConfig, args)
+    check_fields(cfg, CollectError)   # bounds and choices of the fields, then the collector's own checks:
+    cfg.validate()                    # all before a worker starts or the folder is made
     summary = collect(cfg, progress=not args.no_progress)
     print(describe(summary))
     return 0

@@ -8,10 +8,9 @@ from __future__ import annotations
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("convert", help="convert between MCAP and LeRobot", description=__doc__,
-                       formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
-    p.add_argument("src")
-    p.add_argument("dst")
+    p = sub.add_parser("convert", help="convert between MCAP and LeRobot", description=__doc__)
+    p.add_argument("src", help="a LeRobot dataset folder or an MCAP recording")
+    p.add_argument("dst", help="the converted copy to write (must not exist)")
 
 
 def run(args) -> int:

@@ -8,37 +8,35 @@ Writes eval.json (success rate, 95% interval, per-zone rates, failure distances)
 
 from __future__ import annotations
 
-import argparse
-
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("eval", help="evaluate a trained policy", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser("eval", help="evaluate a trained policy", description=__doc__)
     p.add_argument("--policy", required=True, help="run directory (its best checkpoint) or checkpoint folder")
-    p.add_argument("--env", required=True, dest="env_id")
-    p.add_argument("--zone", default="all")
-    p.add_argument("--episodes", type=int, default=1000)
-    p.add_argument("--out", required=True)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--env", required=True, dest="env_id", help="the Fetch task the policy was trained on")
+    p.add_argument("--zone", default="all", help="goal zone of the episodes: all | near | far (FetchSlide-v4 only)")
+    p.add_argument("--episodes", type=int, default=1000, help="deterministic episodes to run")
+    p.add_argument("--out", required=True, help="folder of eval.json and the plots")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episodes")
     p.add_argument("--record", help="also write the episodes as a LeRobot dataset here")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args) -> int:
     from kaoffline.data.schema import DataError
-    from kaoffline.envs import make_env
-    from kaoffline.evaluate import evaluate_policy
+    from kaoffline.settings import check_env_zone
 
     if args.episodes <= 0:
-        raise DataError(f"--episodes {args.episodes}: expected a positive number")
-    make_env(args.env_id, zone=args.zone).close()  # a bad --env / --zone fails here in one line
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+        raise DataError(f"--episodes {args.episodes}: expected a positive whole number")
+    check_env_zone(args.env_id, args.zone)   # before the policy loads or anything is drawn
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn
 
-    with Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                  disable=args.no_progress) as bar:
-        task = bar.add_task("eval", total=args.episodes, info="")
+    from kaoffline.cli.progress import LazyBar
+    from kaoffline.evaluate import evaluate_policy
+
+    with LazyBar(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                 total=args.episodes, description="eval", info="", disable=args.no_progress) as bar:
         s = evaluate_policy(args.policy, args.env_id, args.out, args.episodes, args.zone, args.seed, args.record,
-                            progress=lambda n, rate: bar.update(task, completed=n, info=f"success {rate:.1%}"))
+                            progress=lambda n, rate: bar.update(completed=n, info=f"success {rate:.1%}"))
     lo, hi = s["ci95"]
     print(f"{s['env_id']} {s['n_episodes']} episodes: success {s['success_rate']:.1%} (95% CI {lo:.1%}-{hi:.1%})")
     for z, v in s["zones"].items():

@@ -20,6 +20,7 @@ import sys
 import warnings
 
 from kaoffline.cli import annotate_cmd, collect_cmd, convert_cmd, eval_cmd, reproduce_cmd, share_cmd, train_cmd
+from kaoffline.settings import HelpFormatter
 
 COMMANDS = {"collect": collect_cmd, "convert": convert_cmd, "train": train_cmd, "annotate": annotate_cmd, "eval": eval_cmd,
             "card": share_cmd, "push": share_cmd, "info": share_cmd, "report": share_cmd, "reproduce": reproduce_cmd}
@@ -35,8 +36,40 @@ def quiet_third_party(command: str | None) -> None:
     warnings.filterwarnings("ignore", module="gymnasium_robotics.*")
 
 
+class Parser(argparse.ArgumentParser):
+    """The `ka` parsers: a bad option is one line (`ka train policy: error: ...`, exit 2) like every
+    other bad input, and `--help` shows every default. A subcommand's options may be added when the
+    subcommand is used (`fill`): building `ka` then imports no command's library (no torch)."""
+
+    def __init__(self, *args, fill=None, **kw):
+        kw.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kw)
+        self._fill = fill
+
+    def filled(self) -> Parser:
+        if self._fill is not None:
+            fill, self._fill = self._fill, None
+            fill(self)
+        return self
+
+    def parse_known_args(self, args=None, namespace=None):
+        self.filled()
+        return super().parse_known_args(args, namespace)
+
+    def format_help(self) -> str:
+        self.filled()
+        return super().format_help()
+
+    def format_usage(self) -> str:
+        self.filled()
+        return super().format_usage()
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="ka", description="Rewards-prediction credit assignment, dataset-first.")
+    parser = Parser(prog="ka", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     for module in dict.fromkeys(COMMANDS.values()):
         module.add_parsers(sub) if hasattr(module, "add_parsers") else module.add_parser(sub)
@@ -49,13 +82,14 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from kaoffline.errors import KaError
 
+    prog = " ".join(["ka", args.command] + ([args.what] if args.command == "train" else []))   # as argparse names it
     try:
         return COMMANDS[args.command].run(args) or 0
     except KaError as e:
-        print(f"ka {args.command}: error: {e}", file=sys.stderr)
+        print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"ka {args.command}: interrupted; what was written is kept (run the same command to continue)", file=sys.stderr)
+        print(f"{prog}: interrupted; what was written is kept (run the same command to continue)", file=sys.stderr)
         return 130
 
 

@@ -14,12 +14,9 @@ interrupted ones continue from their last whole epoch. See docs/reproduce.md.
 
 from __future__ import annotations
 
-import argparse
-
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("reproduce", help="run the paper's experiment grid on Ray Tune (resumable)", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser("reproduce", help="run the paper's experiment grid on Ray Tune (resumable)", description=__doc__)
     p.add_argument("spec", help="the experiment spec (TOML), e.g. experiments/paper.toml")
     p.add_argument("--out", required=True, help="folder of the grid: runs, predictors, report (shared on a cluster)")
     p.add_argument("--only", help="comma-separated experiments to run (default: all)")

@@ -8,29 +8,25 @@
 
 from __future__ import annotations
 
-import argparse
-
 
 def add_parsers(sub) -> None:
-    fmt = argparse.RawDescriptionHelpFormatter
-    c = sub.add_parser("card", help="write the dataset card (README.md)", description=__doc__, formatter_class=fmt)
-    c.add_argument("dataset")
+    c = sub.add_parser("card", help="write the dataset card (README.md)", description=__doc__)
+    c.add_argument("dataset", help="a kaoffline LeRobot dataset folder")
     c.add_argument("--repo-id", help="the name the card shows (default kaoffline/<folder name>)")
-    p = sub.add_parser("push", help="publish a dataset on the Hugging Face Hub", description=__doc__, formatter_class=fmt)
-    p.add_argument("dataset")
-    p.add_argument("--repo-id", required=True)
-    p.add_argument("--private", action="store_true")
-    p.add_argument("--branch")
-    i = sub.add_parser("info", help="summarise a dataset, run directory, predictor or eval output", description=__doc__,
-                       formatter_class=fmt)
-    i.add_argument("path")
+    p = sub.add_parser("push", help="publish a dataset on the Hugging Face Hub", description=__doc__)
+    p.add_argument("dataset", help="a kaoffline LeRobot dataset folder")
+    p.add_argument("--repo-id", required=True, help="the Hub dataset to push to (USER/NAME)")
+    p.add_argument("--private", action="store_true", help="create the Hub dataset private")
+    p.add_argument("--branch", help="push to this branch (default: the main branch)")
+    i = sub.add_parser("info", help="summarise a dataset, run directory, predictor or eval output", description=__doc__)
+    i.add_argument("path", help="a dataset, run directory, predictor or eval output")
     r = sub.add_parser("report", help="write a markdown report of runs, evaluations and an annotated dataset",
-                       description=__doc__, formatter_class=fmt)
+                       description=__doc__)
     r.add_argument("--run", action="append", default=[], help="NAME=RUN_DIR (repeatable)")
     r.add_argument("--eval", action="append", default=[], help="NAME=EVAL_DIR (repeatable)")
     r.add_argument("--dataset", help="an annotated dataset: one predicted-reward heatmap")
     r.add_argument("--budget", default="", help="the budget, stated in the report")
-    r.add_argument("--out", required=True)
+    r.add_argument("--out", required=True, help="folder of report.md and its pictures")
 
 
 def run(args) -> int:

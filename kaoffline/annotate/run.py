@@ -26,6 +26,7 @@ BATCH = 2000  # episodes per written file
 
 
 def annotate_dataset(src: str, predictor: str, out: str, cfg: AnnotateConfig) -> dict:
+    cfg.validate()   # a bad setting is refused before anything is read or written
     src_path, out_path, pred_path = Path(src), Path(out), Path(predictor)
     if out_path.exists():
         raise DataError(f"{out_path}: already exists; refusing to overwrite (choose another --out)")

@@ -29,18 +29,22 @@ class CollectError(ValueError):
 
 @dataclass
 class CollectConfig:
-    env_id: str
-    out: str
-    episodes: int
-    policy: str = "random"        # random | scripted | checkpoint path
-    zone: str = "all"             # all | near | far (FetchSlide only)
-    seed: int = 0
-    format: str = "lerobot"       # lerobot | mcap | both
-    workers: int = 1
-    noise_std: float = 0.0        # Gaussian action noise of the behaviour policy
-    random_eps: float = 0.0       # probability of a uniform random action
-    flush_every: int = 100        # episodes per written batch (one parquet / MCAP file each)
-    repo_id: str = field(default="")
+    # metadata: the `ka collect` option of each field (kaoffline.settings)
+    env_id: str = field(metadata={"help": "the Fetch task: FetchReach-v4 | FetchPush-v4 | FetchPickAndPlace-v4 | FetchSlide-v4",
+                                  "flag": "--env"})
+    out: str = field(metadata={"help": "output folder (continued if it holds the same kind of run)"})
+    episodes: int = field(metadata={"help": "episodes the folder holds when done"})
+    policy: str = field(default="random", metadata={
+        "help": "random | scripted | scripted-strike | scripted-random-strike (FetchSlide) | PATH to a policy checkpoint"})
+    zone: str = field(default="all", metadata={"help": "goal zone: all | near | far (FetchSlide-v4 only)"})
+    seed: int = field(default=0, metadata={"help": "random seed (episode i is the same whatever the workers)"})
+    format: str = field(default="lerobot", metadata={"help": "what to write", "choices": FORMATS})
+    workers: int = field(default=1, metadata={"help": "processes stepping the envs"})
+    noise_std: float = field(default=0.0, metadata={"help": "Gaussian action noise of the behaviour policy", "min": 0})
+    random_eps: float = field(default=0.0, metadata={"help": "probability of a uniform random action", "min": 0, "max": 1})
+    flush_every: int = field(default=100, metadata={"help": "episodes per written batch (one parquet / MCAP file each)",
+                                                    "min": 1})
+    repo_id: str = field(default="", metadata={"help": "the LeRobot repo id (default kaoffline/<folder name>)", "cli": False})
 
     def validate(self) -> None:
         from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES

@@ -12,7 +12,7 @@ import shutil
 from pathlib import Path
 
 from kaoffline.plotting import pyplot
-from kaoffline.rl.train import plot_curves
+from kaoffline.rl.progress import plot_curves
 
 
 

@@ -7,7 +7,7 @@ recomputed, so that failed episodes teach what success looks like (as HER does f
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -24,14 +24,16 @@ NEEDED = ("observation.state", "observation.desired_goal", "action", "next.obser
 
 @dataclass
 class TrainConfig:
-    horizon: int = 50
-    epochs: int = 20
-    batch_size: int = 128      # the paper's section IV-A
-    lr: float = 1e-4           # the paper's section IV-A
-    seed: int = 0
-    hindsight: bool = True
-    val_fraction: float = 0.1  # held-out share of episodes
-    threshold: float = 0.05    # Fetch distance threshold, for the hindsight rewards
+    # metadata: the `ka train predictor` option of each field (kaoffline.settings)
+    horizon: int = field(default=50, metadata={"help": "prediction length p (the paper: 50 = the episode length)", "min": 1})
+    epochs: int = field(default=20, metadata={"help": "training epochs", "min": 1})
+    batch_size: int = field(default=128, metadata={"help": "examples per minibatch (the paper's section IV-A)", "min": 1})
+    lr: float = field(default=1e-4, metadata={"help": "Adam learning rate (the paper's section IV-A)", "above": 0})
+    seed: int = field(default=0, metadata={"help": "random seed (weights, held-out split, minibatch order)", "min": 0})
+    hindsight: bool = field(default=True, metadata={"help": "no hindsight relabelling of goals (no copy of each episode "
+                                                            "under its final achieved goal)"})
+    val_fraction: float = field(default=0.1, metadata={"help": "held-out share of episodes", "min": 0, "max": 1, "cli": False})
+    threshold: float = field(default=0.05, metadata={"help": "Fetch distance threshold, for the hindsight rewards", "cli": False})
 
 
 def episodes_by_index(frames: dict[str, np.ndarray], where: str = "dataset") -> dict[str, np.ndarray]:

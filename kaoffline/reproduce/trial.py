@@ -21,7 +21,8 @@ def train_run(config: dict, runs: dict[str, dict], cpus: dict[str, int]) -> None
 
     from kaoffline.evaluate import evaluate_policy
     from kaoffline.rl.config import PolicyTrainConfig, TrainError
-    from kaoffline.rl.train import train_policy, write_progress
+    from kaoffline.rl.progress import write_progress
+    from kaoffline.rl.train import train_policy
 
     run = Run(**runs[config["run"]])
     with held_lock(lock_path(run), wait_s=LOCK_WAIT_S):

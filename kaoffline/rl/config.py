@@ -3,12 +3,16 @@ command line parses fast)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, fields
 
+from kaoffline.credit import STRATEGY_NAMES, CreditConfig, strategy
 from kaoffline.data.schema import DataError
+from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
 from kaoffline.rl.her import HER_STRATEGIES
+from kaoffline.settings import check_env_zone, check_fields, setting
 
-CA_STRATEGIES = ("none", "ca1", "ca2", "zone")
+# the registry's names (none, ca1, ca2, zone and any registered later), read when used
+CA_STRATEGIES = STRATEGY_NAMES
 MODES = ("online", "offline")
 PROGRESS_COLUMNS = ("epoch", "test_success_rate", "train_success_rate", "mean_q", "actor_loss", "critic_loss",
                     "env_steps", "wall_time_s", "episodes_stored", "credited_share")
@@ -45,35 +49,49 @@ class TrainError(DataError):
     """A bad `ka train policy` request."""
 
 
+def _credit_default(name: str):
+    """D / O / min_nominations: the credit registry's default and help, one source for both commands."""
+    f = next(f for f in fields(CreditConfig) if f.name == name)
+    return setting(f.default, **f.metadata)
+
+
 @dataclass
 class PolicyTrainConfig:
-    env_id: str
-    out: str
-    zone: str = "all"
-    datasets: list[str] = field(default_factory=list)
-    predictor: str | None = None
-    ca: str = "none"                 # none | ca1 | ca2 | zone
-    her: str = "future"              # future | final | none (the paper's experiments: final)
-    epochs: int = 50
-    workers: int = 1                 # the paper's MPI workers: 1 (Push), 4 (Slide)
-    mode: str = "online"             # online: Algorithm 1; offline: the datasets only
-    record: str | None = None
-    seed: int = 0
-    cycles: int = 50
-    episodes_per_worker: int = 2
-    batches: int = 40
-    batch_size: int = 256
-    test_episodes: int = 20          # per worker (the reference: n_test_rollouts 10 x rollout_batch_size 2)
-    replay_k: int = 4                # relabel probability 1 - 1/(1+k) = 0.8
-    buffer_size: int = 1_000_000     # transitions per worker (the reference: one 1e6 buffer in each MPI process)
-    noise_eps: float = 0.2
-    random_eps: float = 0.3
-    precision: str = "auto"          # auto: bf16 where the CPU multiplies bf16 natively, else fp32
-    rollout_procs: int = 0           # processes stepping the rollouts; 0: one per worker, up to the cores
-    learner_threads: int = 0         # threads of the updates (the rollouts are idle meanwhile); 0: as many as rollout processes
-    distribution_length: int = 5     # D of CA_1 (the paper's Push setting)
-    offset_length: int | None = None  # O of CA_2; None: every action up to the first success (the paper)
-    min_nominations: int = 2
+    env_id: str = setting(help=f"the Fetch task: {', '.join(FETCH_ENV_IDS)}", flag="--env")
+    out: str = setting(help="run directory (the same command on it continues the run)")
+    zone: str = setting("all", f"goal zone: {', '.join(ZONES)} (near/far: {', '.join(ZONED_ENV_IDS)} only)")
+    datasets: list[str] = setting(help="dataset loaded into the replay buffer (repeatable)", default_factory=list,
+                                  flag="--dataset", dest="dataset")
+    predictor: str | None = setting(None, "frozen rewards predictor (`ka train predictor`) for credit assignment")
+    ca: str = setting("none", "credit-assignment strategy", choices=lambda: tuple(STRATEGY_NAMES))
+    her: str = setting("future", "HER goal relabelling (the paper's experiments: final)", choices=HER_STRATEGIES)
+    epochs: int = setting(50, "epochs to train (a continued run goes on up to this many)", min=1)
+    workers: int = setting(1, "the paper's MPI workers: N x episodes-per-worker episodes per cycle, N batches per "
+                              "step (the paper: 1 Push, 4 Slide)", min=1)
+    mode: str = setting("online", "online: Algorithm 1 (collects episodes); offline: from the datasets alone", choices=MODES)
+    record: str | None = setting(None, "write every training rollout into this LeRobot dataset")
+    seed: int = setting(0, "random seed", min=0)
+    cycles: int = setting(50, "cycles per epoch", min=1)
+    episodes_per_worker: int = setting(2, "episodes each worker collects per cycle", min=1)
+    batches: int = setting(40, "optimisation steps per cycle", min=1)
+    batch_size: int = setting(256, "transitions per minibatch, per worker", min=1)
+    test_episodes: int = setting(20, "deterministic test episodes per epoch, per worker (the reference: "
+                                     "n_test_rollouts 10 x rollout_batch_size 2)", min=1)
+    replay_k: int = setting(4, "HER relabel probability 1 - 1/(1+k) (4: 0.8)", min=0)
+    buffer_size: int = setting(1_000_000, "replay transitions per worker (the reference: one 1e6 buffer in each "
+                                          "MPI process)", min=1)
+    noise_eps: float = setting(0.2, "exploration: Gaussian action noise (x max action)", min=0)
+    random_eps: float = setting(0.3, "exploration: probability of a uniform random action", min=0, max=1)
+    precision: str = setting("auto", "bf16: the hidden layers' matrix products in bf16 (output layers, losses and Adam "
+                                     "in fp32), ~1.6x faster on CPUs with AMX or AVX512-BF16; auto: bf16 on those, "
+                                     "else fp32", choices=PRECISIONS)
+    rollout_procs: int = setting(0, "processes stepping the rollouts (0: one per worker, up to the cores; "
+                                    "1: this process)", min=0)
+    learner_threads: int = setting(0, "threads of the updates (the rollouts are idle meanwhile; 0: as many as "
+                                      "rollout processes)", min=0)
+    distribution_length: int = _credit_default("distribution_length")
+    offset_length: int | None = _credit_default("offset_length")
+    min_nominations: int = _credit_default("min_nominations")
 
     def resolved_precision(self) -> str:
         return resolve_precision(self.precision)
@@ -93,28 +111,16 @@ class PolicyTrainConfig:
         return self.learner_threads or self.rollout_processes()
 
     def validate(self) -> None:
-        from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
-
-        checks = [
-            (self.env_id in FETCH_ENV_IDS, f"--env {self.env_id}: expected one of {', '.join(FETCH_ENV_IDS)}"),
-            (self.zone in ZONES, f"--zone {self.zone}: expected one of {', '.join(ZONES)}"),
-            (self.zone == "all" or self.env_id in ZONED_ENV_IDS, f"--zone {self.zone}: {self.env_id} has no goal zones"),
-            (self.ca in CA_STRATEGIES, f"--ca {self.ca}: expected one of {', '.join(CA_STRATEGIES)}"),
-            (self.her in HER_STRATEGIES, f"--her {self.her}: expected one of {', '.join(HER_STRATEGIES)}"),
-            (self.mode in MODES, f"--mode {self.mode}: expected one of {', '.join(MODES)}"),
-            (self.epochs > 0 and self.workers > 0 and self.cycles > 0 and self.batch_size > 0,
-             "--epochs, --workers, --cycles and --batch-size must be positive"),
-            (self.mode == "online" or self.datasets, "--mode offline trains from datasets alone: give at least one --dataset"),
-            (self.precision in PRECISIONS, f"--precision {self.precision}: expected one of {', '.join(PRECISIONS)}"),
-            (self.rollout_procs >= 0, f"--rollout-procs {self.rollout_procs}: expected 0 (one per worker) or more"),
-            (self.learner_threads >= 0, f"--learner-threads {self.learner_threads}: expected 0 (one per rollout process) or more"),
-            (self.ca == "none" or self.her != "none", "--ca needs HER goals: use --her future or --her final"),
-        ]
-        for ok, message in checks:
-            if not ok:
-                raise TrainError(message)
-        needs_predictor = self.ca != "none" and (self.mode == "online" or self.her == "future")
-        if needs_predictor and not self.predictor:
+        """Every setting, before anything is built, drawn or written: one line naming the option."""
+        check_env_zone(self.env_id, self.zone, TrainError)
+        # choices (--ca: the credit registry's) and bounds (D / O / min_nominations: CreditConfig's)
+        check_fields(self, TrainError)
+        credits = strategy(self.ca).credits
+        if self.mode == "offline" and not self.datasets:
+            raise TrainError("--mode offline trains from datasets alone: give at least one --dataset")
+        if credits and self.her == "none":
+            raise TrainError(f"--ca {self.ca} needs HER goals: use --her future or --her final")
+        if credits and (self.mode == "online" or self.her == "future") and not self.predictor:
             why = "episodes collected during training" if self.mode == "online" else "HER future goals"
             raise TrainError(f"--ca {self.ca}: {why} are credited by the frozen predictor: give --predictor DIR "
                              f"(from `ka train predictor`)")

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kaoffline.credit import strategy as credit_strategy
 from kaoffline.data.convert import load_frames
 from kaoffline.data.lerobot_io import episodes_array
 from kaoffline.data.schema import DataError
@@ -18,9 +19,10 @@ REPLAY_FIELDS = ("observation.state", "observation.achieved_goal", "observation.
 ANNOTATION_REWARDS = ("annotation.orig.reward", "annotation.final.reward")
 
 
-# the annotation settings each strategy's rewards depend on (D is CA_1's, O is CA_2's; zone uses both)
-STRATEGY_KEYS = {"ca1": ("distribution_length", "min_nominations"), "ca2": ("offset_length", "min_nominations"),
-                 "zone": ("distribution_length", "offset_length", "min_nominations")}
+def strategy_keys(strategy: str) -> tuple[str, ...]:
+    """The annotation settings a strategy's rewards depend on: its params in the credit registry
+    (D for CA_1, O for CA_2, both for zone; min_nominations for all that detect a key action)."""
+    return credit_strategy(strategy).params
 
 
 def load_replay_dataset(path: str | Path, env_id: str, obs_dim: int, need_annotation: dict | None = None,
@@ -69,7 +71,7 @@ def check_annotation(path: Path, frames: dict, meta: dict, run: dict) -> None:
     where = path / "meta/kaoffline.json"
     if made.get("strategy") != strategy:
         raise DataError(f"{where}: annotation.strategy is {json.dumps(made.get('strategy'))}, but --ca is {json.dumps(strategy)}")
-    for key in STRATEGY_KEYS[strategy]:
+    for key in strategy_keys(strategy):
         if made.get(key) != run[key]:
             flag = "--" + key.replace("_", "-")
             raise DataError(f"{where}: annotation.{key} is {json.dumps(made.get(key))}, but this run has {flag} "

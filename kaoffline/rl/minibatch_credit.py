@@ -19,16 +19,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from kaoffline.annotate.core import AnnotateConfig, annotate_episodes, assign
-from kaoffline.credit import converted_rewards, detect_key_actions
+from kaoffline.credit import CreditConfig, assign, converted_rewards, credit_episodes, detect_key_actions
 from kaoffline.rl.replay import UNKNOWN_KEY
 
 
-def variant_rewards(episodes: dict[str, np.ndarray], predict_tables, cfg: AnnotateConfig) -> tuple[np.ndarray, np.ndarray]:
+def variant_rewards(episodes: dict[str, np.ndarray], predict_tables, cfg: CreditConfig) -> tuple[np.ndarray, np.ndarray]:
     """(r_orig, r_final) (E, T): the rewards after credit assignment under the two goal variants,
     for episodes in the dataset contract — exactly the `annotation.<v>.reward` of `ka annotate`."""
-    columns, _ = annotate_episodes(episodes, predict_tables, cfg)
-    return columns["annotation.orig.reward"][..., 0], columns["annotation.final.reward"][..., 0]
+    credited = credit_episodes(episodes, predict_tables, cfg)
+    return credited["orig"]["rewards"], credited["final"]["rewards"]
 
 
 def lookup_rewards(batch: dict[str, np.ndarray], episodes: dict[str, np.ndarray]) -> np.ndarray:
@@ -37,7 +36,7 @@ def lookup_rewards(batch: dict[str, np.ndarray], episodes: dict[str, np.ndarray]
     return np.where(batch["relabelled"], episodes["r_final"][ep, t], episodes["r_orig"][ep, t]).astype(np.float32)
 
 
-def predicted_rewards(batch: dict[str, np.ndarray], episodes: dict[str, np.ndarray], predict_tables, cfg: AnnotateConfig,
+def predicted_rewards(batch: dict[str, np.ndarray], episodes: dict[str, np.ndarray], predict_tables, cfg: CreditConfig,
                       reward_fn) -> np.ndarray:
     """Rewards of a minibatch whose goals are arbitrary (HER `future`): for every relabelled
     transition, the whole episode's rewards under its goal; where the episode succeeds, the key

@@ -13,10 +13,7 @@ checkpoint.
 
 from __future__ import annotations
 
-import csv
 import hashlib
-import io
-import json
 import math
 import shutil
 import time
@@ -26,89 +23,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kaoffline.annotate.core import AnnotateConfig
+from kaoffline.credit import CreditConfig as AnnotateConfig
 from kaoffline.collect.rollout import rollout_episodes
 from kaoffline.data.lerobot_io import write_json_atomic
 from kaoffline.envs import compute_reward, make_env
-from kaoffline.policies.trained import POLICY_CONFIG, POLICY_WEIGHTS, TrainedPolicy
+from kaoffline.policies.trained import TrainedPolicy
 from kaoffline.rl.datasets import load_replay_dataset
 from kaoffline.rl.ddpg import DDPG, DDPGConfig
 from kaoffline.rl.her import relabel_probability, sample_her_transitions
 from kaoffline.rl.minibatch_credit import lookup_rewards, predicted_rewards, variant_rewards
-from kaoffline.rl.checkpoint import STATE_TREE, CheckpointError, load_replay, load_state, prune_replay_chunks, save_replay_chunk, save_state
-from kaoffline.rl.config import PROGRESS_COLUMNS, RESUME_KEYS, PolicyTrainConfig, TrainError
+from kaoffline.rl.config import PolicyTrainConfig, TrainError
 from kaoffline.rl.replay import EpisodeReplay, contract_to_rows
-
-# -- run directory ------------------------------------------------------------------------------
-def _atomic_dir(final: Path, write) -> None:
-    """Write a folder as a whole: build it beside, swap it in; `final` is always whole or absent
-    with `.old` whole."""
-    tmp, old = final.with_name(f".{final.name}.tmp"), final.with_name(f".{final.name}.old")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    write(tmp)
-    if final.exists():
-        shutil.rmtree(old, ignore_errors=True)
-        final.rename(old)
-    tmp.rename(final)
-    shutil.rmtree(old, ignore_errors=True)
-
-
-def _last_checkpoint(run: Path) -> Path | None:
-    """`checkpoints/last`, or the whole previous one when a swap was interrupted (see `_atomic_dir`)."""
-    for p in (run / "checkpoints" / "last", run / "checkpoints" / ".last.old"):
-        if (p / STATE_TREE).exists():
-            return p
-        if (p / "trainer.pt").exists():   # never unpickled: a pickle can run any code it holds
-            raise TrainError(f"{p / 'trainer.pt'}: a checkpoint in the pickle format of kaoffline <= 0.1, which is not "
-                             f"loaded (loading a pickle can run code); start the run again in another --out")
-    return None
-
-
-def write_policy(folder: Path, agent: DDPG, cfg: PolicyTrainConfig, extra: dict) -> None:
-    from safetensors.numpy import save_file
-
-    save_file(agent.policy_tensors(), str(folder / POLICY_WEIGHTS))
-    d = agent.cfg
-    (folder / POLICY_CONFIG).write_text(json.dumps({
-        "env_id": cfg.env_id, "zone": cfg.zone, "obs_dim": d.obs_dim, "goal_dim": d.goal_dim, "action_dim": d.action_dim,
-        "hidden": d.hidden, "layers": d.layers, "max_u": d.max_u, "clip_obs": d.clip_obs, "clip_norm": d.clip_norm,
-        "noise_eps": cfg.noise_eps, "random_eps": cfg.random_eps, "train_config": asdict(cfg), **extra}, indent=2) + "\n")
-
-
-def write_progress(run: Path, history: list[dict]) -> None:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=PROGRESS_COLUMNS, extrasaction="ignore")
-    w.writeheader()
-    w.writerows(history)
-    tmp = run / ".progress.csv.tmp"
-    tmp.write_text(buf.getvalue())
-    tmp.replace(run / "progress.csv")
-
-
-def plot_curves(histories: dict[str, list[dict]], path: Path, title: str) -> None:
-    """Success and mean Q per epoch (the paper's Figs. 10-11) of one run (test and exploring train
-    success) or of several runs on one plot (test success of each)."""
-    from kaoffline.plotting import pyplot
-
-    plt = pyplot()
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
-    for name, history in histories.items():
-        epochs = [h["epoch"] for h in history]
-        label = "test" if len(histories) == 1 else name
-        a.plot(epochs, [h["test_success_rate"] for h in history], marker=".", label=label)
-        if len(histories) == 1:
-            a.plot(epochs, [h["train_success_rate"] for h in history], marker=".", alpha=0.6, label="train (exploring)")
-        b.plot(epochs, [h["mean_q"] for h in history], marker=".", label=label)
-    a.set(xlabel="epoch", ylabel="success rate", ylim=(-0.02, 1.02), title=title)
-    a.legend()
-    b.set(xlabel="epoch", ylabel="mean Q (test episodes)", title="mean Q")
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
-
+from kaoffline.rl.progress import write_progress
+from kaoffline.rl.rundir import check_resumable, last_checkpoint, restore_checkpoint, save_checkpoint
 
 # -- the trainer --------------------------------------------------------------------------------
 class Trainer:
@@ -254,51 +181,13 @@ class Trainer:
         self._recorded = recorded
         return row
 
-    # -- checkpoints ----------------------------------------------------------------------------
+    # -- checkpoints (kaoffline.rl.rundir) --------------------------------------------------------
     def save(self) -> None:
         """Record the epoch's rollouts, then the best policy, then `last` (the commit point of a resume)."""
-        row = self.history[-1]
-        if self.recorder is not None:
-            self.record(self._recorded)
-        extra = {"epoch": self.epoch, "test_success_rate": row["test_success_rate"]}
-        if row["test_success_rate"] >= self.best:   # the reference's `>=`: a tie goes to the later epoch
-            self.best, self.best_epoch = row["test_success_rate"], self.epoch
-            _atomic_dir(self.run / "checkpoints" / "best", lambda f: write_policy(f, self.agent, self.cfg, extra))
-        replay = self.replay
-        oldest = replay.stored - replay.size
-        chunks = self.run / "checkpoints" / "replay"
-        committed = save_replay_chunk(chunks, replay, self.replay_saved, self.replay_chunks)   # before `last` commits it
-        state = {"agent": self.agent.state_dict(), "epoch": self.epoch, "env_steps": self.env_steps,
-                 "rollouts": self.rollouts, "best": self.best, "best_epoch": self.best_epoch, "wall": self.wall,
-                 "rng": self.rng.bit_generator.state, "history": self.history,
-                 "replay": {"size": replay.size, "stored": replay.stored, "chunks": committed,
-                            "future_keys": replay.data["future_keys"][replay.rows(oldest, replay.stored)]}}
-
-        def write_last(folder: Path) -> None:
-            save_state(folder, state)
-            write_policy(folder, self.agent, self.cfg, extra)
-
-        _atomic_dir(self.run / "checkpoints" / "last", write_last)
-        self.replay_saved, self.replay_chunks = replay.stored, committed
-        prune_replay_chunks(chunks, committed)
-        write_progress(self.run, self.history)
-        plot_curves({"run": self.history}, self.run / "curves.png", f"{self.cfg.env_id} ca={self.cfg.ca} her={self.cfg.her}")
+        save_checkpoint(self)
 
     def restore(self, folder: Path) -> None:
-        state = load_state(folder)
-        try:
-            self.agent.load_state_dict(state["agent"])
-            self.epoch, self.env_steps, self.rollouts = state["epoch"], state["env_steps"], state["rollouts"]
-            self.best, self.best_epoch, self.wall = state["best"], state["best_epoch"], state["wall"]
-            self.rng.bit_generator.state = state["rng"]
-            self.history = state["history"]
-            replay = state["replay"]
-            load_replay(self.run / "checkpoints" / "replay", self.replay, replay, replay["future_keys"])
-            self.replay_chunks = [[int(a), int(b)] for a, b in replay["chunks"]]
-        except (KeyError, TypeError, ValueError, RuntimeError) as e:
-            raise CheckpointError(f"{folder / 'trainer.json'}: not the trainer state this version writes "
-                                  f"({type(e).__name__}: {str(e)[:100]})") from None
-        self.replay_saved = self.replay.stored
+        restore_checkpoint(self, folder)
 
     # -- recording ------------------------------------------------------------------------------
     def open_recorder(self) -> None:
@@ -318,18 +207,6 @@ class Trainer:
             self.recorder.append(episodes[skip:])
 
 
-def _check_resumable(run: Path, cfg: PolicyTrainConfig, threads_auto: bool) -> None:
-    saved = json.loads((run / "config.json").read_text())
-    if threads_auto and isinstance(saved.get("learner_threads"), int) and saved["learner_threads"] > 0:
-        # `--learner-threads 0` continues with the run's own count, whatever the cores here: the same bits
-        cfg.learner_threads = saved["learner_threads"]
-        torch.set_num_threads(cfg.learner_threads)
-    for key in RESUME_KEYS:
-        if saved.get(key) != asdict(cfg).get(key):
-            raise TrainError(f"{run / 'config.json'}: this run directory holds a run with {key}={json.dumps(saved.get(key))}, "
-                             f"the command has {key}={json.dumps(asdict(cfg).get(key))}; choose another --out")
-
-
 def train_policy(cfg: PolicyTrainConfig, on_epoch=None, on_cycle=None) -> dict:
     """Train (or continue) the run in `cfg.out` up to `cfg.epochs` epochs."""
     trainer = Trainer(cfg)
@@ -341,9 +218,9 @@ def train_policy(cfg: PolicyTrainConfig, on_epoch=None, on_cycle=None) -> dict:
 
 def _train(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle) -> dict:
     run = trainer.run
-    last = _last_checkpoint(run)
+    last = last_checkpoint(run)
     if last is not None:
-        _check_resumable(run, cfg, trainer.threads_auto)
+        check_resumable(run, cfg, trainer.threads_auto)
         trainer.restore(last)
         resumed = trainer.epoch
         write_progress(run, trainer.history)   # a kill between `last` and progress.csv left it an epoch short

@@ -11,7 +11,7 @@ from kaoffline.evaluate.core import success_summary
 from kaoffline.reproduce.report import mean_std, moving_average, write_report
 from kaoffline.reproduce.runs import run_state
 from kaoffline.reproduce.spec import parse_spec, plan_runs
-from kaoffline.rl.train import write_progress
+from kaoffline.rl.progress import write_progress
 
 SPEC = """
 [predictors.p]

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kaoffline.credit import CreditConfig as AnnotateConfig
+from kaoffline.credit import CreditConfig, strategy
 from kaoffline.collect.rollout import rollout_episodes
 from kaoffline.data.lerobot_io import write_json_atomic
 from kaoffline.envs import compute_reward, make_env
@@ -62,9 +62,10 @@ class Trainer:
         # 200-epoch Slide run (4e6 transitions) never overwrites (7,614 bytes an episode: 0.61 GB)
         self.replay = EpisodeReplay(self.obs_dim, capacity=cfg.buffer_size * cfg.workers)
         self.replay_saved, self.replay_chunks = 0, []   # episodes already in chunks on disk; the chunks committed
-        self.acfg = AnnotateConfig(strategy=cfg.ca if cfg.ca != "none" else "ca1", distribution_length=cfg.distribution_length,
-                                   offset_length=cfg.offset_length, min_nominations=cfg.min_nominations,
-                                   threshold=self.threshold)
+        self.credits = strategy(cfg.ca).credits   # False for `none`: HER's rewards, no predictor
+        self.acfg = CreditConfig(strategy=cfg.ca, distribution_length=cfg.distribution_length,
+                                 offset_length=cfg.offset_length, min_nominations=cfg.min_nominations,
+                                 threshold=self.threshold)
         self.predictor_sha256 = None
         self.predict_tables = self._load_predictor() if cfg.predictor else None
         self.rng = np.random.default_rng([cfg.seed, 2])
@@ -95,7 +96,7 @@ class Trainer:
         """Store (E, T, ...) contract episodes; credit the two goal variants; update the normalisers
         from HER-relabelled samples of these episodes (the reference's `_update_normalizer`)."""
         rows = rows if rows is not None else contract_to_rows(episodes)
-        if self.cfg.ca != "none" and "r_orig" not in rows:
+        if self.credits and "r_orig" not in rows:
             rows["r_orig"], rows["r_final"] = variant_rewards(episodes, self.predict_tables, self.acfg)
         self.replay.store(rows)
         n = len(rows["u"]) * rows["u"].shape[1]
@@ -105,7 +106,7 @@ class Trainer:
 
     def load_datasets(self) -> None:
         cfg, need = self.cfg, None
-        if cfg.ca != "none" and cfg.her == "final":
+        if self.credits and cfg.her == "final":
             need = {"strategy": cfg.ca, "distribution_length": cfg.distribution_length, "offset_length": cfg.offset_length,
                     "min_nominations": cfg.min_nominations, "predictor_sha256": self.predictor_sha256}
         for path in self.cfg.datasets:
@@ -120,7 +121,7 @@ class Trainer:
         episodes = self.replay.episodes()
         batch = sample_her_transitions(episodes, cfg.batch_size * cfg.workers, self.rng, self.reward_fn, cfg.her, self.relabel_p)
         batch["r_her"] = batch["r"]
-        if cfg.ca != "none":
+        if self.credits:
             if cfg.her == "final":
                 batch["r"] = lookup_rewards(batch, episodes)
             else:
@@ -227,11 +228,11 @@ def _train(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle) -> dict
     else:
         if run.exists() and any(p.name not in ("checkpoints",) for p in run.iterdir()) and not (run / "config.json").exists():
             raise TrainError(f"{run}: exists and is not a `ka train policy` run directory; choose another --out")
+        trainer.load_datasets()   # in memory: a dataset refused here leaves no run directory behind
         run.mkdir(parents=True, exist_ok=True)
         # no checkpoint to continue: whatever an attempt killed before its first one left is not this run's
         shutil.rmtree(run / "checkpoints", ignore_errors=True)
         write_json_atomic(run / "config.json", asdict(cfg))
-        trainer.load_datasets()
         resumed = 0
     if cfg.record:
         trainer.open_recorder()

@@ -98,6 +98,7 @@ def one_line_error(r, *needles):
 def test_dataset_of_another_env(tmp_path):
     tiny_dataset(tmp_path / "d", env_id="FetchSlide-v4")
     one_line_error(train_cli(tmp_path, "--env", "FetchPush-v4", "--dataset", tmp_path / "d"), "kaoffline.json", "FetchSlide-v4")
+    assert not (tmp_path / "run").exists()   # refused before the run directory is made
 
 
 def test_dataset_of_another_observation_size(tmp_path):

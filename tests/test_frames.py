@@ -22,7 +22,7 @@ from kaoffline.data.schema import DataError
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "datasets/sample-push-ca1"
 EVALS = sorted(p for p in (ROOT / "datasets/sample-evals").iterdir() if (p / "eval.json").is_file())
-# the measured reach table as the sample's provenance stores it (README, "Goal zones")
+# the measured reach table as the sample's provenance stores it (docs/benchmarks.md, "Goal zones")
 REACH = json.loads((SAMPLE / "meta/kaoffline.json").read_text())["reach_threshold"]
 
 

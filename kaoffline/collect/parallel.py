@@ -46,7 +46,7 @@ def _run(task: tuple) -> list[dict[str, np.ndarray]]:
     return rollout_episodes(_STATE["envs"][:n], policy.act_batch, seed, first_index)
 
 
-def split_episodes(first_index: int, n: int, procs: int) -> list[tuple[int, int]]:
+def episode_ranges(first_index: int, n: int, procs: int) -> list[tuple[int, int]]:
     """(first index, count) per process: contiguous, as even as possible, at least 2 each (or one
     chunk when n < 4)."""
     k = max(1, min(procs, n // 2))
@@ -72,7 +72,7 @@ class RolloutPool:
                 noise_std: float = 0.0, random_eps: float = 0.0) -> list[dict[str, np.ndarray]]:
         """Episodes first_index .. first_index + n - 1 of the run seeded `seed`, in index order."""
         tasks = [(tensors, config, noise_std, random_eps, seed, start, count)
-                 for start, count in split_episodes(first_index, n, self.procs)]
+                 for start, count in episode_ranges(first_index, n, self.procs)]
         return [episode for chunk in self.pool.map(_run, tasks) for episode in chunk]
 
     def close(self) -> None:

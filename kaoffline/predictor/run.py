@@ -16,7 +16,7 @@ import numpy as np
 from kaoffline.data.lerobot_io import dataset_fingerprint, read_frames, read_info, read_provenance
 from kaoffline.data.schema import DataError
 from kaoffline.predictor.model import PredictorConfig, save_predictor
-from kaoffline.predictor.train import NEEDED, TrainConfig, episodes_by_index, fit, offset_metrics, split_episodes, training_examples
+from kaoffline.predictor.train import NEEDED, TrainConfig, episodes_by_index, fit, offset_metrics, train_val_split, training_examples
 
 
 def load_training_episodes(datasets: list[str]) -> tuple[dict[str, np.ndarray], dict]:
@@ -61,7 +61,7 @@ def train_predictor(datasets: list[str], out: str, tcfg: TrainConfig, progress=N
     if out_path.exists() and any(out_path.iterdir()):
         raise DataError(f"{out_path}: already exists; refusing to overwrite (choose another --out)")
     episodes, meta = load_training_episodes(datasets)
-    train_idx, val_idx = split_episodes(len(episodes["action"]), tcfg.val_fraction, tcfg.seed)
+    train_idx, val_idx = train_val_split(len(episodes["action"]), tcfg.val_fraction, tcfg.seed)
     pick = lambda idx: {k: v[idx] for k, v in episodes.items()}  # noqa: E731
     x_train, y_train = training_examples(pick(train_idx), tcfg.horizon, tcfg.hindsight, tcfg.threshold)
     x_val, y_val = training_examples(pick(val_idx), tcfg.horizon, hindsight=False, threshold=tcfg.threshold)

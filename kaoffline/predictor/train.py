@@ -68,7 +68,7 @@ def training_examples(ep: dict[str, np.ndarray], horizon: int, hindsight: bool, 
     return np.concatenate(xs), np.concatenate(ys)
 
 
-def split_episodes(n_episodes: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def train_val_split(n_episodes: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     order = np.random.default_rng(seed).permutation(n_episodes)
     n_val = max(1, int(round(n_episodes * val_fraction))) if n_episodes > 1 else 0
     return np.sort(order[n_val:]), np.sort(order[:n_val])

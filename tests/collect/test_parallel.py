@@ -1,15 +1,15 @@
 import numpy as np
 
-from kaoffline.collect.parallel import split_episodes
+from kaoffline.collect.parallel import episode_ranges
 from kaoffline.rl import PolicyTrainConfig, Trainer
 
 
 def test_split_gives_every_process_at_least_two_episodes():
-    assert split_episodes(10, 8, 2) == [(10, 4), (14, 4)]
-    assert split_episodes(0, 5, 4) == [(0, 2), (2, 3)]
-    assert split_episodes(0, 3, 2) == [(0, 3)]
+    assert episode_ranges(10, 8, 2) == [(10, 4), (14, 4)]
+    assert episode_ranges(0, 5, 4) == [(0, 2), (2, 3)]
+    assert episode_ranges(0, 3, 2) == [(0, 3)]
     for n in range(1, 30):
-        chunks = split_episodes(7, n, 3)
+        chunks = episode_ranges(7, n, 3)
         assert sum(c for _, c in chunks) == n and chunks[0][0] == 7
         assert all(c >= 2 for _, c in chunks) or len(chunks) == 1
 

@@ -17,8 +17,6 @@ Nothing here imports torch.
 
 from __future__ import annotations
 
-import json
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -199,35 +197,16 @@ def eval_frame(eval_dir: str | Path) -> pd.DataFrame:
     `goal_y`, `goal_z`, `final_distance` (m, final achieved goal to goal), `success` (at the last
     step) and `zone` ("near" / "far" by the arm's reach).
     """
+    from kaoffline.data.validate import read_eval_episodes, read_eval_summary
+
     path = Path(eval_dir)
-    summary_path, npz = path / "eval.json", path / "episodes.npz"
-    for f in (summary_path, npz):
+    for f in (path / "eval.json", path / "episodes.npz"):   # both named before either is read
         if not f.is_file():
             raise DataError(f"{f}: no such file (expected a `ka eval --out` folder with eval.json and episodes.npz)")
-    try:
-        summary = json.loads(summary_path.read_text())
-    except json.JSONDecodeError as e:
-        raise DataError(f"{summary_path}: not valid JSON ({e})") from None
-    if not isinstance(summary, dict):
-        raise DataError(f"{summary_path}: expected a JSON object, got {type(summary).__name__}")
-    try:
-        with np.load(npz, allow_pickle=False) as z:   # never unpickle what is read from disk
-            arrays = {k: z[k] for k in ("goal", "success", "final_distance") if k in z.files}
-    except (ValueError, OSError, zipfile.BadZipFile) as e:
-        raise DataError(f"{npz}: not a readable .npz of plain arrays ({e})") from None
-    for k, (kind, ndim) in {"goal": ("f", 2), "success": ("b", 1), "final_distance": ("f", 1)}.items():
-        if k not in arrays:
-            raise DataError(f"{npz}: no array {k!r} (expected goal (n, 3), success (n,), final_distance (n,))")
-        if arrays[k].dtype.kind != kind or arrays[k].ndim != ndim:
-            raise DataError(f"{npz}: array {k!r} is {arrays[k].dtype}{arrays[k].shape}, expected "
-                            f"{'float' if kind == 'f' else 'bool'} with {ndim} dimension(s)")
+    summary = read_eval_summary(path)
+    arrays = read_eval_episodes(path, summary["n_episodes"])
     goal, success, dist = arrays["goal"], arrays["success"], arrays["final_distance"]
     n = len(success)
-    if goal.shape != (n, 3) or dist.shape != (n,):
-        raise DataError(f"{npz}: goal {goal.shape}, success {success.shape}, final_distance {dist.shape}; "
-                        f"expected ({n}, 3), ({n},), ({n},)")
-    if summary.get("n_episodes") != n:
-        raise DataError(f"{summary_path}: n_episodes is {summary.get('n_episodes')}, but {npz.name} holds {n} episodes")
     return pd.DataFrame({
         "run": np.full(n, path.name, dtype=object), "episode": np.arange(n, dtype=np.int64),
         "goal_x": goal[:, 0], "goal_y": goal[:, 1], "goal_z": goal[:, 2], "final_distance": dist,

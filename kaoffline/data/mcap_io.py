@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from kaoffline.data.schema import FPS, DataError
+from kaoffline.data.validate import check_values, one_line, value_rule
 
 TRANSITION_TOPIC = "/kaoffline/transition"
 SCENE_TOPIC = "/scene"
@@ -206,6 +207,14 @@ def mcap_files(src: Path) -> list[Path]:
     return files
 
 
+def _metadata(path: Path, record: dict, name: str) -> dict:
+    """A metadata record's values, each JSON-encoded (as `write_mcap` writes them)."""
+    try:
+        return {k: json.loads(v) for k, v in record.items()}
+    except json.JSONDecodeError as e:
+        raise DataError(f"{path}: metadata record {name!r} holds a value that is not valid JSON ({e.msg})") from None
+
+
 def mcap_summary(src: Path) -> tuple[dict, int]:
     """(provenance, number of episodes) of a recording, from its metadata records only."""
     from mcap.reader import make_reader
@@ -216,19 +225,25 @@ def mcap_summary(src: Path) -> tuple[dict, int]:
             with open(path, "rb") as f:
                 records = {r.name: r.metadata for r in make_reader(f).iter_metadata()}
         except Exception as e:  # the mcap reader raises many kinds on damaged files
-            raise DataError(f"{path}: not a readable MCAP file ({type(e).__name__}: {e})") from None
+            raise DataError(f"{path}: not a readable MCAP file ({type(e).__name__}: {one_line(e)})") from None
         if BATCH_RECORD not in records or "kaoffline" not in records:
             raise DataError(f"{path}: no {BATCH_RECORD!r} metadata record (not a kaoffline recording)")
-        meta = {k: json.loads(v) for k, v in records["kaoffline"].items()}
-        n += int(records[BATCH_RECORD]["episodes"])
+        meta = _metadata(path, records["kaoffline"], "kaoffline")
+        count = records[BATCH_RECORD].get("episodes", "")
+        if not count.isdigit():
+            raise DataError(f"{path}: metadata record {BATCH_RECORD!r} field 'episodes' is {count!r}, expected a count")
+        n += int(count)
     return meta, n
 
 
 def read_mcap(src: Path) -> tuple[list[dict[str, np.ndarray]], dict, dict]:
-    """Episodes, provenance and features of an MCAP recording (a file or a folder of them)."""
+    """Episodes, provenance and features of an MCAP recording (a file or a folder of them),
+    checked: every message holds every field of the schema, each episode's frames are 0..T-1 once
+    and in one file, and the values are in the data contract's ranges."""
     from mcap.reader import make_reader
 
     rows: dict[int, list[dict]] = {}
+    origin: dict[int, Path] = {}
     meta: dict = {}
     features: dict | None = None
     for path in mcap_files(src):
@@ -239,38 +254,84 @@ def read_mcap(src: Path) -> tuple[list[dict[str, np.ndarray]], dict, dict]:
                     if features is None:
                         features = _features_from_schema(json.loads(schema.data), path)
                     m = json.loads(message.data)
-                    rows.setdefault(m["episode_index"], []).append(m)
+                    index = m["episode_index"] if isinstance(m, dict) else None
+                    if not isinstance(index, int) or isinstance(index, bool) or index < 0:
+                        raise DataError(f"{path}: a {TRANSITION_TOPIC} message's field 'episode_index' is "
+                                        f"{one_line(json.dumps(index), 40)}, expected an episode number")
+                    if origin.setdefault(index, path) != path:
+                        raise DataError(f"{path}: holds frames of episode {index}, which {origin[index].name} holds too")
+                    rows.setdefault(index, []).append(m)
                 for record in reader.iter_metadata():
                     if record.name == "kaoffline":
-                        meta = {k: json.loads(v) for k, v in record.metadata.items()}
+                        meta = _metadata(path, record.metadata, "kaoffline")
         except DataError:
             raise
         except Exception as e:  # the mcap reader raises many kinds on damaged files
-            raise DataError(f"{path}: not a readable MCAP file ({type(e).__name__}: {e})") from None
+            raise DataError(f"{path}: not a readable MCAP file ({type(e).__name__}: {one_line(e)})") from None
     if features is None:
         raise DataError(f"{src}: no {TRANSITION_TOPIC} messages (not a kaoffline recording)")
     episodes = []
     for index in sorted(rows):
-        msgs = sorted(rows[index], key=lambda m: m["frame_index"])
+        path = origin[index]
+        try:
+            msgs = sorted(rows[index], key=lambda m: m["frame_index"])
+            frames = [m["frame_index"] for m in msgs]
+        except (KeyError, TypeError):
+            raise DataError(f"{path}: episode {index}: a message without an integer field 'frame_index'") from None
+        if frames != list(range(len(msgs))):
+            missing = sorted(set(range(len(msgs))) - set(frames))
+            raise DataError(f"{path}: episode {index} has frame_index {missing[0] if missing else frames[-1]} "
+                            f"{'missing' if missing else 'out of place'}; expected each of 0..{len(msgs) - 1} once")
         ep = {}
         for k, spec in features.items():
             try:
                 ep[k] = np.array([m[k] for m in msgs], dtype=spec["dtype"]).reshape(len(msgs), *spec["shape"])
-            except (KeyError, ValueError) as e:
-                raise DataError(f"{src}: episode {index} field {k!r} unreadable ({e})") from None
+            except (KeyError, ValueError, TypeError) as e:
+                raise DataError(f"{path}: episode {index} field {k!r} unreadable ({type(e).__name__}: {one_line(e, 80)}); "
+                                f"expected {spec['dtype']} lists of {spec['shape'][0]}") from None
         episodes.append(ep)
     if sorted(rows) != list(range(len(rows))):
         raise DataError(f"{src}: episode indices are not 0..{len(rows) - 1} (a recording file is missing)")
+    _check_episode_values(episodes, origin)
     return episodes, meta, features
+
+
+def _check_episode_values(episodes: list[dict[str, np.ndarray]], origin: dict[int, Path]) -> None:
+    """The data contract's value ranges over all episodes at once (vectorised)."""
+    if not episodes:
+        return
+    lengths = np.array([len(next(iter(e.values()))) for e in episodes])
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    stacked = {k: np.concatenate([e[k] for e in episodes]) for k in episodes[0] if value_rule(k)}
+
+    def locate(row: int) -> tuple[Path, str]:
+        e = int(np.searchsorted(starts, row, side="right") - 1)
+        return origin[e], f"episode {e}, frame {row - starts[e]}"
+
+    check_values(stacked, None, locate)
 
 
 def _features_from_schema(schema: dict, path: Path) -> dict:
     from kaoffline.data.schema import collect_features
 
-    props = schema.get("properties", {})
-    if "observation.state" not in props:
+    props = schema.get("properties") if isinstance(schema, dict) else None
+    if not isinstance(props, dict) or "observation.state" not in props:
         raise DataError(f"{path}: transition schema has no 'observation.state' field")
+    for k, prop in props.items():
+        if k in ("episode_index", "frame_index"):
+            continue
+        size = prop.get("maxItems") if isinstance(prop, dict) else None
+        kind = prop.get("items", {}).get("type") if isinstance(prop, dict) and isinstance(prop.get("items"), dict) else None
+        if not isinstance(size, int) or isinstance(size, bool) or size < 1 or kind not in ("number", "boolean"):
+            raise DataError(f"{path}: transition schema field {k!r} is {one_line(json.dumps(prop), 80)}, expected an "
+                            f"array of numbers or booleans with maxItems >= 1")
     features = collect_features(props["observation.state"]["maxItems"])
+    for k in features:
+        if k not in props:
+            raise DataError(f"{path}: transition schema has no {k!r} field (expected the kaoffline data contract)")
+        if props[k]["maxItems"] != features[k]["shape"][0]:
+            raise DataError(f"{path}: transition schema field {k!r} has maxItems {props[k]['maxItems']}, expected "
+                            f"{features[k]['shape'][0]}")
     extra = [k for k in props if k not in features and k not in ("episode_index", "frame_index")]
     for k in extra:  # annotation columns and other float/bool arrays carried along
         kind = "bool" if props[k]["items"]["type"] == "boolean" else "float32"

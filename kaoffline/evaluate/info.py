@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 from kaoffline.data.schema import DataError
@@ -47,45 +46,86 @@ def _mcap(path: Path) -> str:
 
 
 def _run(path: Path) -> str:
-    cfg = json.loads((path / "config.json").read_text()) if (path / "config.json").exists() else {}
+    from kaoffline.data.validate import read_json
+
+    cfg = read_json(path / "config.json", dict) if (path / "config.json").exists() else {}
     lines = [f"{path}: `ka train policy` run directory",
              f"  env {cfg.get('env_id')} zone {cfg.get('zone')}  ca {cfg.get('ca')}  her {cfg.get('her')}  mode {cfg.get('mode')}  "
              f"workers {cfg.get('workers')}  seed {cfg.get('seed')}  precision {cfg.get('precision')}",
-             f"  datasets: {', '.join(cfg.get('datasets') or []) or 'none'}  predictor: {cfg.get('predictor') or 'none'}"]
-    if (path / "progress.csv").exists():
-        rows = list(csv.DictReader((path / "progress.csv").open()))
-        if rows:
-            best = max(rows, key=lambda r: float(r["test_success_rate"]))
-            last = rows[-1]
-            lines += [f"  epochs done: {last['epoch']} of {cfg.get('epochs')}  env steps {last['env_steps']}  "
-                      f"wall {float(last['wall_time_s']):.0f} s",
-                      f"  last test success {float(last['test_success_rate']):.0%}  mean Q {float(last['mean_q']):.2f}  "
-                      f"best {float(best['test_success_rate']):.0%} (epoch {best['epoch']})"]
+             f"  datasets: {', '.join(map(str, cfg.get('datasets') or [])) or 'none'}  predictor: {cfg.get('predictor') or 'none'}"]
+    rows = _progress(path / "progress.csv") if (path / "progress.csv").exists() else []
+    if rows:
+        best = max(rows, key=lambda r: r["test_success_rate"])
+        last = rows[-1]
+        lines += [f"  epochs done: {last['epoch']:.0f} of {cfg.get('epochs')}  env steps {last['env_steps']:.0f}  "
+                  f"wall {last['wall_time_s']:.0f} s",
+                  f"  last test success {last['test_success_rate']:.0%}  mean Q {last['mean_q']:.2f}  "
+                  f"best {best['test_success_rate']:.0%} (epoch {best['epoch']:.0f})"]
     for name in ("best", "last"):
         if (path / "checkpoints" / name).is_dir():
             lines.append(f"  checkpoint {name}: {path / 'checkpoints' / name}")
     return "\n".join(lines)
 
 
+PROGRESS_COLUMNS = ("epoch", "env_steps", "wall_time_s", "test_success_rate", "mean_q")
+
+
+def _progress(path: Path) -> list[dict[str, float]]:
+    """progress.csv's rows, the columns `ka info` shows as numbers."""
+    try:
+        with path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        raise DataError(f"{path}: not a readable CSV file ({' '.join(str(e).split())[:100]})") from None
+    out = []
+    for i, row in enumerate(rows):
+        values = {}
+        for c in PROGRESS_COLUMNS:
+            try:
+                values[c] = float(row[c])
+            except KeyError:
+                raise DataError(f"{path}: no column {c!r} (expected {', '.join(PROGRESS_COLUMNS)})") from None
+            except (TypeError, ValueError):
+                raise DataError(f"{path}: row {i + 1} column {c!r} is {row[c]!r}, expected a number") from None
+        out.append(values)
+    return out
+
+
 def _eval(path: Path) -> str:
-    e = json.loads((path / "eval.json").read_text())
+    from kaoffline.data.validate import read_eval_summary
+
+    e = read_eval_summary(path)
     lo, hi = e["ci95"]
+    rate = f"{e['success_rate']:.1%} (95% CI {lo:.1%}-{hi:.1%})" if e["success_rate"] is not None else "none"
     lines = [f"{path}: `ka eval` of {e.get('policy')} on {e.get('env_id')} (zone {e.get('zone')})",
-             f"  {e['n_episodes']} episodes: success {e['success_rate']:.1%} (95% CI {lo:.1%}-{hi:.1%})"]
+             f"  {e['n_episodes']} episodes: success {rate}"]
     for z, v in e.get("zones", {}).items():
-        if v["n_episodes"]:
+        if v["n_episodes"] and v.get("success_rate") is not None:
             lines.append(f"  {z}: {v['success_rate']:.1%} of {v['n_episodes']}")
     return "\n".join(lines)
 
 
 def _predictor(path: Path) -> str:
-    cfg = json.loads((path / "config.json").read_text())
+    from kaoffline.data.validate import field, read_json
+
+    where = path / "config.json"
+    cfg = read_json(where, dict, optional={"env_id": str, "horizon": int, "layers": int, "hidden": int, "obs_dim": int,
+                                           "source": dict})
     lines = [f"{path}: rewards predictor for {cfg.get('env_id')} (p = {cfg.get('horizon')}, {cfg.get('layers')} x "
              f"{cfg.get('hidden')} tanh, obs {cfg.get('obs_dim')})"]
-    for d in cfg.get("source", {}).get("datasets", []):
-        lines.append(f"  trained on {d['path']} ({d['episodes']} episodes)")
+    for i, d in enumerate(field(cfg.get("source", {}), "datasets", list, where, optional=True, default=[],
+                                name="source.datasets")):
+        name = f"source.datasets.{i}"
+        entry = field({name: d}, name, dict, where)
+        lines.append(f"  trained on {field(entry, 'path', str, where, name=name + '.path')} "
+                     f"({field(entry, 'episodes', int, where, name=name + '.episodes')} episodes)")
     if (path / "metrics.json").exists():
-        m = json.loads((path / "metrics.json").read_text()).get("held_out", {})
+        metrics = path / "metrics.json"
+        m = field(read_json(metrics, dict), "held_out", dict, metrics, optional=True, default={})
         if m:
-            lines.append(f"  held-out Brier at offset 0: {m['brier'][0]:.4f}, AUROC {m['auroc'][0]:.3f}")
+            brier = field(m, "brier", list, metrics, name="held_out.brier")
+            auroc = field(m, "auroc", list, metrics, name="held_out.auroc")
+            if not (brier and auroc and all(isinstance(v, (int, float)) for v in (brier[0], auroc[0]))):
+                raise DataError(f"{metrics}: held_out.brier and held_out.auroc must start with a number each")
+            lines.append(f"  held-out Brier at offset 0: {brier[0]:.4f}, AUROC {auroc[0]:.3f}")
     return "\n".join(lines)

@@ -8,7 +8,6 @@ neither torch nor the trainer.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -84,11 +83,66 @@ def policy_checkpoint(path: str | Path) -> Path:
                       f"directory or checkpoint)")
 
 
+# config.json's fields the policy reads or that fix its shapes, where present
+CONFIG_FIELDS = {"env_id": str, "obs_dim": int, "goal_dim": int, "action_dim": int, "hidden": int, "layers": int,
+                 "max_u": float, "clip_obs": float, "clip_norm": float}
+
+
 def read_policy(path: str | Path, env_id: str | None = None) -> TrainedPolicy:
-    from safetensors.numpy import load_file
+    """The policy of a checkpoint folder (or a run directory's best), checked: config.json's
+    fields have their types, policy.safetensors holds the actor layers `actor.{i}.weight/bias`
+    chained (obs + goal) -> ... -> action with the sizes config.json gives, and the normaliser;
+    every tensor finite, the scales positive."""
+    from kaoffline.data.schema import DataError
+    from kaoffline.data.validate import read_json, read_safetensors
 
     ckpt = policy_checkpoint(path)
-    config = json.loads((ckpt / POLICY_CONFIG).read_text())
+    where, weights = ckpt / POLICY_CONFIG, ckpt / POLICY_WEIGHTS
+    config = read_json(where, dict, optional=CONFIG_FIELDS, missing="a policy checkpoint holds one beside its weights")
+    for key in ("max_u", "clip_obs", "clip_norm"):
+        if key in config and not config[key] > 0:
+            raise DataError(f"{where}: field {key!r} is {config[key]}, expected a positive number")
     if env_id is not None and config.get("env_id") != env_id:
-        raise PolicyError(f"{ckpt / POLICY_CONFIG}: env_id {config.get('env_id')!r}, but the env is {env_id!r}")
-    return TrainedPolicy(load_file(str(ckpt / POLICY_WEIGHTS)), config, name=str(ckpt))
+        raise PolicyError(f"{where}: env_id {config.get('env_id')!r}, but the env is {env_id!r}")
+    tensors = read_safetensors(weights, finite=True)
+    check_policy_tensors(tensors, config, weights)
+    return TrainedPolicy(tensors, config, name=str(ckpt))
+
+
+def check_policy_tensors(tensors: dict[str, np.ndarray], config: dict, where: Path) -> None:
+    """The actor's layers chain, and their sizes are those config.json gives (where it gives them)."""
+    from kaoffline.data.schema import DataError
+
+    n_layers = sum(1 for k in tensors if k.startswith("actor.") and k.endswith(".weight"))
+    dims = {k: config.get(k) for k in ("obs_dim", "goal_dim", "action_dim", "hidden")}
+    norm = {"o_mean": "obs_dim", "o_std": "obs_dim", "g_mean": "goal_dim", "g_std": "goal_dim"}
+    for name, dim in norm.items():
+        if name not in tensors:
+            raise DataError(f"{where}: no tensor {name!r} (expected the input normaliser o_mean, o_std, g_mean, g_std)")
+        if tensors[name].ndim != 1 or (dims[dim] is not None and len(tensors[name]) != dims[dim]):
+            raise DataError(f"{where}: tensor {name!r} has shape {tensors[name].shape}, expected "
+                            f"({dims[dim] if dims[dim] is not None else 'n'},)")
+    if tensors["o_mean"].shape != tensors["o_std"].shape or tensors["g_mean"].shape != tensors["g_std"].shape:
+        raise DataError(f"{where}: tensors 'o_mean'/'o_std' or 'g_mean'/'g_std' differ in shape")
+    for name in ("o_std", "g_std"):
+        if not (tensors[name] > 0).all():
+            raise DataError(f"{where}: tensor {name!r} holds {tensors[name].min()}, expected positive scales")
+    if n_layers < 1:
+        raise DataError(f"{where}: no tensor 'actor.0.weight' (expected the actor's layers actor.{{i}}.weight/bias)")
+    if config.get("layers") is not None and n_layers != config["layers"] + 1:
+        raise DataError(f"{where}: holds {n_layers} actor layers, config.json layers {config['layers']} gives "
+                        f"{config['layers'] + 1}")
+    width = len(tensors["o_mean"]) + len(tensors["g_mean"])
+    for i in range(n_layers):
+        w, b = f"actor.{i}.weight", f"actor.{i}.bias"
+        for name in (w, b):
+            if name not in tensors:
+                raise DataError(f"{where}: no tensor {name!r} (expected actor.0..{n_layers - 1}.weight and .bias)")
+        out = dims["action_dim"] if i == n_layers - 1 else dims["hidden"]
+        want = (out if out is not None else tensors[w].shape[0] if tensors[w].ndim == 2 else "n", width)
+        if tensors[w].shape != want:
+            raise DataError(f"{where}: tensor {w!r} has shape {tensors[w].shape}, expected {want} "
+                            f"({'obs + goal inputs' if i == 0 else f'after layer {i - 1}'})")
+        if tensors[b].shape != (want[0],):
+            raise DataError(f"{where}: tensor {b!r} has shape {tensors[b].shape}, expected ({want[0]},)")
+        width = want[0]

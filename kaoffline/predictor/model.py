@@ -86,17 +86,26 @@ def save_predictor(model: RewardPredictor, out: Path, extra: dict | None = None)
 
 
 def load_predictor(path: Path) -> RewardPredictor:
-    from safetensors.torch import load_file
-
+    """A predictor folder from `save_predictor`, checked: config.json's fields have their types,
+    model.safetensors holds exactly the tensors of the model config.json describes, finite."""
     from kaoffline.data.schema import DataError
+    from kaoffline.data.validate import field, read_json, read_safetensors
 
     path = Path(path)
-    try:
-        raw = json.loads((path / "config.json").read_text())
-    except FileNotFoundError:
-        raise DataError(f"{path / 'config.json'}: not found (expected a predictor folder from `ka train predictor`)") from None
+    where = path / "config.json"
+    raw = read_json(where, dict, missing="expected a predictor folder from `ka train predictor`")
     fields = PredictorConfig.__dataclass_fields__
+    for name, f in fields.items():   # a field may be absent (its default), never of another type
+        kind = type(f.default)
+        if kind in (int, float, str, bool):
+            sizes = ("obs_dim", "goal_dim", "action_dim", "horizon", "hidden", "layers")
+            field(raw, name, kind, where, optional=True, minimum=1 if name in sizes else None)
     model = RewardPredictor(PredictorConfig(**{k: v for k, v in raw.items() if k in fields}))
-    model.load_state_dict(load_file(str(path / "model.safetensors")))
+    expected = {k: (tuple(v.shape), str(v.dtype).removeprefix("torch.")) for k, v in model.state_dict().items()}
+    tensors = read_safetensors(path / "model.safetensors", expected, finite=True, source=f"the model {where.name} describes")
+    if not (tensors["in_std"] > 0).all():
+        raise DataError(f"{path / 'model.safetensors'}: tensor 'in_std' holds {tensors['in_std'].min()}, expected "
+                        f"positive input scales")
+    model.load_state_dict({k: torch.from_numpy(v) for k, v in tensors.items()})
     model.eval()
     return model

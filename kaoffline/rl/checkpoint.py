@@ -81,17 +81,20 @@ def save_state(folder: Path, state: dict) -> None:
 
 
 def load_state(folder: Path) -> dict:
-    from safetensors import SafetensorError
-    from safetensors.numpy import load_file
+    """The trainer state of a checkpoint folder; any damage is one CheckpointError line."""
+    from kaoffline.data.validate import read_json, read_safetensors
 
     where = folder / STATE_TREE
+    hint = "start the run again in another --out"
     try:
-        tree = json.loads(where.read_text())
-        arrays = load_file(str(folder / STATE_ARRAYS))
-    except (OSError, ValueError, SafetensorError) as e:
-        raise CheckpointError(f"{where.parent}: the checkpoint cannot be read ({type(e).__name__}: {str(e)[:120]}); "
-                              f"start the run again in another --out") from None
-    state = decode_tree(tree, arrays, str(where))
+        tree = read_json(where, dict)
+        arrays = read_safetensors(folder / STATE_ARRAYS)
+    except DataError as e:
+        raise CheckpointError(f"{e}; the checkpoint cannot be read: {hint}") from None
+    try:
+        state = decode_tree(tree, arrays, str(where))
+    except (TypeError, ValueError, AttributeError) as e:   # a well-formed JSON of another shape
+        raise CheckpointError(f"{where}: not a trainer state tree ({type(e).__name__}: {str(e)[:100]}); {hint}") from None
     if not isinstance(state, dict):
         raise CheckpointError(f"{where}: expected a trainer state (a JSON object)")
     return state
@@ -139,6 +142,10 @@ def load_replay(folder: Path, replay: EpisodeReplay, counters: dict, future_keys
     """Fill `replay` with the committed episodes (the chunks `counters["chunks"]` names):
     serial s lives in row s % max_episodes."""
     size, stored = int(counters["size"]), int(counters["stored"])
+    chunks = counters["chunks"]
+    if not isinstance(chunks, list) or not all(isinstance(c, list) and len(c) == 2 and all(isinstance(x, int) for x in c)
+                                               for c in chunks):
+        raise CheckpointError(f"{folder}: the checkpoint's replay chunks are {str(chunks)[:80]}, expected [first, stop] pairs")
     if size != min(stored, replay.max_episodes):
         raise CheckpointError(f"{folder}: the checkpoint holds {size} of {stored} episodes, a buffer of "
                               f"{replay.max_episodes} would hold {min(stored, replay.max_episodes)}")
@@ -151,13 +158,7 @@ def load_replay(folder: Path, replay: EpisodeReplay, counters: dict, future_keys
             continue
         if covered[lo - oldest:hi - oldest].any():
             raise CheckpointError(f"{p}: overlaps another committed replay chunk")
-        try:
-            with np.load(p, allow_pickle=False) as z:
-                part = {k: z[k] for k in CHUNK_FIELDS}
-        except (OSError, ValueError, KeyError) as e:
-            raise CheckpointError(f"{p}: replay chunk cannot be read ({type(e).__name__}: {str(e)[:100]})") from None
-        if any(len(v) != stop - first for v in part.values()):
-            raise CheckpointError(f"{p}: holds {len(part['u'])} episodes, its name says {stop - first}")
+        part = _read_chunk(p, replay, stop - first)
         rows = replay.rows(lo, hi)
         for k, v in part.items():
             replay.data[k][rows] = v[lo - first:hi - first]
@@ -167,3 +168,29 @@ def load_replay(folder: Path, replay: EpisodeReplay, counters: dict, future_keys
         raise CheckpointError(f"{folder}: no replay chunk holds episode {missing} (the checkpoint holds {oldest}..{stored - 1})")
     replay.stored = stored
     replay.data["future_keys"][replay.rows(oldest, stored)] = future_keys if future_keys is not None else UNKNOWN_KEY
+
+
+def _read_chunk(p: Path, replay: EpisodeReplay, n: int) -> dict[str, np.ndarray]:
+    """One replay chunk: `n` episodes of every CHUNK_FIELDS array, each of the buffer's episode
+    shape and dtype, finite."""
+    import zipfile
+
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            missing = [k for k in CHUNK_FIELDS if k not in z.files]
+            if missing:
+                raise CheckpointError(f"{p}: replay chunk has no array {missing[0]!r} (expected {', '.join(CHUNK_FIELDS)})")
+            part = {k: z[k] for k in CHUNK_FIELDS}
+    except CheckpointError:
+        raise
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        raise CheckpointError(f"{p}: replay chunk cannot be read ({type(e).__name__}: {' '.join(str(e).split())[:100]})") from None
+    for k, v in part.items():
+        want = (n, *replay.data[k].shape[1:])
+        if v.shape != want or v.dtype != replay.data[k].dtype:
+            raise CheckpointError(f"{p}: replay array {k!r} is {v.dtype}{v.shape}, expected {replay.data[k].dtype}{want} "
+                                  f"({n} episodes, as the chunk's name says)")
+        # r_orig / r_final are uninitialised in a run without credit assignment: only the transitions are checked
+        if k in ("o", "ag", "g", "u") and not np.isfinite(v.sum(dtype=np.float64)) and not np.isfinite(v).all():
+            raise CheckpointError(f"{p}: replay array {k!r} holds NaN or inf values, expected finite values")
+    return part

@@ -10,8 +10,11 @@ from kaoffline.data import LeRobotWriter, collect_features, read_frames
 def _episodes(n, start=0, t=50):
     rng = np.random.default_rng(start)
     feats = collect_features(25)
-    return [{k: (rng.random((t, *v["shape"])) > 0.5 if v["dtype"] == "bool" else rng.random((t, *v["shape"])).astype(np.float32))
-             for k, v in feats.items()} for _ in range(n)]
+    eps = [{k: (rng.random((t, *v["shape"])) > 0.5 if v["dtype"] == "bool" else rng.random((t, *v["shape"])).astype(np.float32))
+            for k, v in feats.items()} for _ in range(n)]
+    for ep in eps:   # the sparse reward the reader checks for
+        ep["next.reward"] = -(ep["next.reward"] > 0.5).astype(np.float32)
+    return eps
 
 
 @pytest.mark.parametrize("crash_before", ["meta/info.json", "meta/stats.json"])

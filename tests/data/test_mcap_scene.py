@@ -195,6 +195,7 @@ def test_a_bad_success_threshold_is_a_one_line_error_before_writing(tmp_path):
     rng = np.random.default_rng(0)
     episode = {k: (np.zeros((50, 1), bool) if v["dtype"] == "bool" else rng.random((50, *v["shape"])).astype(np.float32))
                for k, v in features.items()}
+    episode["next.reward"] = -np.ones((50, 1), np.float32)   # in the contract: only the threshold is bad
     LeRobotWriter(tmp_path / "src", features, "t/x", meta={"env_id": "FetchPush-v4", "distance_threshold": "far"}).append([episode])
     for dst in (tmp_path / "one.mcap", tmp_path / "folder"):
         r = ka("convert", tmp_path / "src", dst, check=False)

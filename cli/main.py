@@ -80,7 +80,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     quiet_third_party(argv[0] if argv else None)
     args = build_parser().parse_args(argv)
+    from kaoffline import locks
     from kaoffline.errors import KaError
+
+    locks.set_command(["ka", *argv])   # what a refused second writer of the same folder is told holds it
 
     prog = " ".join(["ka", args.command] + ([args.what] if args.command == "train" else []))   # as argparse names it
     try:

@@ -7,6 +7,7 @@
 Episodes are written in batches of `flush_every` (batch boundaries depend only on episode
 indices, so the same seed gives the same bytes); an interrupted run keeps every batch written and,
 on Ctrl-C, the completed episodes of the current one. Running the same command again continues.
+A second writer of the same folder is refused while one runs (kaoffline.locks).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 
 from kaoffline.collect.rollout import episode_seeds, rollout
 from kaoffline.collect.sinks import Sink, open_sinks, provenance_for
+from kaoffline.locks import writer_lock
 
 FORMATS = ("lerobot", "mcap", "both")
 
@@ -125,6 +127,12 @@ def _collect(cfg: CollectConfig, out: Path, worker_cfg: dict, pool, progress: bo
     _worker_setup(worker_cfg)  # in-process env: the schema (obs size) and a check that the policy loads
     obs_dim = _WORKER["env"].obs_dim
     meta = provenance_for(cfg, _WORKER["env"], _WORKER["policy"])
+    # the inputs are checked: lock the folder before it is read for continuing (kaoffline.locks)
+    with writer_lock(out, "--out"):
+        return _write(cfg, out, meta, obs_dim, pool, progress)
+
+
+def _write(cfg: CollectConfig, out: Path, meta: dict, obs_dim: int, pool, progress: bool) -> dict:
     sinks: list[Sink] = open_sinks(out, cfg.format, meta, obs_dim, repo_id=cfg.repo_id or f"kaoffline/{out.name}")
     done = min(s.n_episodes for s in sinks)
     start_time = time.perf_counter()

@@ -12,6 +12,7 @@ from kaoffline.data.mcap_io import read_mcap, write_mcap
 from kaoffline.data.reader import read_frames, read_info, read_provenance
 from kaoffline.data.schema import DataError
 from kaoffline.data.writer import LeRobotWriter
+from kaoffline.locks import writer_lock
 
 
 def is_mcap(path: Path) -> bool:
@@ -54,9 +55,20 @@ def load_episodes(src: Path) -> tuple[list[dict], dict, dict]:
 def convert(src: Path, dst: Path, batch: int = 100) -> dict:
     """Convert between formats: DST ending in .mcap (or SRC a LeRobot folder) writes MCAP."""
     src, dst = Path(src), Path(dst)
+    _check_new(dst)
+    episodes, meta, features = load_episodes(src)
+    # the inputs are checked: lock DST, and look again that no one wrote it meanwhile (kaoffline.locks)
+    with writer_lock(dst, "DST"):
+        _check_new(dst)
+        return _write(src, dst, episodes, meta, features, batch)
+
+
+def _check_new(dst: Path) -> None:
     if dst.exists() and (dst.is_file() or any(dst.iterdir())):
         raise DataError(f"{dst}: already exists; refusing to overwrite")
-    episodes, meta, features = load_episodes(src)
+
+
+def _write(src: Path, dst: Path, episodes: list[dict], meta: dict, features: dict, batch: int) -> dict:
     if is_mcap(src):
         writer = LeRobotWriter(dst, features, repo_id=f"kaoffline/{dst.name}", meta=meta)
         for i in range(0, len(episodes), batch):

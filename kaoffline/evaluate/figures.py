@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -172,10 +171,11 @@ def plot_key_contact_histogram(ds: dict, variant: str = "orig", ax=None):
 
 
 def load_eval(path: str | Path) -> dict:
+    from kaoffline.data.validate import read_eval_episodes, read_eval_summary
+
     path = Path(path)
-    summary = json.loads((path / "eval.json").read_text())
-    with np.load(path / "episodes.npz") as z:
-        return {"name": path.name, "summary": summary, **{k: z[k] for k in z.files}}
+    summary = read_eval_summary(path)
+    return {"name": path.name, "summary": summary, **read_eval_episodes(path, summary["n_episodes"])}
 
 
 def plot_dot_maps(evals: list[dict]):

@@ -7,10 +7,10 @@
 from __future__ import annotations
 
 import csv
-import json
 import shutil
 from pathlib import Path
 
+from kaoffline.data.validate import read_eval_summary, read_json
 from kaoffline.plotting import pyplot
 from kaoffline.rl.progress import plot_curves
 
@@ -57,16 +57,18 @@ def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], d
         plot_curves({name: _progress(run) for name, run in runs_p.items()}, out / "curves.png", "test success per epoch")
         lines += ["## Training (DDPG+HER)", "", "| run | epochs | best test success | last test success | last mean Q | wall s |",
                   "| --- | --- | --- | --- | --- | --- |"]
+        tests = set()
         for name, run in runs_p.items():
             h = _progress(run)
-            cfg = json.loads((run / "config.json").read_text())
+            cfg = read_json(run / "config.json", required={"ca": str, "her": str, "test_episodes": int, "workers": int})
+            tests.add(cfg["test_episodes"] * cfg["workers"])
             lines.append(f"| {name} (ca={cfg['ca']}, her={cfg['her']}) | {len(h)} | {max(r['test_success_rate'] for r in h):.0%} | "
                          f"{h[-1]['test_success_rate']:.0%} | {h[-1]['mean_q']:.2f} | {h[-1]['wall_time_s']:.0f} |")
-        lines += ["", "Test success is over 10 deterministic episodes per epoch.", "", "![curves](curves.png)", ""]
+        lines += ["", f"Test success is over {' / '.join(map(str, sorted(tests)))} deterministic episodes per epoch.", "", "![curves](curves.png)", ""]
     if evals:
         lines += ["## Evaluation of the best policies", "", "| run | episodes | success | 95% CI |", "| --- | --- | --- | --- |"]
         for name, path in evals.items():
-            e = json.loads((Path(path) / "eval.json").read_text())
+            e = read_eval_summary(Path(path))
             lines.append(f"| {name} | {e['n_episodes']} | {e['success_rate']:.1%} | {e['ci95'][0]:.1%} - {e['ci95'][1]:.1%} |")
             shutil.copy(Path(path) / "dot_maps.png", out / f"dot_maps_{name}.png")
         lines.append("")

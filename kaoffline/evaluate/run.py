@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -16,6 +17,7 @@ from kaoffline.data.lerobot_io import write_json_atomic
 from kaoffline.envs import make_env
 from kaoffline.evaluate.core import episode_outcomes, success_summary
 from kaoffline.evaluate.plots import save_distance_histogram, save_dot_maps
+from kaoffline.locks import writer_lock
 from kaoffline.policies.trained import policy_checkpoint, read_policy
 
 EVAL_STREAM = 2_000_003  # seed offset: evaluation goals differ from training and test goals of the same seed
@@ -25,9 +27,18 @@ def evaluate_policy(policy: str, env_id: str, out: str, episodes: int = 1000, zo
                     record: str | None = None, batch: int = 25, progress=None) -> dict:
     pi = read_policy(policy, env_id)
     envs = [make_env(env_id, zone=zone) for _ in range(min(batch, episodes))]
-    out_path = Path(out)
+    # the inputs are checked: lock --out (and --record) before anything is written (kaoffline.locks)
+    with contextlib.ExitStack() as held:
+        held.enter_context(writer_lock(out, "--out"))
+        if record:
+            held.enter_context(writer_lock(record, "--record"))
+        return _evaluate(pi, policy, envs, env_id, Path(out), episodes, zone, seed, record, progress)
+
+
+def _evaluate(pi, policy: str, envs: list, env_id: str, out_path: Path, episodes: int, zone: str, seed: int,
+              record: str | None, progress) -> dict:
+    recorder = _recorder(record, env_id, zone, seed, envs[0], policy) if record else None   # may refuse: first
     out_path.mkdir(parents=True, exist_ok=True)
-    recorder = _recorder(record, env_id, zone, seed, envs[0], policy) if record else None
     done: list[dict] = []
     while len(done) < episodes:
         n = min(len(envs), episodes - len(done))

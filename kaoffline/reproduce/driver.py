@@ -21,8 +21,9 @@ from pathlib import Path
 
 from kaoffline.data.lerobot_io import write_json_atomic
 from kaoffline.data.schema import DataError
+from kaoffline.locks import writer_lock
 from kaoffline.reproduce.report import write_report
-from kaoffline.reproduce.runs import check_resumable, held_lock, run_state
+from kaoffline.reproduce.runs import check_resumable, run_state
 from kaoffline.reproduce.spec import (
     SpecError,
     check_same_grid,
@@ -69,8 +70,8 @@ def reproduce(spec_path: str, out: str, only: list[str] | None = None, seeds: li
     if address:
         probe_address(address)
 
-    out_path.mkdir(parents=True, exist_ok=True)   # the first write
-    with held_lock(out_path / ".reproduce.lock", what="another `ka reproduce` on this --out; wait for it or stop it"):
+    with writer_lock(out_path, "--out"):   # the first write: a second `ka reproduce` on this --out is refused
+        out_path.mkdir(parents=True, exist_ok=True)
         write_json_atomic(stored_file, {"spec": spec_path, **recorded})
         states = {r.id: run_state(r) for r in runs}
         pending = [r for r in runs if not states[r.id].finished]

@@ -11,23 +11,18 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import errno
-import fcntl
 import json
-import os
-import socket
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from kaoffline.data.schema import DataError
+from kaoffline import locks
 from kaoffline.reproduce.spec import Run, SpecError
 
 EVALS = ("best", "last")   # checkpoints/<which> -> <run>/eval-<which>
 EVALUATED = "evaluated.json"
 
 
-class RunLocked(DataError):
+class RunLocked(locks.WriterBusy):
     """Another trainer holds this run directory."""
 
 
@@ -107,34 +102,17 @@ def check_resumable(run: Run) -> None:
 
 
 def lock_path(run: Run) -> Path:
-    # beside the run directory, not in it: train_policy refuses a new run directory holding other files
-    d = Path(run.dir)
-    return d.with_name(f".{d.name}.lock")
+    """The run's lock: the writer lock of its run directory (kaoffline.locks), so the trial that
+    holds it around train_policy re-enters the lock train_policy takes."""
+    return locks.lock_path(run.dir)
 
 
 @contextlib.contextmanager
 def held_lock(path: Path, wait_s: float = 0.0, what: str = "run"):
-    """An exclusive flock on `path`, holding this process's pid and host, for as long as the block
-    runs. The kernel drops it when the process dies (kill -9 included), so a stale file never
-    blocks; a live holder (a trainer of an earlier invocation still winding down) is waited for up
-    to `wait_s`, then refused."""
+    """An exclusive flock on the lock file `path` for as long as the block runs (kaoffline.locks:
+    dropped by the kernel when the process dies, kill -9 included). A live holder (a trainer of an
+    earlier invocation still winding down) is waited for up to `wait_s`, then refused."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        deadline = time.monotonic() + wait_s
-        while True:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except OSError as e:
-                if e.errno not in (errno.EWOULDBLOCK, errno.EACCES):
-                    raise
-                if time.monotonic() >= deadline:
-                    holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
-                    raise RunLocked(f"{path}: the {what} is held by {holder}") from None
-                time.sleep(0.5)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
+    with locks.held(path, wait_s, lambda h: RunLocked(f"{path}: the {what} is held by {locks.describe(h)}")):
         yield
-    finally:
-        os.close(fd)   # closing the descriptor drops the lock

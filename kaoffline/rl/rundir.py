@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from kaoffline.data.validate import read_json
 from kaoffline.policies.trained import POLICY_CONFIG, POLICY_WEIGHTS
 from kaoffline.rl.checkpoint import STATE_TREE, CheckpointError, load_replay, load_state, prune_replay_chunks, save_replay_chunk, save_state
 from kaoffline.rl.config import RESUME_KEYS, PolicyTrainConfig, TrainError
@@ -62,7 +63,7 @@ def write_policy(folder: Path, agent: DDPG, cfg: PolicyTrainConfig, extra: dict)
 
 
 def check_resumable(run: Path, cfg: PolicyTrainConfig, threads_auto: bool) -> None:
-    saved = json.loads((run / "config.json").read_text())
+    saved = read_json(run / "config.json")
     if threads_auto and isinstance(saved.get("learner_threads"), int) and saved["learner_threads"] > 0:
         # `--learner-threads 0` continues with the run's own count, whatever the cores here: the same bits
         cfg.learner_threads = saved["learner_threads"]

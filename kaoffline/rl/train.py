@@ -13,6 +13,7 @@ checkpoint.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
 import shutil
@@ -27,6 +28,7 @@ from kaoffline.credit import CreditConfig, strategy
 from kaoffline.collect.rollout import rollout_episodes
 from kaoffline.data.lerobot_io import write_json_atomic
 from kaoffline.envs import compute_reward, make_env
+from kaoffline.locks import writer_lock
 from kaoffline.policies.trained import TrainedPolicy
 from kaoffline.rl.datasets import load_replay_dataset
 from kaoffline.rl.ddpg import DDPG, DDPGConfig
@@ -219,25 +221,48 @@ def train_policy(cfg: PolicyTrainConfig, on_epoch=None, on_cycle=None) -> dict:
 
 def _train(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle) -> dict:
     run = trainer.run
-    last = last_checkpoint(run)
+    loaded = last_checkpoint(run) is None
+    if loaded:   # a new run: its datasets are inputs, checked (in memory) before the lock and the run directory
+        _check_new_run_dir(run)
+        trainer.load_datasets()
+    # the run directory (and --record) locked before it is read for continuing (kaoffline.locks)
+    with contextlib.ExitStack() as held:
+        held.enter_context(writer_lock(run, "--out"))
+        if cfg.record:
+            held.enter_context(writer_lock(cfg.record, "--record"))
+        return _train_locked(trainer, cfg, on_epoch, on_cycle, loaded)
+
+
+def _check_new_run_dir(run: Path) -> None:
+    if run.exists() and any(p.name not in ("checkpoints",) for p in run.iterdir()) and not (run / "config.json").exists():
+        raise TrainError(f"{run}: exists and is not a `ka train policy` run directory; choose another --out")
+
+
+def _train_locked(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle, loaded: bool) -> dict:
+    run = trainer.run
+    last = last_checkpoint(run)   # again: the look before the lock may be stale
     if last is not None:
+        if loaded:
+            raise TrainError(f"{run}: another trainer started this run while this command loaded its datasets; "
+                             "run the command again to continue it")
         check_resumable(run, cfg, trainer.threads_auto)
         trainer.restore(last)
         resumed = trainer.epoch
         write_progress(run, trainer.history)   # a kill between `last` and progress.csv left it an epoch short
     else:
-        if run.exists() and any(p.name not in ("checkpoints",) for p in run.iterdir()) and not (run / "config.json").exists():
-            raise TrainError(f"{run}: exists and is not a `ka train policy` run directory; choose another --out")
-        trainer.load_datasets()   # in memory: a dataset refused here leaves no run directory behind
+        _check_new_run_dir(run)
+        if not loaded:
+            trainer.load_datasets()
+        resumed = 0
+    if cfg.mode == "offline" and trainer.replay.size == 0:
+        raise TrainError("--mode offline: the datasets hold no episodes")
+    if cfg.record:
+        trainer.open_recorder()   # may refuse (a dataset of another run): before a new run directory
+    if last is None:
         run.mkdir(parents=True, exist_ok=True)
         # no checkpoint to continue: whatever an attempt killed before its first one left is not this run's
         shutil.rmtree(run / "checkpoints", ignore_errors=True)
         write_json_atomic(run / "config.json", asdict(cfg))
-        resumed = 0
-    if cfg.record:
-        trainer.open_recorder()
-    if cfg.mode == "offline" and trainer.replay.size == 0:
-        raise TrainError("--mode offline: the datasets hold no episodes")
     while trainer.epoch < cfg.epochs:
         row = trainer.run_epoch(on_cycle)
         trainer.save()

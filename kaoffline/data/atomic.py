@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 
 import pyarrow as pa
@@ -44,3 +45,18 @@ def write_parquet_atomic(table: pa.Table, path: Path, row_group_sizes: list[int]
     finally:
         writer.close()
     os.replace(tmp, path)
+
+
+def atomic_dir(final: Path, write) -> None:
+    """Write a folder as a whole: `write(tmp)` builds it beside, then it is swapped in. `final` is
+    always whole: the new folder, or (during the swap) absent with the old one whole at `.old`."""
+    final = Path(final)
+    tmp, old = final.with_name(f".{final.name}.tmp"), final.with_name(f".{final.name}.old")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    write(tmp)
+    if final.exists():
+        shutil.rmtree(old, ignore_errors=True)
+        final.rename(old)
+    tmp.rename(final)
+    shutil.rmtree(old, ignore_errors=True)

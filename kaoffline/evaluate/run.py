@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from kaoffline.collect.rollout import rollout_episodes
-from kaoffline.data.lerobot_io import write_json_atomic
+from kaoffline.data.atomic import atomic_dir, write_json_atomic
 from kaoffline.envs import make_env
 from kaoffline.evaluate.core import episode_outcomes, success_summary
 from kaoffline.evaluate.plots import save_distance_histogram, save_dot_maps
@@ -37,8 +37,12 @@ def evaluate_policy(policy: str, env_id: str, out: str, episodes: int = 1000, zo
 
 def _evaluate(pi, policy: str, envs: list, env_id: str, out_path: Path, episodes: int, zone: str, seed: int,
               record: str | None, progress) -> dict:
+    if out_path.exists() and (not out_path.is_dir() or (any(out_path.iterdir()) and not (out_path / "eval.json").exists())):
+        # --out is replaced as a whole when the evaluation is done: never a folder of something else
+        from kaoffline.data.schema import DataError
+
+        raise DataError(f"{out_path}: exists and is not a `ka eval` output (no eval.json); choose another --out")
     recorder = _recorder(record, env_id, zone, seed, envs[0], policy) if record else None   # may refuse: first
-    out_path.mkdir(parents=True, exist_ok=True)
     done: list[dict] = []
     while len(done) < episodes:
         n = min(len(envs), episodes - len(done))
@@ -52,10 +56,14 @@ def _evaluate(pi, policy: str, envs: list, env_id: str, out_path: Path, episodes
     summary = {"policy": str(policy_checkpoint(policy)), "env_id": env_id, "zone": zone, "seed": seed,
                **success_summary(success, goals, final_distance)}
     title = f"{env_id}"
-    save_dot_maps(goals, success, out_path / "dot_maps.png", title)
-    save_distance_histogram(final_distance, success, out_path / "failure_distance.png", title)
-    np.savez(out_path / "episodes.npz", goal=goals, success=success, final_distance=final_distance)
-    write_json_atomic(out_path / "eval.json", summary)
+
+    def write(folder: Path) -> None:
+        save_dot_maps(goals, success, folder / "dot_maps.png", title)
+        save_distance_histogram(final_distance, success, folder / "failure_distance.png", title)
+        np.savez(folder / "episodes.npz", goal=goals, success=success, final_distance=final_distance)
+        write_json_atomic(folder / "eval.json", summary)
+
+    atomic_dir(out_path, write)   # a killed evaluation leaves no half folder; a finished one replaces the old
     return {**summary, "out": str(out_path)}
 
 

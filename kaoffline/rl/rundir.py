@@ -8,13 +8,13 @@ written before it, progress.csv and curves.png after it (a resume rewrites those
 from __future__ import annotations
 
 import json
-import shutil
 from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import torch
 
+from kaoffline.data.atomic import atomic_dir
 from kaoffline.data.validate import read_json
 from kaoffline.policies.trained import POLICY_CONFIG, POLICY_WEIGHTS
 from kaoffline.rl.checkpoint import STATE_TREE, CheckpointError, load_replay, load_state, prune_replay_chunks, save_replay_chunk, save_state
@@ -24,20 +24,6 @@ from kaoffline.rl.progress import plot_curves, write_progress
 if TYPE_CHECKING:
     from kaoffline.rl.ddpg import DDPG
     from kaoffline.rl.train import Trainer
-
-
-def atomic_dir(final: Path, write) -> None:
-    """Write a folder as a whole: build it beside, swap it in; `final` is always whole or absent
-    with `.old` whole."""
-    tmp, old = final.with_name(f".{final.name}.tmp"), final.with_name(f".{final.name}.old")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    write(tmp)
-    if final.exists():
-        shutil.rmtree(old, ignore_errors=True)
-        final.rename(old)
-    tmp.rename(final)
-    shutil.rmtree(old, ignore_errors=True)
 
 
 def last_checkpoint(run: Path) -> Path | None:

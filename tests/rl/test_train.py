@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ka, load_lerobot, tiny_dataset
+from conftest import ka, load_lerobot, tiny_dataset, tree_bytes
 from kaoffline.policies.trained import read_policy
 from kaoffline.rl import PolicyTrainConfig, Trainer, train_policy
 
@@ -80,6 +80,17 @@ def test_cli_train_and_eval(tmp_path):
     assert load_lerobot(tmp_path / "evrec").num_episodes == 30
     assert "run directory" in ka("info", tmp_path / "run").stdout
     assert "30 episodes: success" in ka("info", tmp_path / "ev").stdout
+    # a second evaluation replaces the folder as a whole (no file of the first left over) ...
+    (tmp_path / "ev" / "stale.txt").write_text("from before")
+    ka("eval", "--policy", tmp_path / "run", "--env", "FetchReach-v4", "--episodes", "10", "--out", tmp_path / "ev", "--no-progress")
+    assert json.loads((tmp_path / "ev/eval.json").read_text())["n_episodes"] == 10
+    assert sorted(p.name for p in (tmp_path / "ev").iterdir()) == ["dot_maps.png", "episodes.npz", "eval.json", "failure_distance.png"]
+    # ... so an --out holding anything else is refused, untouched
+    before = tree_bytes(tmp_path / "run")
+    r = ka("eval", "--policy", tmp_path / "run", "--env", "FetchReach-v4", "--episodes", "5", "--out", tmp_path / "run",
+           "--no-progress", check=False)
+    assert r.returncode == 2 and "not a `ka eval` output" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert tree_bytes(tmp_path / "run") == before
 
 
 # -- bad inputs ---------------------------------------------------------------------------------

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -69,14 +70,21 @@ def _check_new(dst: Path) -> None:
 
 
 def _write(src: Path, dst: Path, episodes: list[dict], meta: dict, features: dict, batch: int) -> dict:
+    if dst.suffix == ".mcap" and not is_mcap(src):
+        write_mcap(dst, episodes, 0, features, meta)   # one file, itself written under a temporary name
+        return {"from": "lerobot", "to": "mcap", "episodes": len(episodes), "out": str(dst)}
+    # a folder: built beside and renamed onto DST, so a killed conversion leaves no half output
+    tmp = dst.with_name(f".{dst.name}.converting")
+    shutil.rmtree(tmp, ignore_errors=True)
     if is_mcap(src):
-        writer = LeRobotWriter(dst, features, repo_id=f"kaoffline/{dst.name}", meta=meta)
+        writer = LeRobotWriter(tmp, features, repo_id=f"kaoffline/{dst.name}", meta=meta)
         for i in range(0, len(episodes), batch):
             writer.append(episodes[i:i + batch])
-        return {"from": "mcap", "to": "lerobot", "episodes": len(episodes), "out": str(dst)}
-    if dst.suffix == ".mcap":
-        write_mcap(dst, episodes, 0, features, meta)
     else:
         for i in range(0, len(episodes), batch):
-            write_mcap(dst / f"episodes-{i:06d}.mcap", episodes[i:i + batch], i, features, meta)
-    return {"from": "lerobot", "to": "mcap", "episodes": len(episodes), "out": str(dst)}
+            write_mcap(tmp / f"episodes-{i:06d}.mcap", episodes[i:i + batch], i, features, meta)
+    if dst.exists():
+        dst.rmdir()   # empty (_check_new): the rename needs it gone
+    tmp.rename(dst)
+    kind = ("mcap", "lerobot") if is_mcap(src) else ("lerobot", "mcap")
+    return {"from": kind[0], "to": kind[1], "episodes": len(episodes), "out": str(dst)}

@@ -43,9 +43,11 @@ def _pct(k: int, n: int) -> str:
     return f"{k} ({k / n:.1%})" if n else str(k)
 
 
-def dataset_card(root: Path, repo_id: str | None = None) -> str:
+def dataset_card(root: Path, repo_id: str | None = None, strict: bool = True) -> str:
+    """The card's text; `strict=False` (a writer's card of what it was just given) shows the provenance's
+    values as they are, where a reader refuses those of the wrong type."""
     root = Path(root)
-    info, meta = read_info(root), read_provenance(root)
+    info, meta = read_info(root), read_provenance(root, shown=strict)
     counts = dataset_counts(root)
     repo_id = repo_id or meta.get("repo_id") or f"kaoffline/{root.name}"
     n = counts["episodes"]
@@ -98,10 +100,10 @@ def dataset_card(root: Path, repo_id: str | None = None) -> str:
     return "\n".join(lines)
 
 
-def write_card(root: Path, repo_id: str | None = None) -> Path:
+def write_card(root: Path, repo_id: str | None = None, strict: bool = True) -> Path:
     root = Path(root)
     path = root / CARD
     tmp = root / f".{CARD}.tmp"
-    tmp.write_text(dataset_card(root, repo_id))
+    tmp.write_text(dataset_card(root, repo_id, strict))
     tmp.replace(path)
     return path

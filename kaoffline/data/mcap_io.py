@@ -238,8 +238,8 @@ def mcap_summary(src: Path) -> tuple[dict, int]:
 
 def read_mcap(src: Path) -> tuple[list[dict[str, np.ndarray]], dict, dict]:
     """Episodes, provenance and features of an MCAP recording (a file or a folder of them),
-    checked: every message holds every field of the schema, each episode's frames are 0..T-1 once
-    and in one file, and the values are in the data contract's ranges."""
+    checked: the chunks' CRCs, every message holds every field of the schema, each episode's
+    frames are 0..T-1 once and in one file, and the values are in the data contract's ranges."""
     from mcap.reader import make_reader
 
     rows: dict[int, list[dict]] = {}
@@ -249,7 +249,7 @@ def read_mcap(src: Path) -> tuple[list[dict[str, np.ndarray]], dict, dict]:
     for path in mcap_files(src):
         try:
             with open(path, "rb") as f:
-                reader = make_reader(f)
+                reader = make_reader(f, validate_crcs=True)   # a flipped byte in a chunk: refused, not another value
                 for schema, _channel, message in reader.iter_messages(topics=[TRANSITION_TOPIC]):
                     if features is None:
                         features = _features_from_schema(json.loads(schema.data), path)

@@ -25,6 +25,7 @@ from kaoffline.data.validate import (
     check_values,
     feature_type,
     field,
+    is_type,
     open_parquet,
     read_json,
     read_parquet_table,
@@ -42,6 +43,13 @@ PROVENANCE_FIELDS = {"schema": str, "kind": str, "env_id": str, "env_version": s
 ANNOTATION_FIELDS = {"strategy": str, "variants": list, "horizon": int, "r_s": float, "r_f": float, "threshold": float,
                      "distribution_length": int, "offset_length": (int, type(None)), "min_nominations": int,
                      "predictor": dict, "source": dict, "summary": dict}
+# the nested fields the dataset card shows (kaoffline.data.card), where present
+NESTED_FIELDS = {"behaviour_policy": {"spec": str, "name": str, "noise_std": float, "random_eps": float},
+                 "annotation.predictor": {"path": str, "sha256": str},
+                 "annotation.source": {"path": str, "fingerprint": str}}
+SUMMARY_FIELDS = {"successful_episodes": int, "key_actions": int, "successful_from_start": int, "key_action_accuracy": dict}
+ACCURACY_FIELDS = {"episodes": int, "tolerance_steps": int, "within_tolerance": int, "within_contact_span": int,
+                   "accuracy": (float, type(None)), "span_accuracy": (float, type(None))}
 
 
 def read_info(root: Path) -> dict:
@@ -84,8 +92,9 @@ def check_info(info: dict, path: Path) -> None:
     field(info, "total_tasks", int, path, optional=True, minimum=0)
 
 
-def read_provenance(root: Path) -> dict:
-    """meta/kaoffline.json: an object whose fields kaoffline reads have their types."""
+def read_provenance(root: Path, shown: bool = True) -> dict:
+    """meta/kaoffline.json: an object whose fields kaoffline reads have their types; `shown`: the
+    fields the dataset card shows too (a writer's own card shows the provenance it was given as given)."""
     path = Path(root) / PROVENANCE
     meta = read_json(path, dict, optional=PROVENANCE_FIELDS, missing="not a kaoffline dataset")
     ann = meta.get("annotation")
@@ -95,7 +104,37 @@ def read_provenance(root: Path) -> dict:
         variants = ann.get("variants", [])
         if not all(isinstance(v, str) for v in variants):
             raise DataError(f"{path}: field 'annotation.variants' is {variants}, expected a list of goal variant names")
+    if shown:
+        _check_shown(meta, path)
     return meta
+
+
+def _check_shown(meta: dict, path: Path) -> None:
+    """The fields the dataset card shows have their types (a reader's card: no `True m` threshold)."""
+    field(meta, "repo_id", str, path, optional=True)
+    threshold = meta.get("distance_threshold", 1.0)
+    if not is_type(threshold, float) or not threshold > 0:
+        raise DataError(f"{path}: field 'distance_threshold' (the success radius) is {threshold!r}, expected a positive number")
+    for where, spec in NESTED_FIELDS.items():
+        obj = meta
+        for key in where.split("."):
+            obj = obj.get(key, {})
+        _check_fields(obj, spec, path, where)
+    for v, s in meta.get("annotation", {}).get("summary", {}).items():
+        name = f"annotation.summary.{v}"
+        field({name: s}, name, dict, path)
+        _check_fields(s, SUMMARY_FIELDS, path, name, required=("successful_episodes", "key_actions"))
+        acc = s.get("key_action_accuracy")
+        if acc:   # the card shows the rates with the counts behind them
+            rates = ("episodes", "tolerance_steps", "accuracy", "span_accuracy") if acc.get("accuracy") is not None else ()
+            _check_fields(acc, ACCURACY_FIELDS, path, f"{name}.key_action_accuracy", required=rates)
+            if rates and acc["span_accuracy"] is None:
+                field(acc, "span_accuracy", float, path, name=f"{name}.key_action_accuracy.span_accuracy")
+
+
+def _check_fields(obj: dict, spec: dict, path: Path, prefix: str, required: tuple = ()) -> None:
+    for key, types in spec.items():
+        field(obj, key, types, path, optional=key not in required, name=f"{prefix}.{key}")
 
 
 def read_stats(root: Path, info: dict) -> dict:

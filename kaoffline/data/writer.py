@@ -131,7 +131,7 @@ class LeRobotWriter:
             write_json_atomic(target / PROVENANCE, self.meta)
         write_json_atomic(target / INFO, self._info())  # the commit point of this append
         write_json_atomic(target / STATS, serialise(self.stats))
-        write_card(target, self.repo_id)  # the card follows every write
+        write_card(target, self.repo_id, strict=False)  # the card follows every write; of the meta given
         if first_write:
             if self.root.exists():
                 self.root.rmdir()  # an empty folder the user made; anything else was refused earlier

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 from pathlib import Path
 
 from kaoffline.data.schema import DataError
@@ -45,10 +46,22 @@ def _mcap(path: Path) -> str:
     return f"{path}: MCAP recording of {n} episodes, env {meta.get('env_id')}, behaviour policy {meta.get('behaviour_policy', {}).get('spec')}"
 
 
-def _run(path: Path) -> str:
-    from kaoffline.data.validate import read_json
+# config.json's fields `ka info` shows, where present
+RUN_FIELDS = {"env_id": str, "zone": str, "ca": str, "her": str, "mode": str, "workers": int, "seed": int,
+              "precision": str, "datasets": list, "predictor": (str, type(None)), "epochs": int}
 
-    cfg = read_json(path / "config.json", dict) if (path / "config.json").exists() else {}
+
+def _run(path: Path) -> str:
+    from kaoffline.data.validate import field, read_json
+
+    where = path / "config.json"
+    started = (path / "progress.csv").exists() or any((path / "checkpoints" / n).exists() for n in ("best", "last"))
+    if started or where.exists():
+        cfg = read_json(where, dict, optional=RUN_FIELDS, missing="`ka train policy` writes it before the first epoch")
+    else:
+        cfg = {}
+    for i, d in enumerate(cfg.get("datasets") or []):
+        field({f"datasets.{i}": d}, f"datasets.{i}", str, where)
     lines = [f"{path}: `ka train policy` run directory",
              f"  env {cfg.get('env_id')} zone {cfg.get('zone')}  ca {cfg.get('ca')}  her {cfg.get('her')}  mode {cfg.get('mode')}  "
              f"workers {cfg.get('workers')}  seed {cfg.get('seed')}  precision {cfg.get('precision')}",
@@ -73,10 +86,17 @@ PROGRESS_COLUMNS = ("epoch", "env_steps", "wall_time_s", "test_success_rate", "m
 def _progress(path: Path) -> list[dict[str, float]]:
     """progress.csv's rows, the columns `ka info` shows as numbers."""
     try:
-        with path.open(newline="") as f:
-            rows = list(csv.DictReader(f))
+        text = path.read_text()
+        reader = csv.DictReader(io.StringIO(text, newline=""))
+        rows, header = list(reader), reader.fieldnames or []
     except (OSError, UnicodeDecodeError, csv.Error) as e:
         raise DataError(f"{path}: not a readable CSV file ({' '.join(str(e).split())[:100]})") from None
+    if not text.endswith("\n"):   # the writer ends every row: a cut file is not read as fewer epochs
+        raise DataError(f"{path}: {'is empty' if not text else 'ends inside a row (truncated?)'}; expected a header "
+                        f"and rows, each ending with a newline")
+    missing = [c for c in PROGRESS_COLUMNS if c not in header]
+    if missing:
+        raise DataError(f"{path}: no column {missing[0]!r} in its header (expected {', '.join(PROGRESS_COLUMNS)})")
     out = []
     for i, row in enumerate(rows):
         values = {}

@@ -79,6 +79,10 @@ def policy_checkpoint(path: str | Path) -> Path:
     for candidate in (path, path / "checkpoints" / "best", path / "checkpoints" / "last"):
         if (candidate / POLICY_WEIGHTS).is_file():
             return candidate
+        # a checkpoint is written whole (atomic_dir): one without its weights is damaged, never passed over
+        if candidate != path and candidate.is_dir():
+            raise PolicyError(f"{candidate}: no {POLICY_WEIGHTS} (a damaged checkpoint; expected the policy weights "
+                              f"beside its config.json)")
     raise PolicyError(f"{path}: no {POLICY_WEIGHTS} here or under checkpoints/best (expected a `ka train policy` run "
                       f"directory or checkpoint)")
 

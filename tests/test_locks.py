@@ -208,9 +208,14 @@ def test_two_collectors_started_together_one_is_refused_the_other_writes_a_lone_
     loser = 9 - winner
     lines = results[loser][2].strip().splitlines()
     assert len(lines) == 1, results[loser][2]
-    assert lines[0].startswith(f"ka collect: error: {out} is being written by pid {procs[winner].pid} "
-                               f"(ka collect --env FetchReach-v4 --episodes 4 --workers 1 --seed {winner} ")
-    assert lines[0].endswith("; wait for it or choose another --out")
+    # started together, the loser meets the winner's lock; started a moment late (a loaded machine),
+    # it meets the winner's finished dataset instead: refused either way, nothing mixed
+    held = (lines[0].startswith(f"ka collect: error: {out} is being written by pid {procs[winner].pid} "
+                                f"(ka collect --env FetchReach-v4 --episodes 4 --workers 1 --seed {winner} ")
+            and lines[0].endswith("; wait for it or choose another --out"))
+    finished = lines[0] == (f"ka collect: error: {out}: holds a dataset with seed={winner}, this run has seed={loser}; "
+                            f"refusing to mix them (choose another --out)")
+    assert held or finished, lines[0]
     assert json.loads((out / "meta/kaoffline.json").read_text())["seed"] == winner
     ka(*collect_args(tmp_path / "lone" / "d", winner))
     assert tree_bytes(out) == tree_bytes(tmp_path / "lone" / "d")

@@ -75,17 +75,24 @@ def main() -> int:
             continue
         cfg = json.loads((run / "config.json").read_text())
         data, annotated = out / "data" / run.name, out / "data" / f"{run.name}-annotated"
+        sidecar = out / "data" / f"{run.name}.policy.json"   # which epoch's policy made the episodes
         if not (annotated / "meta" / "kaoffline.json").is_file():
-            ka("collect", "--env", cfg["env_id"], "--zone", cfg["zone"], "--policy", str(run / "checkpoints" / args.checkpoint),
+            ckpt = run / "checkpoints" / args.checkpoint
+            sidecar.parent.mkdir(parents=True, exist_ok=True)
+            sidecar.write_text(json.dumps({"epoch": json.loads((ckpt / "config.json").read_text())["epoch"]}))
+            ka("collect", "--env", cfg["env_id"], "--zone", cfg["zone"], "--policy", str(ckpt),
                "--noise-std", str(cfg["noise_eps"]), "--random-eps", str(cfg["random_eps"]),
                "--episodes", str(args.episodes), "--seed", str(args.seed), "--workers", "1", "--out", str(data), "--no-progress")
             # the strategy does not change where the key action is; zone records every parameter
             ka("annotate", "--dataset", str(data), "--predictor", predictor, "--strategy", "zone", "--out", str(annotated))
         summary = json.loads((annotated / "meta" / "kaoffline.json").read_text())["annotation"]["summary"]
         method, seed = run.name.rsplit("-s", 1)
+        done = len((run / "progress.csv").read_text().strip().splitlines()) - 1
+        policy_epoch = json.loads(sidecar.read_text())["epoch"]
         for variant, s in summary.items():
             acc = s["key_action_accuracy"]
-            rows.append({"method": method, "seed": int(seed), "variant": variant, "episodes": args.episodes,
+            rows.append({"method": method, "seed": int(seed), "epochs_done": done, "policy_epoch": policy_epoch,
+                         "variant": variant, "episodes": args.episodes,
                          "successful": s["successful_episodes"], "scored": acc["episodes"],
                          "within_1_of_last_contact": acc["accuracy"], "inside_contact_span": acc["span_accuracy"]})
     if not rows:

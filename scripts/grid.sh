@@ -81,7 +81,14 @@ case "${1:-status}" in
         [ -f "$run/$ev/eval.json" ] && mkdir -p "$dest.tmp/runs/$name/$ev" && cp "$run/$ev/eval.json" "$dest.tmp/runs/$name/$ev/"
       done
     done
-    rm -rf "$dest" && mv "$dest.tmp" "$dest"
+    # only what the export makes is replaced: other results kept under $dest (key actions, ...) stay
+    mkdir -p "$dest"
+    for part in report runs predictors; do
+      rm -rf "$dest/$part.old"; [ -e "$dest/$part" ] && mv "$dest/$part" "$dest/$part.old"
+      if [ -e "$dest.tmp/$part" ]; then mv "$dest.tmp/$part" "$dest/$part"; fi
+      rm -rf "$dest/$part.old"
+    done
+    rm -rf "$dest.tmp"
     echo "grid: exported to $dest"
     ;;
   *)

@@ -23,12 +23,11 @@ def _options(p) -> None:
 
 
 def run(args) -> int:
-    from kaoffline.collect import CollectConfig, CollectError, collect
-    from kaoffline.settings import check_fields, config_from_args
+    from kaoffline.collect import CollectConfig, collect
+    from kaoffline.settings import config_from_args
 
     cfg = config_from_args(CollectConfig, args)
-    check_fields(cfg, CollectError)   # bounds and choices of the fields, then the collector's own checks:
-    cfg.validate()                    # all before a worker starts or the folder is made
+    cfg.validate()   # before a worker starts or the folder is made
     summary = collect(cfg, progress=not args.no_progress)
     print(describe(summary))
     return 0

@@ -49,20 +49,16 @@ class CollectConfig:
     repo_id: str = field(default="", metadata={"help": "the LeRobot repo id (default kaoffline/<folder name>)", "cli": False})
 
     def validate(self) -> None:
-        from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
+        """Every check, for library callers as for `ka collect`: the fields' bounds and choices
+        (kaoffline.settings), the env and zone, then the scripted policy."""
+        from kaoffline.settings import check_env_zone, check_fields
 
-        if self.env_id not in FETCH_ENV_IDS:
-            raise CollectError(f"--env {self.env_id}: unknown env id, expected one of {', '.join(FETCH_ENV_IDS)}")
-        if self.zone not in ZONES:
-            raise CollectError(f"--zone {self.zone}: expected one of {', '.join(ZONES)}")
-        if self.zone != "all" and self.env_id not in ZONED_ENV_IDS:
-            raise CollectError(f"--zone {self.zone}: {self.env_id} has no goal zones (only {', '.join(ZONED_ENV_IDS)})")
+        check_env_zone(self.env_id, self.zone, CollectError)
+        check_fields(self, CollectError)
         if self.episodes <= 0:
             raise CollectError(f"--episodes {self.episodes}: expected a positive number of episodes")
         if self.workers <= 0:
             raise CollectError(f"--workers {self.workers}: expected at least 1")
-        if self.format not in FORMATS:
-            raise CollectError(f"--format {self.format}: expected one of {', '.join(FORMATS)}")
         if self.policy.startswith("scripted"):  # refuse before any worker starts
             from kaoffline.policies import PolicyError, scripted_policy
 

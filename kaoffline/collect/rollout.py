@@ -7,6 +7,7 @@ from functools import cache
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
+from kaoffline.data.schema import SIM_STATE_KEY
 from kaoffline.envs import EPISODE_LENGTH, FetchEnv
 
 
@@ -39,7 +40,8 @@ def rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs:
                   horizon: int = EPISODE_LENGTH) -> list[dict[str, np.ndarray]]:
     """Run one episode in each env in lockstep, actions for all from one `act_batch(obs list, rngs)
     -> (n, 4)` call per step (a trained policy then does one matrix product per layer, not n);
-    return the episodes in the dataset contract (float32 / bool arrays, T rows each).
+    return the episodes in the dataset contract (float32 / bool arrays, T rows each), with the
+    simulator state at reset (float64, the same on each row) under SIM_STATE_KEY.
 
     numpy's BLAS runs on one thread here: a policy forward on 2-10 rows gains nothing from
     OpenBLAS's threads, and they spin between products on the cores the simulator and the learner
@@ -53,6 +55,7 @@ def _rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs
                    horizon: int) -> list[dict[str, np.ndarray]]:
     n, d = len(envs), envs[0].obs_dim
     obs = [env.reset(seed=s)[0] for env, s in zip(envs, reset_seeds)]
+    initial = [env.get_sim_state() for env in envs]  # what replay restores (kaoffline.envs.replay)
     states = np.empty((n, horizon + 1, d), np.float32)
     achieved = np.empty((n, horizon + 1, 3), np.float32)
     actions = np.empty((n, horizon, 4), np.float32)
@@ -83,4 +86,5 @@ def _rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs
         "next.success": success[i],
         "next.done": done.copy(),
         "complementary_info.contact": contact[i],
+        SIM_STATE_KEY: np.repeat(initial[i][None], horizon, axis=0),
     } for i, env in enumerate(envs)]

@@ -11,7 +11,7 @@ import numpy as np
 
 from kaoffline.data.lerobot_io import PROVENANCE, LeRobotWriter, read_info, read_provenance
 from kaoffline.data.mcap_io import mcap_summary, write_mcap
-from kaoffline.data.schema import DataError, collect_features
+from kaoffline.data.schema import SIM_STATE_KEY, DataError, collect_features, sim_state_feature
 
 SCHEMA_VERSION = "kaoffline.collect/1"
 # provenance fields that must match for a run to continue an existing output
@@ -49,8 +49,25 @@ def provenance_for(cfg, env, policy) -> dict:
         "observation_dim": env.obs_dim,
         "episode_length": 50,
         "contact": "gripper (link + fingers) / object contact in any of the 20 substeps",
+        "sim_state": sim_state_provenance(env),
         "packages": package_versions(),
     }
+
+
+def sim_state_provenance(env) -> dict:
+    """What SIM_STATE_KEY holds: the mj_getState bits and the name of each value."""
+    return {"feature": SIM_STATE_KEY, "mjtState": env.sim_state_spec, "names": env.sim_state_names(),
+            "what": "MuJoCo's state at reset (mj_getState of the mjtState bits), then the goal (float64); "
+                    "kaoffline.envs.replay restores it and replays the actions"}
+
+
+def dataset_features(meta: dict, obs_dim: int) -> dict:
+    """The features a recording of this provenance holds: the contract's, and the simulator state
+    at reset when the provenance describes one."""
+    features = collect_features(obs_dim)
+    if "sim_state" in meta:
+        features.update(sim_state_feature(meta["sim_state"]["names"]))
+    return features
 
 
 def rollout_provenance(env_id: str, zone: str, seed: int, env, policy: dict) -> dict:
@@ -59,12 +76,13 @@ def rollout_provenance(env_id: str, zone: str, seed: int, env, policy: dict) -> 
     return {"schema": SCHEMA_VERSION, "kind": "collected", "env_id": env_id, "zone": zone,
             "env_version": env_id.rsplit("-", 1)[-1], "distance_threshold": env.distance_threshold,
             "behaviour_policy": policy, "seed": seed, "observation_dim": env.obs_dim, "episode_length": 50,
-            "contact": "gripper (link + fingers) / object contact in any of the 20 substeps", "packages": package_versions()}
+            "contact": "gripper (link + fingers) / object contact in any of the 20 substeps",
+            "sim_state": sim_state_provenance(env), "packages": package_versions()}
 
 
 def open_recording(path: str | Path, meta: dict, obs_dim: int) -> "LeRobotSink":
     path = Path(path)
-    return LeRobotSink(path, meta, collect_features(obs_dim), repo_id=f"kaoffline/{path.name}")
+    return LeRobotSink(path, meta, dataset_features(meta, obs_dim), repo_id=f"kaoffline/{path.name}")
 
 
 def _check_resumable(path: Path, existing: dict, meta: dict) -> None:
@@ -138,19 +156,22 @@ class McapSink(Sink):
 
 
 def open_sinks(out: Path, fmt: str, meta: dict, obs_dim: int, repo_id: str) -> list[Sink]:
-    features = collect_features(obs_dim)
+    features = dataset_features(meta, obs_dim)
+    # MCAP recordings are for viewing and carry the transitions only: the state at reset would add
+    # 76 JSON numbers to every message, and kaoffline's MCAP reader takes extra fields as float32
+    mcap_features = {k: v for k, v in features.items() if k != SIM_STATE_KEY}
     sinks: list[Sink] = []
     if fmt in ("lerobot", "both"):
         sinks.append(LeRobotSink(out, meta, features, repo_id))
     if fmt == "mcap":
-        sinks.append(McapSink(out, meta, features))
+        sinks.append(McapSink(out, meta, mcap_features))
     if fmt == "both":
-        sinks.append(McapSink(out / "mcap", meta, features))
+        sinks.append(McapSink(out / "mcap", meta, mcap_features))
     counts = {s.n_episodes for s in sinks}
     if len(counts) > 1:
         raise OutputError(f"{out}: the LeRobot dataset and the MCAP recording hold different episode counts {sorted(counts)}")
     return sinks
 
 
-__all__ = ["LeRobotSink", "McapSink", "OutputError", "Sink", "open_recording", "open_sinks", "provenance_for",
-           "rollout_provenance"]
+__all__ = ["LeRobotSink", "McapSink", "OutputError", "Sink", "dataset_features", "open_recording", "open_sinks",
+           "provenance_for", "rollout_provenance", "sim_state_provenance"]

@@ -23,6 +23,7 @@ from kaoffline.credit.core import (
     key_action_candidates,
     reward_labels,
 )
+from kaoffline.credit.decisive import Decisive, decisive_step, decisive_steps
 from kaoffline.credit.episodes import VARIANTS, credit_episodes, variant_goals_and_rewards
 from kaoffline.credit.strategies import (
     CREDITING_STRATEGIES,
@@ -39,8 +40,8 @@ from kaoffline.credit.strategies import (
 
 __all__ = [
     "CREDITING_STRATEGIES", "PARAMS", "R_FAILURE", "R_SUCCESS", "STRATEGY_NAMES", "VARIANTS", "CreditConfig",
-    "CreditError", "Strategy", "assign", "assign_ca1", "assign_ca1_batch", "assign_ca2", "assign_ca2_batch",
-    "assign_zone", "ca1_steps", "ca2_steps", "converted_rewards", "credit_episodes",
+    "CreditError", "Decisive", "Strategy", "assign", "assign_ca1", "assign_ca1_batch", "assign_ca2", "assign_ca2_batch",
+    "assign_zone", "ca1_steps", "decisive_step", "decisive_steps", "ca2_steps", "converted_rewards", "credit_episodes",
     "detect_key_action", "detect_key_actions", "differential_table", "differential_tables", "key_action_candidates",
     "key_action_candidates_batch", "register", "reward_labels", "strategy", "unregister", "variant_goals_and_rewards",
 ]

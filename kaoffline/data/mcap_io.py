@@ -312,7 +312,7 @@ def _check_episode_values(episodes: list[dict[str, np.ndarray]], origin: dict[in
 
 
 def _features_from_schema(schema: dict, path: Path) -> dict:
-    from kaoffline.data.schema import collect_features
+    from kaoffline.data.schema import SIM_STATE_KEY, collect_features
 
     props = schema.get("properties") if isinstance(schema, dict) else None
     if not isinstance(props, dict) or "observation.state" not in props:
@@ -334,6 +334,7 @@ def _features_from_schema(schema: dict, path: Path) -> dict:
                             f"{features[k]['shape'][0]}")
     extra = [k for k in props if k not in features and k not in ("episode_index", "frame_index")]
     for k in extra:  # annotation columns and other float/bool arrays carried along
-        kind = "bool" if props[k]["items"]["type"] == "boolean" else "float32"
+        # the simulator state is float64 (replay restores it bit for bit); the rest float32
+        kind = "bool" if props[k]["items"]["type"] == "boolean" else "float64" if k == SIM_STATE_KEY else "float32"
         features[k] = {"dtype": kind, "shape": (props[k]["maxItems"],), "names": None}
     return features

@@ -34,6 +34,19 @@ def collect_features(obs_dim: int = 25) -> dict[str, dict]:
 
 CONTRACT_KEYS = tuple(collect_features())
 
+# The simulator state at reset (`FetchEnv.get_sim_state`: MuJoCo's integration state and the
+# float64 goal), the same on every frame of an episode: what `kaoffline.envs.replay` restores
+# before replaying the episode's actions. A frame column, so that LeRobot's merge, split and
+# delete_episodes carry it with the episode; on every frame rather than the first, so that no
+# frame holds a placeholder and the per-episode stats describe a real value. Collected datasets
+# have it; the contract (CONTRACT_KEYS) does not require it, and only replay asks for it.
+SIM_STATE_KEY = "complementary_info.initial_sim_state"
+
+
+def sim_state_feature(names: list[str]) -> dict[str, dict]:
+    """The feature spec of SIM_STATE_KEY for a state of these value names (`FetchEnv.sim_state_names`)."""
+    return {SIM_STATE_KEY: {"dtype": "float64", "shape": (len(names),), "names": list(names)}}
+
 
 def check_episode(episode: dict[str, np.ndarray], features: dict[str, dict], where: str = "episode") -> int:
     """Raise DataError unless every feature is present with its dtype and shape; return T."""

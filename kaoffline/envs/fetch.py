@@ -228,12 +228,7 @@ class FetchEnv(gym.Env):
         action = np.clip(action, -1.0, 1.0)
         if action.shape != (4,):
             raise EnvError(f"action of shape {action.shape}: expected (4,)")
-        pos_delta = action[:3] * 0.05
-        if m.nu:
-            gripper = action[3] if not self.sim.block_gripper else 0.0
-            d.ctrl[:] = np.where(self._act_bias, d.qpos[self._act_qposadr] + gripper, gripper)
-        d.mocap_pos[self._mocap_id] = d.xpos[self._welded_body] + pos_delta
-        d.mocap_quat[self._mocap_id] = d.xquat[self._welded_body] + (1.0, 0.0, 1.0, 0.0)
+        self._set_action(action)
         contact = False
         if self.has_object and self.track_contact and (self.exact_contact or self._contact_possible()):
             for _ in range(N_SUBSTEPS):
@@ -241,15 +236,94 @@ class FetchEnv(gym.Env):
                 contact = contact or self._gripper_touches_object()
         else:
             mj.mj_step(m, d, nstep=N_SUBSTEPS)
-        if self.sim.block_gripper:
-            d.qpos[self._finger_qpos] = 0.0
-            mj.mj_forward(m, d)
+        self._end_step()
         obs = self._observe()
         dist = float(np.linalg.norm(obs["achieved_goal"] - self.goal))  # the same expression as gymnasium-robotics
         self._elapsed += 1
         truncated = self.max_episode_steps is not None and self._elapsed >= self.max_episode_steps
         return (obs, 0.0 if dist <= self.distance_threshold else -1.0, False, truncated,
                 {"is_success": dist < self.distance_threshold, "contact": contact})
+
+    def advance(self, action: np.ndarray) -> None:
+        """`step`'s physics alone, for rollouts that read the state themselves (continuations in
+        `kaoffline.envs.replay`): no observation, no contact scan, no step count. `action` must be
+        a clipped (4,) array; `step` with the same action leaves the simulator in the same state."""
+        self._set_action(action)
+        self._mj.mj_step(self.model, self.data, nstep=N_SUBSTEPS)
+        self._end_step()
+
+    def _set_action(self, action: np.ndarray) -> None:
+        m, d = self.model, self.data
+        pos_delta = action[:3] * 0.05
+        if m.nu:
+            gripper = action[3] if not self.sim.block_gripper else 0.0
+            d.ctrl[:] = np.where(self._act_bias, d.qpos[self._act_qposadr] + gripper, gripper)
+        d.mocap_pos[self._mocap_id] = d.xpos[self._welded_body] + pos_delta
+        d.mocap_quat[self._mocap_id] = d.xquat[self._welded_body] + (1.0, 0.0, 1.0, 0.0)
+
+    def _end_step(self) -> None:
+        if self.sim.block_gripper:
+            self.data.qpos[self._finger_qpos] = 0.0
+            self._mj.mj_forward(self.model, self.data)
+
+    # -- the simulator state ----------------------------------------------------------------
+    # What restores an episode exactly: MuJoCo's integration state (mj_getState, mjSTATE_INTEGRATION:
+    # time, qpos, qvel, act, qacc_warmstart, ctrl, eq_active, mocap, userdata, plugin state) less
+    # the applied forces, then the goal in float64. Fetch never applies forces: gymnasium-robotics'
+    # reset zeroes them (mj_resetData) and nothing writes them, so `set_sim_state` restores them as
+    # that reset does. The goal is not MuJoCo state, and the dataset's desired_goal is float32
+    # while success is decided on the float64 goal.
+    @property
+    def sim_state_spec(self) -> int:
+        st = self._mj.mjtState
+        return int(st.mjSTATE_INTEGRATION) & ~int(st.mjSTATE_QFRC_APPLIED | st.mjSTATE_XFRC_APPLIED)
+
+    @property
+    def sim_state_dim(self) -> int:
+        return self._mj.mj_stateSize(self.model, self.sim_state_spec) + 3
+
+    def sim_state_names(self) -> list[str]:
+        """The name of each value of `get_sim_state()`, in order (MuJoCo's order of mjtState bits)."""
+        m = self.model
+        sizes = [("time", 1), ("qpos", m.nq), ("qvel", m.nv), ("act", m.na), ("qacc_warmstart", m.nv), ("ctrl", m.nu),
+                 ("eq_active", m.neq), ("mocap_pos", 3 * m.nmocap), ("mocap_quat", 4 * m.nmocap),
+                 ("userdata", m.nuserdata), ("plugin_state", m.npluginstate)]
+        names = [name if n == 1 and name == "time" else f"{name}.{i}" for name, n in sizes for i in range(n)]
+        return names + ["goal.x", "goal.y", "goal.z"]
+
+    def get_sim_state(self) -> np.ndarray:
+        """The state (float64, `sim_state_dim`) that `set_sim_state` restores this env to."""
+        n = self.sim_state_dim - 3
+        out = np.empty(n + 3)
+        self._mj.mj_getState(self.model, self.data, out[:n], self.sim_state_spec)
+        out[n:] = self.goal
+        return out
+
+    @property
+    def restores_mid_episode(self) -> bool:
+        """Whether `set_sim_state` restores a state taken after a step exactly. Block-gripper envs
+        (Reach, Push, Slide) end each step in mj_forward, so the kinematics the next step reads
+        follow from the state; PickAndPlace's hold those of the last substep's start, which the
+        state does not carry (the state at reset is restored exactly in every env)."""
+        return bool(self.sim.block_gripper)
+
+    def set_sim_state(self, state, elapsed: int = 0) -> dict[str, np.ndarray]:
+        """Restore a `get_sim_state()` state (taken at reset, or after step `elapsed` of a block-
+        gripper env) as gymnasium-robotics' reset builds one: mj_resetData, the state, mj_forward
+        (which leaves the state, qacc_warmstart included, as it is). Returns the observation."""
+        m, d, mj = self.model, self.data, self._mj
+        state = np.asarray(state, dtype=np.float64)
+        if state.shape != (self.sim_state_dim,):
+            raise EnvError(f"simulator state of shape {state.shape}: expected ({self.sim_state_dim},) for {self.env_id}")
+        if elapsed and not self.restores_mid_episode:
+            raise EnvError(f"{self.env_id}: a state after step {elapsed} is not restorable exactly "
+                           "(its step does not end in mj_forward); restore the state at reset and replay")
+        mj.mj_resetData(m, d)
+        mj.mj_setState(m, d, state[:-3], self.sim_state_spec)
+        self.sim.goal = self.goal = state[-3:].copy()
+        mj.mj_forward(m, d)
+        self._elapsed = elapsed
+        return self._observe()
 
     # -- the goal-env interface (gymnasium-robotics' GoalEnv), as HER relabelling calls it -----------
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray:

@@ -46,7 +46,11 @@ def test_mcap_input_gives_the_same_annotation(slide, tmp_path):
     ka("annotate", "--dataset", slide / "slide", "--predictor", slide / "pred", "--strategy", "ca2", "--out", tmp_path / "a")
     ka("annotate", "--dataset", slide / "slide" / "mcap", "--predictor", slide / "pred", "--strategy", "ca2", "--out", tmp_path / "b")
     a, b = read_frames(tmp_path / "a"), read_frames(tmp_path / "b")
-    for key in a:
+    # an MCAP recording is for viewing: it leaves out the simulator state at reset (replay reads the LeRobot dataset)
+    from kaoffline.data.schema import SIM_STATE_KEY
+
+    assert set(a) - set(b) == {SIM_STATE_KEY} and set(b) <= set(a)
+    for key in b:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
 
 

@@ -23,7 +23,7 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from kaoffline.data.schema import DataError
-    from kaoffline.settings import check_env_zone
+    from kaoffline.envs import check_env_zone
 
     if args.episodes <= 0:
         raise DataError(f"--episodes {args.episodes}: expected a positive whole number")

@@ -208,15 +208,3 @@ def _wanted(whole: bool, lo, hi, above, none: str | None) -> str:
     else:
         want = f"{word}, {hi} or less"
     return f"{none} or {want}" if none else want
-
-
-def check_env_zone(env_id: str, zone: str, error: type[Exception] = SettingsError) -> None:
-    """`--env` is a Fetch task and `--zone` one of its goal zones (only FetchSlide has near/far)."""
-    from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
-
-    if env_id not in FETCH_ENV_IDS:
-        raise error(f"--env {env_id}: unknown env id, expected one of {', '.join(FETCH_ENV_IDS)}")
-    if zone not in ZONES:
-        raise error(f"--zone {zone}: expected one of {', '.join(ZONES)}")
-    if zone != "all" and env_id not in ZONED_ENV_IDS:
-        raise error(f"--zone {zone}: {env_id} has no goal zones (only {', '.join(ZONED_ENV_IDS)})")

@@ -51,7 +51,8 @@ class CollectConfig:
     def validate(self) -> None:
         """Every check, for library callers as for `ka collect`: the fields' bounds and choices
         (kaoffline.settings), the env and zone, then the scripted policy."""
-        from kaoffline.settings import check_env_zone, check_fields
+        from kaoffline.envs import check_env_zone
+        from kaoffline.settings import check_fields
 
         check_env_zone(self.env_id, self.zone, CollectError)
         check_fields(self, CollectError)

@@ -10,6 +10,7 @@ from kaoffline.envs.fetch import (
     GYMNASIUM_IDS,
     ZONED_ENV_IDS,
     EnvError,
+    check_env_zone,
     FetchEnv,
     compute_reward,
     compute_success,
@@ -24,5 +25,5 @@ register_gymnasium_ids()
 __all__ = [
     "contact_bounds",
     "EPISODE_LENGTH", "FETCH_ENV_IDS", "GYMNASIUM_IDS", "ZONED_ENV_IDS", "ZONES", "EnvError", "FetchEnv",
-    "compute_reward", "compute_success", "goal_in_zone", "goal_zone", "make_env", "reach_x",
+    "check_env_zone", "compute_reward", "compute_success", "goal_in_zone", "goal_zone", "make_env", "reach_x",
 ]

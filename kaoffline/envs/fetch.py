@@ -59,6 +59,17 @@ class EnvError(ValueError):
     """A bad environment request (unknown id, zone on an env without zones)."""
 
 
+def check_env_zone(env_id: str, zone: str, error: type[Exception] = EnvError) -> None:
+    """`--env` is a Fetch task and `--zone` one of its goal zones (only FetchSlide has near/far):
+    the one check, for the env itself and every command."""
+    if env_id not in FETCH_ENV_IDS:
+        raise error(f"--env {env_id}: unknown env id, expected one of {', '.join(FETCH_ENV_IDS)}")
+    if zone not in ZONES:
+        raise error(f"--zone {zone}: expected one of {', '.join(ZONES)}")
+    if zone != "all" and env_id not in ZONED_ENV_IDS:
+        raise error(f"--zone {zone}: {env_id} has no goal zones (only {', '.join(ZONED_ENV_IDS)})")
+
+
 def compute_reward(achieved_goal, desired_goal, threshold: float = 0.05) -> np.ndarray:
     """Sparse Fetch reward on batches: 0 where ||achieved - desired|| <= threshold, else -1.
 
@@ -127,12 +138,7 @@ class FetchEnv(gym.Env):
 
     def __init__(self, env_id: str, zone: str = "all", seed: int | None = None,
                  max_episode_steps: int | None = EPISODE_LENGTH, render_mode: str | None = None):
-        if env_id not in FETCH_ENV_IDS:
-            raise EnvError(f"unknown env id {env_id!r}: expected one of {', '.join(FETCH_ENV_IDS)}")
-        if zone not in ZONES:
-            raise EnvError(f"unknown zone {zone!r}: expected one of {', '.join(ZONES)}")
-        if zone != "all" and env_id not in ZONED_ENV_IDS:
-            raise EnvError(f"--zone {zone} needs an env with goal zones ({', '.join(ZONED_ENV_IDS)}); {env_id} has none")
+        check_env_zone(env_id, zone)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise EnvError(f"render_mode {render_mode!r}: expected None or one of {', '.join(self.metadata['render_modes'])}")
         if max_episode_steps is not None and max_episode_steps < 1:

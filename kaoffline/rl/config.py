@@ -9,7 +9,7 @@ from kaoffline.credit import STRATEGY_NAMES, CreditConfig, strategy
 from kaoffline.data.schema import DataError
 from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
 from kaoffline.rl.her import HER_STRATEGIES
-from kaoffline.settings import check_env_zone, check_fields, setting
+from kaoffline.settings import check_fields, setting
 
 # the registry's names (none, ca1, ca2, zone and any registered later), read when used
 CA_STRATEGIES = STRATEGY_NAMES
@@ -112,6 +112,8 @@ class PolicyTrainConfig:
 
     def validate(self) -> None:
         """Every setting, before anything is built, drawn or written: one line naming the option."""
+        from kaoffline.envs import check_env_zone   # here: the command line parses without the envs
+
         check_env_zone(self.env_id, self.zone, TrainError)
         # choices (--ca: the credit registry's) and bounds (D / O / min_nominations: CreditConfig's)
         check_fields(self, TrainError)

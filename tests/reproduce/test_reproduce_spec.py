@@ -25,8 +25,8 @@ def test_paper_grid_order_budget_and_shared_predictor(tmp_path):
     ids = [r.id for r in runs]
     slide_s0 = [f"slide/{m}-s0" for m in ("none", "ca1", "ca2", "zone")] + [f"slide-far/{m}-s0" for m in ("none", "ca1", "ca2")]
     slide_s1 = [i.replace("-s0", "-s1") for i in slide_s0]
-    push = [f"push/{m}-s{s}" for s in (0, 1, 2) for m in ("none", "ca1", "ca2")]
-    assert ids == slide_s0 + slide_s1 + push
+    push = [[f"push/{m}-s{s}" for m in ("none", "ca1", "ca2")] for s in (0, 1, 2)]
+    assert ids == push[0] + slide_s0 + push[1] + slide_s1 + push[2]
     by_id = {r.id: r for r in runs}
     # both Slide experiments share one predictor; Push has its own; `none` needs none
     assert by_id["slide/ca1-s0"].predictor_key == by_id["slide-far/ca2-s1"].predictor_key

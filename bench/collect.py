@@ -3,7 +3,8 @@
     .venv/bin/python bench/collect.py [--env FetchPush-v4] [--episodes 200]
 
 Prints: env steps/s of a plain `gymnasium.make` step loop, of the simulator alone
-(`mj_step(nstep=20)` per env step) and of `kaoffline.collect` into a LeRobot dataset with 1 and 2
+(`mj_step(nstep=20)` per env step), of `gymnasium.make("kaoffline/<env>")` (our FetchEnv behind
+gymnasium's wrappers) and of `kaoffline.collect` into a LeRobot dataset with 1 and 2
 workers; the share of collection time spent writing; LeRobot's add_frame/save_episode writer
 against ours on the same episodes; and the cost of the substep contact scan.
 """
@@ -59,6 +60,17 @@ def fast_steps(env_id: str, actions: np.ndarray, seeds: list[int], exact_contact
 
     env = make_env(env_id)
     env.exact_contact = exact_contact
+    return _time_episodes(lambda s: env.reset(seed=s), env.step, actions, seeds)
+
+
+def kaoffline_gym_loop(env_id: str, actions: np.ndarray, seeds: list[int]) -> float:
+    """`gymnasium.make("kaoffline/<env>")`: FetchEnv behind gymnasium's TimeLimit, OrderEnforcing
+    and PassiveEnvChecker wrappers, through the (obs, info) / 5-tuple API."""
+    import gymnasium as gym
+
+    import kaoffline.envs  # noqa: F401  (registers the kaoffline/ ids)
+
+    env = gym.make(f"kaoffline/{env_id}")
     return _time_episodes(lambda s: env.reset(seed=s), env.step, actions, seeds)
 
 
@@ -147,9 +159,10 @@ def main() -> None:
             part = slice(r * n // args.rounds, (r + 1) * n // args.rounds)
             rounds.append([gym_loop(args.env, actions[part], seeds[part]), sim_only(args.env, actions[part], seeds[part]),
                            fast_steps(args.env, actions[part], seeds[part], exact_contact=False),
-                           fast_steps(args.env, actions[part], seeds[part], exact_contact=True)])
+                           fast_steps(args.env, actions[part], seeds[part], exact_contact=True),
+                           kaoffline_gym_loop(args.env, actions[part], seeds[part])])
         rounds = np.array(rounds)
-        t_gym, t_sim, t_fast, t_scan = rounds.sum(axis=0)
+        t_gym, t_sim, t_fast, t_scan, t_kgym = rounds.sum(axis=0)
         med = lambda a, b: float(np.median(rounds[:, a] / rounds[:, b]))  # noqa: E731  median per-round ratio
         t_c1 = t_c2 = 0.0
         writes1: list = []
@@ -176,6 +189,8 @@ def main() -> None:
     print(f"  simulator only, mj_step(nstep=20)        {rate(t_sim):8.0f} steps/s   {med(0, 1):.2f}x gym")
     print(f"  kaoffline FetchEnv.step (gated contact)  {rate(t_fast):8.0f} steps/s   {med(0, 2):.2f}x gym   {med(1, 2):.2f}x sim-only")
     print(f"  kaoffline FetchEnv.step (scan every substep) {rate(t_scan):4.0f} steps/s   contact gate saves {med(3, 2):.2f}x")
+    print(f"  gymnasium.make('kaoffline/{args.env}')  {rate(t_kgym):8.0f} steps/s   {med(0, 4):.2f}x gym   "
+          f"{med(2, 4):.2f}x FetchEnv.step (the wrappers' cost)")
     print(f"  ka collect -> LeRobot, 1 worker          {rate(t_c1):8.0f} steps/s   {t_gym / t_c1:.2f}x gym   {t_sim / t_c1:.2f}x sim-only")
     print(f"  ka collect -> LeRobot, 2 workers         {rate(t_c2):8.0f} steps/s   {t_gym / t_c2:.2f}x gym   {t_c1 / t_c2:.2f}x 1 worker")
     print(f"  writing share of 1-worker collection     {sum(writes1) / t_c1:8.1%}")

@@ -4,8 +4,14 @@ r"""`ka annotate`: key actions and reassigned rewards into a new LeRobot dataset
     ka annotate --dataset datasets/push --predictor runs/push-pred --strategy ca1 --distribution-length 5 \
         --out datasets/push-ca1
 
+    ka annotate --dataset datasets/slide --predictor runs/predictor --strategy ca1 --decisive --workers 2 \
+        --out datasets/slide-ca1-decisive
+    ka annotate --dataset datasets/slide --predictor runs/predictor --strategy oracle-ca1 --out datasets/slide-oracle
+
 Adds, for the goal variants `orig` (episode goal) and `final` (hindsight goal):
-annotation.<v>.predicted_reward (p), .key_action, .credited, .reward. The input is never changed.
+annotation.<v>.predicted_reward (p), .key_action, .credited, .reward; with --decisive (implied by
+the oracle strategies) also .decisive, the step found by replaying the episode (docs/decisive.md).
+The input is never changed.
 """
 
 from __future__ import annotations
@@ -16,12 +22,15 @@ def add_parser(sub) -> None:
 
 
 def _options(p) -> None:
+    from kaoffline.annotate.decisive import DecisiveConfig
     from kaoffline.credit import CreditConfig
     from kaoffline.settings import add_dataclass_arguments
 
     p.add_argument("--dataset", required=True, help="a LeRobot dataset or an MCAP recording (only read)")
     p.add_argument("--predictor", required=True, help="a folder from `ka train predictor`")
     add_dataclass_arguments(p, CreditConfig, overrides={"strategy": {"required": True}})
+    add_dataclass_arguments(p, DecisiveConfig)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar for the replays")
     p.add_argument("--out", required=True, help="the annotated dataset to write (must not exist)")
 
 
@@ -29,11 +38,21 @@ def run(args) -> int:
     from kaoffline.credit import CreditConfig
     from kaoffline.settings import config_from_args
 
-    cfg = config_from_args(CreditConfig, args)
+    from kaoffline.annotate.decisive import DecisiveConfig
+
+    cfg, dcfg = config_from_args(CreditConfig, args), config_from_args(DecisiveConfig, args)
     cfg.validate()   # before torch loads and anything is read or written
+    dcfg.validate()
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemainingColumn
+
+    from kaoffline.cli.progress import LazyBar
     from kaoffline.annotate import annotate_dataset
 
-    r = annotate_dataset(args.dataset, args.predictor, args.out, cfg)
+    bar = LazyBar(TextColumn("decisive steps"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  total=0, disable=args.no_progress)
+    with bar:
+        r = annotate_dataset(args.dataset, args.predictor, args.out, cfg, dcfg,
+                             progress=lambda done, total: bar.update(completed=done, total=total))
     print(f"annotated {r['episodes']} episodes ({r['frames']} frames) with {args.strategy}: {r['out']}")
     for v in ("orig", "final"):
         s = r[v]
@@ -46,4 +65,14 @@ def run(args) -> int:
                      f"{acc['within_tolerance']}/{acc['episodes']} ({acc['accuracy']:.1%}), inside the contact span "
                      f"in {acc['within_contact_span']} ({acc['span_accuracy']:.1%})")
         print(line)
+        dec = s.get("decisive_accuracy")
+        if dec and dec["with_key_action"]:
+            line = (f"        against the decisive step ({dec['episodes']} episodes, {dec['with_key_action']} with a key "
+                    f"action): exactly on it {dec['exact']} ({dec['exact_share']:.1%}), within +-{dec['tolerance_steps']} "
+                    f"{dec['within_tolerance']} ({dec['accuracy']:.1%})")
+            c = dec.get("contact")
+            if c and c["episodes"]:
+                line += (f"; decisive step within +-{dec['tolerance_steps']} of the last contact in "
+                         f"{c['decisive_within_last_contact']}/{c['episodes']} ({c['agreement']:.1%})")
+            print(line)
     return 0

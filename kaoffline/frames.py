@@ -98,11 +98,16 @@ def episodes_frame(path: str | Path) -> pd.DataFrame:
     credit: `ka annotate`'s key-action accuracy leaves those out), `key_action_v` (the step
     flagged in annotation.v.key_action, Int64), `credited_v` (how many steps annotation.v.credited
     flags) and `key_minus_last_contact_v` (Int64; <NA> without a key action or without contact).
+    Annotated with `--decisive` (or an oracle strategy): `decisive_v` (the step flagged in
+    annotation.v.decisive, Int64; <NA> where the episode does not end in success under the goal)
+    and `key_minus_decisive_v` (Int64).
     """
     root = Path(path)
     info, ann, variants = _open(root)
+    decisive = [v for v in variants if f"annotation.{v}.decisive" in info["features"]]
     ep = _read(root, info, ["next.success", "next.reward", "observation.desired_goal", "next.observation.achieved_goal",
-                            CONTACT, *(f"annotation.{v}.{c}" for v in variants for c in ("key_action", "credited"))])
+                            CONTACT, *(f"annotation.{v}.{c}" for v in variants for c in ("key_action", "credited")),
+                            *(f"annotation.{v}.decisive" for v in decisive)])
     e, t_len = ep["next.success"].shape[:2]
     success = ep["next.success"][..., 0].astype(bool)
     goal = ep["observation.desired_goal"][:, 0]
@@ -127,6 +132,11 @@ def episodes_frame(path: str | Path) -> pd.DataFrame:
         out[f"key_action_{v}"] = _nullable(key, has_key)
         out[f"credited_{v}"] = ep[f"annotation.{v}.credited"][..., 0].astype(bool).sum(axis=1).astype(np.int64)
         out[f"key_minus_last_contact_{v}"] = _nullable(key - last_contact, has_key & has_contact)
+        if v in decisive:
+            flags = ep[f"annotation.{v}.decisive"][..., 0].astype(bool)
+            has_d, d = flags.any(axis=1), np.argmax(flags, axis=1)
+            out[f"decisive_{v}"] = _nullable(d, has_d)
+            out[f"key_minus_decisive_{v}"] = _nullable(key - d, has_key & has_d)
     return pd.DataFrame(out)
 
 

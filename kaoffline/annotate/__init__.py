@@ -8,7 +8,8 @@ from kaoffline.annotate.core import (
     annotation_features,
     key_action_accuracy,
 )
+from kaoffline.annotate.decisive import DecisiveConfig, DecisiveError, decisive_accuracy, find_decisive
 from kaoffline.annotate.run import annotate_dataset
 
-__all__ = ["STRATEGIES", "VARIANTS", "AnnotateConfig", "annotate_dataset", "annotate_episodes", "annotation_features",
-           "key_action_accuracy"]
+__all__ = ["STRATEGIES", "VARIANTS", "AnnotateConfig", "DecisiveConfig", "DecisiveError", "annotate_dataset",
+           "annotate_episodes", "annotation_features", "decisive_accuracy", "find_decisive", "key_action_accuracy"]

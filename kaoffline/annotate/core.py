@@ -23,31 +23,39 @@ __all__ = ["STRATEGIES", "VARIANTS", "AnnotateConfig", "annotate_episodes", "ann
            "key_action_accuracy", "variant_goals_and_rewards"]
 
 
-def annotation_features(horizon: int) -> dict[str, dict]:
+def annotation_features(horizon: int, decisive: bool = False) -> dict[str, dict]:
     feats = {}
     for v in VARIANTS:
         feats[f"annotation.{v}.predicted_reward"] = {"dtype": "float32", "shape": (horizon,), "names": None}
         feats[f"annotation.{v}.key_action"] = {"dtype": "bool", "shape": (1,), "names": None}
         feats[f"annotation.{v}.credited"] = {"dtype": "bool", "shape": (1,), "names": None}
         feats[f"annotation.{v}.reward"] = {"dtype": "float32", "shape": (1,), "names": None}
+        if decisive:
+            feats[f"annotation.{v}.decisive"] = {"dtype": "bool", "shape": (1,), "names": None}
     return feats
 
 
-def annotate_episodes(ep: dict[str, np.ndarray], predict_tables, cfg: CreditConfig) -> tuple[dict[str, np.ndarray], dict]:
+def annotate_episodes(ep: dict[str, np.ndarray], predict_tables, cfg: CreditConfig,
+                      decisive: dict[str, np.ndarray] | None = None) -> tuple[dict[str, np.ndarray], dict]:
     """Annotation columns (E, T, ...) for (E, T, ...) episode arrays, and a per-variant summary.
 
-    `predict_tables(states, goals, actions) -> (E, T, p)` is the frozen predictor.
+    `predict_tables(states, goals, actions) -> (E, T, p)` is the frozen predictor; `decisive[v]`
+    (E,) the decisive steps under each variant (-1: none), written as annotation.v.decisive and
+    credited by the oracle strategies.
     """
     out, summary = {}, {}
-    for v, c in credit_episodes(ep, predict_tables, cfg).items():
+    for v, c in credit_episodes(ep, predict_tables, cfg, decisive).items():
         keys = c["keys"]
         t = np.arange(c["rewards"].shape[1])[None, :]
         out[f"annotation.{v}.predicted_reward"] = c["tables"].astype(np.float32)
         out[f"annotation.{v}.key_action"] = (t == keys[:, None])[..., None]
         out[f"annotation.{v}.credited"] = c["credited"][..., None]
         out[f"annotation.{v}.reward"] = c["rewards"][..., None]
+        if decisive is not None:
+            out[f"annotation.{v}.decisive"] = (t == decisive[v][:, None])[..., None]
         summary[v] = {"successful_episodes": int(c["successful"].sum()), "key_actions": int((keys >= 0).sum()),
-                      "keys": keys, "successful": c["successful"], "successful_from_start": c["r01"][:, 0] == 1}
+                      "keys": keys, "detected": c["detected"], "successful": c["successful"],
+                      "successful_from_start": c["r01"][:, 0] == 1}
     return out, summary
 
 

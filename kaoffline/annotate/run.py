@@ -18,17 +18,26 @@ from pathlib import Path
 import numpy as np
 
 from kaoffline.annotate.core import AnnotateConfig, annotate_episodes, annotation_features, key_action_accuracy
+from kaoffline.annotate.decisive import SEARCH, DecisiveConfig, DecisiveError, decisive_accuracy, find_decisive
+from kaoffline.credit import strategy, variant_goals_and_rewards
 from kaoffline.data.convert import load_frames
 from kaoffline.data.lerobot_io import LeRobotWriter, dataset_fingerprint
 from kaoffline.data.schema import DataError
+from kaoffline.envs.replay import ReplayError, load_replay
 from kaoffline.locks import writer_lock
 from kaoffline.predictor import episodes_by_index, load_predictor, model_inputs
 
 BATCH = 2000  # episodes per written file
 
 
-def annotate_dataset(src: str, predictor: str, out: str, cfg: AnnotateConfig) -> dict:
+def annotate_dataset(src: str, predictor: str, out: str, cfg: AnnotateConfig, decisive: DecisiveConfig | None = None,
+                     progress=None) -> dict:
+    """`decisive`: find each successful episode's decisive step by replay (implied by an oracle
+    strategy); `progress(done, total)` is called as the replays go."""
+    decisive = decisive or DecisiveConfig()
     cfg.validate()   # a bad setting is refused before anything is read or written
+    decisive.validate()
+    want_decisive = decisive.decisive or strategy(cfg.strategy).keys == "decisive"
     src_path, out_path, pred_path = Path(src), Path(out), Path(predictor)
     if out_path.exists():
         raise DataError(f"{out_path}: already exists; refusing to overwrite (choose another --out)")
@@ -42,30 +51,42 @@ def annotate_dataset(src: str, predictor: str, out: str, cfg: AnnotateConfig) ->
                         f"'observation.state' has size {obs_dim}")
     if model.cfg.env_id and meta.get("env_id") and model.cfg.env_id != meta["env_id"]:
         raise DataError(f"{pred_path / 'config.json'}: env_id is {model.cfg.env_id!r}, but {src_path} was collected in {meta['env_id']!r}")
+    replay = _replay_data(src_path, ep, cfg.strategy) if want_decisive else None
 
     # the inputs are checked: lock the output, and look again that no one made it meanwhile
     with writer_lock(out_path, "--out"):
         if out_path.exists():
             raise DataError(f"{out_path}: already exists; refusing to overwrite (choose another --out)")
-        columns, summary = annotate_episodes(ep, lambda s, g, a: model.predict_table(model_inputs(s, g, a)), cfg)
+        steps, decisive_stats = (_decisive_steps(replay, ep, cfg, decisive, progress) if replay is not None
+                                 else (None, None))
+        columns, summary = annotate_episodes(ep, lambda s, g, a: model.predict_table(model_inputs(s, g, a)), cfg, steps)
         horizon = model.cfg.horizon
-        all_features = {**features, **annotation_features(horizon)}
+        all_features = {**features, **annotation_features(horizon, decisive=steps is not None)}
         annotation_meta = {
             **asdict(cfg), "horizon": horizon, "variants": ["orig", "final"],
             "predictor": {"path": str(pred_path), "sha256": hashlib.sha256((pred_path / "model.safetensors").read_bytes()).hexdigest()},
             "source": {"path": str(src_path), "fingerprint": dataset_fingerprint(src_path)},
             "successful_episode": "at least one success reward under the variant's goal",
         }
+        if steps is not None:
+            # no timings here: the same inputs give the same bytes
+            annotation_meta["decisive"] = {"continuation": decisive.continuation, "search": SEARCH,
+                                           "episodes_replayed": decisive_stats["episodes_replayed"],
+                                           "continuation_steps": decisive_stats["continuation_steps"],
+                                           "episode": "success at the last step under the variant's goal"}
         n, t_len = ep["action"].shape[:2]
         by_episode = {**{k: frames[k].reshape(n, t_len, *frames[k].shape[1:]) for k in features}, **columns}
         variant_summary = {}
         for v, s in summary.items():
             entry = {"successful_episodes": s["successful_episodes"], "key_actions": s["key_actions"],
                      "successful_from_start": int((s["successful"] & s["successful_from_start"]).sum())}
-            if "complementary_info.contact" in frames:
-                contact = by_episode["complementary_info.contact"][..., 0]
-                # an episode whose goal holds from its first step has no success to credit: not counted
-                entry["key_action_accuracy"] = key_action_accuracy(s["keys"], contact, s["successful"] & ~s["successful_from_start"])
+            # an episode whose goal holds from its first step has no success to credit: not counted
+            eligible = s["successful"] & ~s["successful_from_start"]
+            contact = by_episode["complementary_info.contact"][..., 0] if "complementary_info.contact" in frames else None
+            if contact is not None:
+                entry["key_action_accuracy"] = key_action_accuracy(s["detected"], contact, eligible)
+            if steps is not None:
+                entry["decisive_accuracy"] = decisive_accuracy(s["detected"], steps[v], contact, eligible)
             variant_summary[v] = entry
         annotation_meta["summary"] = _jsonable(variant_summary)   # the dataset card shows it
         new_meta = {**meta, "kind": "annotated", "annotation": annotation_meta}
@@ -75,7 +96,32 @@ def annotate_dataset(src: str, predictor: str, out: str, cfg: AnnotateConfig) ->
         for start in range(0, n, BATCH):
             writer.append([{k: v[e] for k, v in by_episode.items()} for e in range(start, min(start + BATCH, n))])
         tmp.rename(out_path)
-        return {"out": str(out_path), "episodes": n, "frames": n * t_len, **variant_summary}
+        return {"out": str(out_path), "episodes": n, "frames": n * t_len, **variant_summary,
+                **({"decisive": decisive_stats} if decisive_stats else {})}
+
+
+def _replay_data(src: Path, ep: dict[str, np.ndarray], strategy_name: str):
+    """The dataset as replay reads it, checked to hold the episodes `ep` in the same order; a
+    one-line error when it cannot be replayed (an MCAP recording, no simulator state)."""
+    why = "--decisive" if strategy(strategy_name).keys == "predicted" else f"--strategy {strategy_name}"
+    if not (src / "meta/info.json").is_file():
+        raise DecisiveError(f"{src}: {why} replays the simulator state at reset, which MCAP recordings leave out; "
+                            "annotate the LeRobot dataset it was recorded beside (`ka collect --format both`)")
+    try:
+        data = load_replay(src)
+    except ReplayError as e:
+        raise DecisiveError(f"{why}: {e}") from None
+    if not np.array_equal(data.episode_index, ep["episode_index"][:, 0]) or data.actions.shape != ep["action"].shape:
+        raise DecisiveError(f"{src}: the replay's episodes are not the dataset's (episode index or length differ)")
+    return data
+
+
+def _decisive_steps(data, ep: dict[str, np.ndarray], cfg: AnnotateConfig, dcfg: DecisiveConfig, progress):
+    goals = variant_goals_and_rewards(ep, cfg.threshold)
+    final_goal = goals["final"][0][:, 0, :].astype(np.float64)
+    final_success = {"orig": data.success[:, -1], "final": goals["final"][1][:, -1] == cfg.r_s}
+    return find_decisive(data, {"orig": None, "final": final_goal}, final_success, dcfg.continuation, dcfg.workers,
+                         progress)
 
 
 def _jsonable(x):

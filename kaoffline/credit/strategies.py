@@ -40,6 +40,9 @@ class Strategy:
     params: tuple[str, ...]   # the CreditConfig settings its rewards depend on (an annotated dataset must match them)
     help: str
     credits: bool = True  # False (`none`): the rewards stay HER's; no predictor, nothing to annotate
+    # "predicted": the predictor's key action (eq. 1); "decisive": the episode's decisive step,
+    # found by replaying it (the oracle strategies: detection made perfect)
+    keys: str = "predicted"
 
 
 _REGISTRY: dict[str, Strategy] = {}
@@ -82,6 +85,8 @@ def register(s: Strategy) -> Strategy:
     known = {f.name for f in fields(CreditConfig)} - {"strategy"}
     if s.name in _REGISTRY:
         raise ValueError(f"credit strategy {s.name!r} is already registered")
+    if s.keys not in ("predicted", "decisive"):
+        raise ValueError(f"credit strategy {s.name!r}: keys {s.keys!r}, expected 'predicted' or 'decisive'")
     if not set(s.params) <= known:
         raise ValueError(f"credit strategy {s.name!r}: params {sorted(set(s.params) - known)} are not CreditConfig settings")
     _REGISTRY[s.name] = s
@@ -149,3 +154,8 @@ register(Strategy("ca2", credit_ca2, ("offset_length", "min_nominations"),
                   "CA_2 (Fig. 8): r_s from the key action up to the first success, at most O actions"))
 register(Strategy("zone", credit_zone, ("distribution_length", "offset_length", "min_nominations"),
                   "CA_1 for goals the arm reaches (near zone), CA_2 beyond (far zone)"))
+# the upper bound of the method: CA_1 / CA_2 around the step the simulator says decided the episode
+register(Strategy("oracle-ca1", credit_ca1, ("distribution_length",),
+                  "CA_1 around the decisive step (found by replay) instead of the predicted key action", keys="decisive"))
+register(Strategy("oracle-ca2", credit_ca2, ("offset_length",),
+                  "CA_2 from the decisive step (found by replay) instead of the predicted key action", keys="decisive"))

@@ -93,6 +93,14 @@ def dataset_card(root: Path, repo_id: str | None = None, strict: bool = True) ->
             if acc and acc.get("accuracy") is not None:
                 line += (f"; key action within +-{acc['tolerance_steps']} step of the last contact in "
                          f"{acc['accuracy']:.1%} of {acc['episodes']} episodes (inside the contact span: {acc['span_accuracy']:.1%})")
+            dec = s.get("decisive_accuracy")
+            if dec and dec.get("accuracy") is not None:
+                line += (f"; against the decisive step (`{ann.get('decisive', {}).get('continuation', '?')}` continuation, "
+                         f"{dec['with_key_action']} episodes): exactly on it {dec['exact_share']:.1%}, within "
+                         f"+-{dec['tolerance_steps']} {dec['accuracy']:.1%}")
+                c = dec.get("contact") or {}
+                if c.get("agreement") is not None:
+                    line += f"; decisive step within +-{dec['tolerance_steps']} of the last contact in {c['agreement']:.1%}"
             lines.append(line)
     lines += ["", "## Features", "", "| feature | dtype | shape |", "| --- | --- | --- |"]
     lines += [f"| `{k}` | {v['dtype']} | {tuple(v['shape'])} |" for k, v in info["features"].items()]

@@ -273,26 +273,48 @@ def episode_states(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray
 
 class _States:
     """The states after steps 0..t, replayed on demand up to the largest t asked for. Continuations
-    run in the same env in between, so each replay step restores the state before it first."""
+    run in the same env in between, so each replay step restores the state before it first.
+    `recorded` (T, obs_dim) float32 observations: each replayed step is checked against them
+    (`on_diverge(t)` is called on the first difference), which costs nothing but a comparison."""
 
-    def __init__(self, env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray):
+    def __init__(self, env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray,
+                 recorded: np.ndarray | None = None, on_diverge=None):
         _require_mid_episode(env)
         self.env, self.actions = env, np.asarray(actions, dtype=np.float32)
         self.states = [np.asarray(initial_state, dtype=np.float64)]  # states[t]: before step t
+        self.recorded, self.on_diverge = recorded, on_diverge
 
     def after(self, t: int) -> np.ndarray:
         while len(self.states) <= t + 1:
             k = len(self.states) - 1
             self.env.set_sim_state(self.states[k], k)
-            self.env.step(self.actions[k])
+            o = self.env.step(self.actions[k])[0]
+            if self.recorded is not None and k + 1 < len(self.recorded) and \
+                    (o["observation"].astype(np.float32) != self.recorded[k + 1]).any():
+                self.on_diverge(k + 1)
             self.states.append(self.env.get_sim_state())
         return self.states[t + 1]
 
 
+def with_goal(state: np.ndarray, goal: np.ndarray | None) -> np.ndarray:
+    """`state` (get_sim_state) with another goal in its last three values: the continuation's
+    outcome is then success under that goal (the physics does not read the goal)."""
+    if goal is None:
+        return state
+    out = np.array(state, dtype=np.float64, copy=True)
+    out[-3:] = goal
+    return out
+
+
 def success_after(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray, final_success: bool,
-                  kinds=tuple(CONTINUATIONS), search: str = "first", early_exit: bool = True) -> dict[str, Continuations]:
+                  kinds=tuple(CONTINUATIONS), search: str = "first", early_exit: bool = True,
+                  goal: np.ndarray | None = None, states: _States | None = None) -> dict[str, Continuations]:
     """For each null continuation kind: whether a_0..a_t then the continuation ends in success,
     for t in 0..T-1 (t = T-1 has no continuation: the recorded `final_success`).
+
+    goal: success under this goal (float64 (3,)) instead of the episode's own, e.g. the hindsight
+    goal of `ka annotate`'s `final` variant; `final_success` is then the outcome under it.
+    states: the replayed states of this episode, shared between calls for several goals.
 
     search: "scan" evaluates every t (kaoffline.credit.decisive_step then gives the step and
     whether success is monotone); "first" evaluates t = 0, 1, ... up to the first success: the
@@ -305,7 +327,7 @@ def success_after(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray,
         if kind not in CONTINUATIONS:
             raise EnvError(f"continuation {kind!r}: expected one of {', '.join(CONTINUATIONS)}")
     t_len = len(actions)
-    states = _States(env, initial_state, actions)
+    states = states if states is not None else _States(env, initial_state, actions)
     out = {}
     for kind in kinds:
         s = np.full(t_len, -1, np.int8)
@@ -315,7 +337,7 @@ def success_after(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray,
         def evaluate(t: int) -> bool:
             nonlocal steps
             if s[t] < 0:
-                ok, n = continuation_success(env, states.after(t), t + 1, kind, t_len, early_exit)
+                ok, n = continuation_success(env, with_goal(states.after(t), goal), t + 1, kind, t_len, early_exit)
                 s[t], steps = ok, steps + n
             return bool(s[t])
 

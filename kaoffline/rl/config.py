@@ -122,6 +122,10 @@ class PolicyTrainConfig:
             raise TrainError("--mode offline trains from datasets alone: give at least one --dataset")
         if credits and self.her == "none":
             raise TrainError(f"--ca {self.ca} needs HER goals: use --her future or --her final")
+        if strategy(self.ca).keys == "decisive" and (self.mode != "offline" or self.her != "final"):
+            raise TrainError(f"--ca {self.ca} credits the decisive steps that `ka annotate --strategy {self.ca}` records: "
+                             "train with --mode offline --her final on such a dataset (episodes collected during "
+                             "training, and HER future goals, have no decisive steps)")
         if credits and (self.mode == "online" or self.her == "future") and not self.predictor:
             why = "episodes collected during training" if self.mode == "online" else "HER future goals"
             raise TrainError(f"--ca {self.ca}: {why} are credited by the frozen predictor: give --predictor DIR "

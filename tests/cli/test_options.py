@@ -28,6 +28,7 @@ def all_subcommands(p=None, path=()):
 
 
 def configs():
+    from kaoffline.annotate import DecisiveConfig
     from kaoffline.collect import CollectConfig
     from kaoffline.credit import CreditConfig
     from kaoffline.predictor.train import TrainConfig
@@ -40,8 +41,8 @@ def configs():
         (("train", "predictor"), TrainConfig, ["--dataset", "d", "--out", "o"], {}, {"dataset", "out", "no_progress"}),
         (("train", "policy"), PolicyTrainConfig, ["--env", "FetchPush-v4", "--out", "o"],
          dict(env_id="FetchPush-v4", out="o"), {"no_progress"}),
-        (("annotate",), CreditConfig, ["--dataset", "d", "--predictor", "p", "--strategy", "ca2", "--out", "o"],
-         dict(strategy="ca2"), {"dataset", "predictor", "out"}),
+        (("annotate",), (CreditConfig, DecisiveConfig), ["--dataset", "d", "--predictor", "p", "--strategy", "ca2", "--out", "o"],
+         (dict(strategy="ca2"), {}), {"dataset", "predictor", "out", "no_progress"}),
     ]
 
 
@@ -49,25 +50,29 @@ def configs():
 DEST_FIELD = {"dataset": "datasets", "no_hindsight": "hindsight"}
 
 
-@pytest.mark.parametrize("path, cls, required, given, run_options", configs(), ids=lambda v: " ".join(v) if isinstance(v, tuple) else None)
+@pytest.mark.parametrize("path, cls, required, given, run_options", configs(), ids=lambda v: " ".join(v) if isinstance(v, tuple) and all(isinstance(x, str) for x in v) else None)
 def test_every_option_is_a_field_with_the_fields_default(path, cls, required, given, run_options):
     p = subparser(*path)
     args = p.parse_args(required)
-    assert config_from_args(cls, args) == cls(**given)          # every default the dataclass's
+    classes, givens = (cls, given) if isinstance(cls, tuple) else ((cls,), (given,))   # a command may read several
+    for c, g in zip(classes, givens):
+        assert config_from_args(c, args) == c(**g)          # every default the dataclass's
+    every = [f for c in classes for f in dataclasses.fields(c)]
     defaults = {f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
-                for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING}
+                for f in every if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING}
+    names = " + ".join(c.__name__ for c in classes)
     for action in p._actions:
         if isinstance(action, argparse._HelpAction) or action.dest in run_options:
             continue
         name = DEST_FIELD.get(action.dest, action.dest)
-        assert name in {f.name for f in dataclasses.fields(cls)}, f"{action.option_strings}: no {cls.__name__} field"
+        assert name in {f.name for f in every}, f"{action.option_strings}: no {names} field"
         if action.required:
             continue
         value = getattr(args, action.dest)
         expected = defaults[name]
         if action.dest == "no_hindsight":   # `--no-hindsight` sets hindsight False
             value = not value
-        assert value == expected, f"{action.option_strings}: {value!r}, {cls.__name__}.{name} = {expected!r}"
+        assert value == expected, f"{action.option_strings}: {value!r}, {names}.{name} = {expected!r}"
 
 
 # the flags (and dests) of each command before they came from the dataclasses: scripts/, tests/,

@@ -25,9 +25,12 @@ from kaoffline.credit import (
 from kaoffline.envs import reach_x
 
 
-def test_the_four_strategies_and_the_settings_each_reads():
-    assert tuple(STRATEGY_NAMES) == ("none", "ca1", "ca2", "zone")
-    assert tuple(CREDITING_STRATEGIES) == ("ca1", "ca2", "zone")
+def test_the_strategies_and_the_settings_each_reads():
+    assert tuple(STRATEGY_NAMES) == ("none", "ca1", "ca2", "zone", "oracle-ca1", "oracle-ca2")
+    assert tuple(CREDITING_STRATEGIES) == ("ca1", "ca2", "zone", "oracle-ca1", "oracle-ca2")
+    # the oracles credit the decisive step found by replay: no key action is detected, no nominations
+    assert [strategy(n).keys for n in STRATEGY_NAMES] == ["predicted"] * 4 + ["decisive"] * 2
+    assert strategy("oracle-ca1").params == ("distribution_length",) and strategy("oracle-ca2").params == ("offset_length",)
     # section III-B: CA_1 spreads over D actions, CA_2 runs at most O; both need a key action
     assert strategy("none").params == ()
     assert set(strategy("ca1").params) == {"distribution_length", "min_nominations"}
@@ -237,5 +240,5 @@ def test_a_registered_strategy_is_a_choice_of_the_command_line(toy):
 def test_an_unregistered_strategy_is_refused_again():
     from kaoffline.rl.config import PolicyTrainConfig, TrainError
 
-    with pytest.raises(TrainError, match="^--ca toy: expected one of none, ca1, ca2, zone$"):
+    with pytest.raises(TrainError, match="^--ca toy: expected one of none, ca1, ca2, zone, oracle-ca1, oracle-ca2$"):
         PolicyTrainConfig(env_id="FetchPush-v4", out="x", ca="toy", predictor="p").validate()

@@ -6,8 +6,9 @@ after a null continuation depends on t.
 
 1. Rate: scripted FetchSlide episodes are collected in this process; the successful ones go to
    `--workers` processes (the forkserver pool of `kaoffline.collect`), each replaying its episode
-   from the recorded state at reset and searching both null continuations (hold, lift). Prints
-   successful episodes/s per search against the issue's budget (20/s on 2 workers).
+   from the recorded state at reset and searching the hold continuation alone (what `ka annotate
+   --decisive` runs by default), then both (hold, lift). Prints successful episodes/s per search
+   against the issue's budget (20/s on 2 workers).
 2. Study (`--study`): every t of each successful episode (search "scan"), for scripted Slide and
    Push episodes with and without action noise: how often success is not monotone in t, how often
    hold and lift give different steps, and (`--check-early` episodes of each) whether the early
@@ -62,20 +63,20 @@ def _setup(env_id: str) -> None:
 def _decide(task: tuple) -> tuple[dict, int]:
     from kaoffline.envs.replay import success_after
 
-    state, actions, search = task
-    res = success_after(_WORKER["env"], state, actions, True, search=search)
+    state, actions, search, kinds = task
+    res = success_after(_WORKER["env"], state, actions, True, kinds=kinds, search=search)
     return {k: c.step for k, c in res.items()}, sum(c.steps for c in res.values())
 
 
-def rate(env_id: str, episodes: list[tuple], workers: int, search: str) -> tuple[float, list, int]:
+def rate(env_id: str, episodes: list[tuple], workers: int, search: str, kinds=("hold",)) -> tuple[float, list, int]:
     """(successful episodes/s, steps per kind per episode, env steps) over `workers` processes."""
     from kaoffline.collect.parallel import forkserver_context
 
     pool = forkserver_context().Pool(workers, initializer=_setup, initargs=(env_id,))
     try:
-        pool.map(_decide, [(episodes[0][0], episodes[0][1], search)] * workers)  # warm: imports, envs
+        pool.map(_decide, [(episodes[0][0], episodes[0][1], search, kinds)] * workers)  # warm: imports, envs
         t = time.perf_counter()
-        results = pool.map(_decide, [(s, a, search) for s, a in episodes], chunksize=2)
+        results = pool.map(_decide, [(s, a, search, kinds) for s, a in episodes], chunksize=2)
         seconds = time.perf_counter() - t
     finally:
         pool.terminate()
@@ -133,15 +134,18 @@ def main() -> None:
     eps = successful_episodes("FetchSlide-v4", "scripted", 0.0, args.episodes, seed=0)
     print(f"{len(eps)} successful of {args.episodes} scripted FetchSlide episodes, {args.workers} workers")
     found = {}
-    for search in args.search:
-        r, steps, env_steps = rate("FetchSlide-v4", eps, args.workers, search)
-        found[search] = steps
-        print(f"  {search:6s}: {r:6.1f} successful episodes/s ({r / TARGET_PER_S:.2f} x the {TARGET_PER_S:.0f}/s budget), "
-              f"{env_steps / len(eps):.0f} continuation steps an episode")
-    if "first" in found:
-        for search, steps in found.items():
-            same = sum(a == b for a, b in zip(steps, found["first"]))
-            print(f"  {search:6s} gives the earliest success (search 'first') in {same} of {len(steps)} episodes x both kinds")
+    # hold alone is what `ka annotate --decisive` runs (its default continuation); both, the study's
+    for kinds in (("hold",), ("hold", "lift")):
+        for search in args.search:
+            r, steps, env_steps = rate("FetchSlide-v4", eps, args.workers, search, kinds)
+            found[search, kinds] = steps
+            print(f"  {search:6s} {'+'.join(kinds):9s}: {r:6.1f} successful episodes/s ({r / TARGET_PER_S:.2f} x the "
+                  f"{TARGET_PER_S:.0f}/s budget), {env_steps / len(eps):.0f} continuation steps an episode")
+    for (search, kinds), steps in found.items():
+        if search != "first" and ("first", kinds) in found:
+            same = sum(a == b for a, b in zip(steps, found["first", kinds]))
+            print(f"  {search:6s} gives the earliest success (search 'first') in {same} of {len(steps)} episodes "
+                  f"({'+'.join(kinds)})")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,8 @@
 """Figures for the notebooks and the quickstart report: predicted-reward tables and key actions
 (the paper's Figs. 5-9) from an annotated dataset, and goal-zone comparisons of `ka eval` runs.
+A dataset annotated with `ka annotate --decisive` also has each episode's decisive step (found by
+exact replay, docs/decisive.md); the per-episode figures mark it beside the key action, and
+datasets without it are drawn without the mark.
 
     from kaoffline.evaluate import figures
     ds = figures.load_annotated("datasets/sample-push-ca1")
@@ -20,9 +23,13 @@ from kaoffline.plotting import pyplot as _plt
 
 # -- annotated datasets -------------------------------------------------------------------------
 
+DECISIVE = "decisive step (replay)"   # the label every figure gives the decisive step's mark
+_DECISIVE_STYLE = {"color": "tab:green", "ls": "--", "lw": 1.2}
+
 
 def load_annotated(root: str | Path) -> dict:
-    """Episodes (E, T, ...) of an annotated dataset and its annotation settings."""
+    """Episodes (E, T, ...) of an annotated dataset and its annotation settings; `decisive`: the
+    goal variants with a stored decisive step (annotation.<v>.decisive), () for none."""
     from kaoffline.data.lerobot_io import episodes_array, read_frames, read_provenance
 
     root = Path(root)
@@ -31,8 +38,11 @@ def load_annotated(root: str | Path) -> dict:
         from kaoffline.data.schema import DataError
 
         raise DataError(f"{root / 'meta/kaoffline.json'}: no 'annotation' (expected a dataset written by `ka annotate`)")
-    return {"episodes": episodes_array(read_frames(root), str(root)), "annotation": meta["annotation"], "meta": meta,
-            "root": str(root)}
+    episodes = episodes_array(read_frames(root), str(root))
+    decisive = tuple(v for v in meta["annotation"].get("variants", ("orig", "final"))
+                     if f"annotation.{v}.decisive" in episodes)
+    return {"episodes": episodes, "annotation": meta["annotation"], "meta": meta, "root": str(root),
+            "decisive": decisive}
 
 
 def successful_episodes(ds: dict, variant: str = "orig") -> np.ndarray:
@@ -40,9 +50,20 @@ def successful_episodes(ds: dict, variant: str = "orig") -> np.ndarray:
     return np.flatnonzero(ds["episodes"][f"annotation.{variant}.key_action"][..., 0].any(axis=1))
 
 
+def decisive_steps(ds: dict, variant: str = "orig") -> np.ndarray | None:
+    """(E,) int64 decisive step of each episode under `variant`, -1 where the episode does not end
+    in success under its goal; None when the dataset has no decisive steps for it."""
+    flags = ds["episodes"].get(f"annotation.{variant}.decisive")
+    if flags is None:
+        return None
+    flags = flags[..., 0].astype(bool)
+    return np.where(flags.any(axis=1), np.argmax(flags, axis=1), -1).astype(np.int64)
+
+
 def episode_view(ds: dict, e: int, variant: str = "orig") -> dict:
     """Everything the per-episode figures draw, recomputed from the stored table with
-    `kaoffline.credit` (candidates, nominations, CA_1 and CA_2 of the same key action)."""
+    `kaoffline.credit` (candidates, nominations, CA_1 and CA_2 of the same key action), and the
+    stored decisive step (`decisive`: None without one, or in a dataset annotated without it)."""
     ep, ann = ds["episodes"], ds["annotation"]
     table = ep[f"annotation.{variant}.predicted_reward"][e]
     if variant == "orig":
@@ -62,6 +83,9 @@ def episode_view(ds: dict, e: int, variant: str = "orig") -> dict:
             "reassigned": ep[f"annotation.{variant}.reward"][e, :, 0], "strategy": ann.get("strategy"),
             "gripper": ep["observation.state"][e, :, 0:3], "object": ep["observation.achieved_goal"][e],
             "goal": ep["observation.desired_goal"][e, 0] if variant == "orig" else ep["next.observation.achieved_goal"][e, -1]}
+    steps = decisive_steps(ds, variant)
+    view["decisive"] = int(steps[e]) if steps is not None and steps[e] >= 0 else None
+    view["continuation"] = (ds["annotation"].get("decisive") or {}).get("continuation")
     if key is not None:
         view["ca1"] = assign_ca1(rewards, key, ann.get("distribution_length", 5))
         view["ca2"] = assign_ca2(rewards, key, ann.get("offset_length"))
@@ -79,7 +103,8 @@ def by_reward_index(table: np.ndarray) -> np.ndarray:
 
 
 def plot_tables(view: dict, axes=None):
-    """P and dP as heatmaps (input t x reward index i), candidates (dots) and the key action (line)."""
+    """P and dP as heatmaps (input t x reward index i), candidates (dots), the key action (red line)
+    and the decisive step (dashed green line) where the dataset has one."""
     plt = _plt()
     if axes is None:
         _, axes = plt.subplots(1, 2, figsize=(11, 4.4))
@@ -96,8 +121,14 @@ def plot_tables(view: dict, axes=None):
             ax.scatter(i, t, s=8, c="white", edgecolors="k", linewidths=0.3, label="candidate c_i")
         if view["key"] is not None:
             ax.axhline(view["key"], color="red", lw=1, label=f"key action t={view['key']}")
+        if view.get("decisive") is not None:
+            ax.axhline(view["decisive"], **_DECISIVE_STYLE, label=_decisive_label(view))
     axes[1].legend(loc="upper left", fontsize=7)
     return axes
+
+
+def _decisive_label(view: dict) -> str:
+    return f"{DECISIVE} t={view['decisive']}"
 
 
 def plot_nominations(view: dict, ax=None):
@@ -106,13 +137,17 @@ def plot_nominations(view: dict, ax=None):
     ax.bar(np.arange(len(view["nominations"])), view["nominations"], color="tab:gray")
     if view["key"] is not None:
         ax.bar([view["key"]], [view["nominations"][view["key"]]], color="red", label="key action")
+    if view.get("decisive") is not None:
+        ax.axvline(view["decisive"], **_DECISIVE_STYLE, label=_decisive_label(view))
+    if view["key"] is not None or view.get("decisive") is not None:
         ax.legend(fontsize=7)
     ax.set(xlabel="timestep t", ylabel="nominations", title="how often each action is a candidate")
     return ax
 
 
 def plot_rewards(view: dict, ax=None):
-    """Original rewards against CA_1 (eq. 2, Fig. 7) and CA_2 (Fig. 8) of the same key action."""
+    """Original rewards against CA_1 (eq. 2, Fig. 7) and CA_2 (Fig. 8) of the same key action (red
+    line), and the decisive step (dashed green line) where the dataset has one."""
     plt = _plt()
     ax = ax or plt.subplots(figsize=(7, 2.8))[1]
     t = np.arange(len(view["rewards"]))
@@ -120,14 +155,18 @@ def plot_rewards(view: dict, ax=None):
     if "ca1" in view:
         ax.step(t, view["ca1"], where="mid", color="tab:blue", label="CA_1")
         ax.step(t, view["ca2"], where="mid", color="tab:orange", ls="--", label="CA_2")
-        ax.axvline(view["key"], color="red", lw=0.8)
+        ax.axvline(view["key"], color="red", lw=0.8, label=f"key action t={view['key']}")
+    if view.get("decisive") is not None:
+        ax.axvline(view["decisive"], **_DECISIVE_STYLE, label=_decisive_label(view))
     ax.set(xlabel="timestep t", ylabel="reward", title=f"rewards (stored: {view['strategy']})", ylim=(-1.1, 0.1))
     ax.legend(fontsize=7)
     return ax
 
 
 def plot_trajectory(view: dict, ax=None):
-    """Gripper and object on the table with contact steps and the key action (Fig. 9 as a plot)."""
+    """Gripper and object on the table with contact steps and the key action (Fig. 9 as a plot);
+    where the dataset has a decisive step d, the gripper (diamond) and the object (square) at
+    observation d, the state the decisive action a_d is taken in (as the key action's star)."""
     plt = _plt()
     ax = ax or plt.subplots(figsize=(5, 4.2))[1]
     g, o = view["gripper"], view["object"]
@@ -139,6 +178,12 @@ def plot_trajectory(view: dict, ax=None):
     if view["key"] is not None:
         k = view["key"]
         ax.scatter([g[k, 0]], [g[k, 1]], s=90, marker="*", c="red", label=f"key action t={k}", zorder=4)
+    if view.get("decisive") is not None:
+        d = view["decisive"]
+        ax.scatter([g[d, 0]], [g[d, 1]], s=55, marker="D", facecolors="none", edgecolors="tab:green", linewidths=1.5,
+                   label=f"{_decisive_label(view)}: gripper", zorder=5)
+        ax.scatter([o[d, 0]], [o[d, 1]], s=55, marker="s", facecolors="none", edgecolors="tab:green", linewidths=1.5,
+                   label=f"{_decisive_label(view)}: object", zorder=5)
     ax.scatter([view["goal"][0]], [view["goal"][1]], s=60, marker="x", c="k", label="goal")
     ax.set(xlabel="x (m)", ylabel="y (m)", aspect="equal", title=f"episode {view['episode']} on the table")
     ax.legend(fontsize=7)
@@ -163,6 +208,35 @@ def plot_key_contact_histogram(ds: dict, variant: str = "orig", ax=None):
     ax.axvspan(-1.5, 1.5, color="tab:green", alpha=0.15, label="within +-1 step")
     ax.set(xlabel="key action - last contact (steps)", ylabel="episodes",
            title=f"{len(d)} episodes, {np.mean(np.abs(d) <= 1):.0%} within +-1" if len(d) else "no episodes")
+    ax.legend(fontsize=7)
+    return ax
+
+
+def key_minus_decisive(ds: dict, variant: str = "orig") -> np.ndarray:
+    """Key action minus decisive step, over episodes with both (empty without decisive steps)."""
+    steps = decisive_steps(ds, variant)
+    if steps is None:
+        return np.zeros(0, np.int64)
+    key = ds["episodes"][f"annotation.{variant}.key_action"][..., 0].astype(bool)
+    ok = key.any(axis=1) & (steps >= 0)
+    return (np.argmax(key, axis=1) - steps)[ok]
+
+
+def plot_key_decisive_histogram(ds: dict, variant: str = "orig", ax=None):
+    """Key action minus the decisive step found by replay, one bar per difference in steps; a
+    dataset annotated without --decisive gives an empty plot that says so."""
+    plt = _plt()
+    ax = ax or plt.subplots(figsize=(6, 3))[1]
+    d = key_minus_decisive(ds, variant)
+    if len(d):
+        ax.hist(d, bins=np.arange(d.min() - 0.5, d.max() + 1.5), color="tab:green")
+        title = f"{variant}: {len(d)} episodes, {np.mean(d == 0):.0%} exact, {np.mean(np.abs(d) <= 1):.0%} within +-1"
+    elif variant in ds.get("decisive", ()):
+        title = f"{variant}: no episode with both a key action and a decisive step"
+    else:
+        title = f"{variant}: no decisive steps (annotate with `ka annotate --decisive`)"
+    ax.axvspan(-1.5, 1.5, color="tab:green", alpha=0.15, label="within +-1 step")
+    ax.set(xlabel="key action - decisive step (steps)", ylabel="episodes", title=title)
     ax.legend(fontsize=7)
     return ax
 

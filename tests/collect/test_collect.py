@@ -110,7 +110,8 @@ def test_kill_9_then_resume_gives_exactly_n_whole_episodes(tmp_path):
 
 def test_ctrl_c_keeps_every_completed_episode_then_resume(tmp_path):
     out = tmp_path / "interrupted"
-    args = ["collect", "--env", "FetchPush-v4", "--episodes", "80", "--seed", "4", "--out", out,
+    # enough episodes that the child cannot finish before the signal on a loaded machine (80 once did)
+    args = ["collect", "--env", "FetchPush-v4", "--episodes", "200", "--seed", "4", "--out", out,
             "--flush-every", "7", "--no-progress"]
     proc = subprocess.Popen([sys.executable, "-m", "kaoffline.cli.main", *map(str, args)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -122,10 +123,10 @@ def test_ctrl_c_keeps_every_completed_episode_then_resume(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "interrupted" in err
     partial = load_lerobot(out)
-    assert 7 <= partial.num_episodes < 80 and len(partial) == 50 * partial.num_episodes
+    assert 7 <= partial.num_episodes < 200 and len(partial) == 50 * partial.num_episodes
     ka(*args)
     f = read_frames(out)
-    assert np.bincount(f["episode_index"]).tolist() == [50] * 80
+    assert np.bincount(f["episode_index"]).tolist() == [50] * 200
 
 
 def test_mcap_recording_holds_the_same_transitions(push_dataset):

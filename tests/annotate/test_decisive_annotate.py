@@ -159,7 +159,8 @@ def test_decisive_accuracy_hand_worked():
     assert c["decisive_minus_last_contact"] == {"0": 2, "5": 1}
 
 
-@pytest.mark.parametrize("case", ["no-state", "mcap", "online-oracle", "oracle-on-ca1-dataset", "workers", "predictor-env"])
+@pytest.mark.parametrize("case", ["no-state", "mcap", "online-oracle", "oracle-on-ca1-dataset", "oracle-unannotated",
+                                  "workers", "predictor-env"])
 def test_bad_inputs_give_one_line_and_write_nothing(slide, tmp_path, case):
     out = tmp_path / "out"
     pred, data, extra = slide / "pred", slide / "slide", []
@@ -179,6 +180,10 @@ def test_bad_inputs_give_one_line_and_write_nothing(slide, tmp_path, case):
     elif case == "oracle-on-ca1-dataset":
         args, words = ["train", "policy", "--env", "FetchSlide-v4", "--mode", "offline", "--ca", "oracle-ca1",
                        "--her", "final", "--dataset", slide / "ann", "--epochs", "1"], ["annotation.strategy", "oracle-ca1"]
+    elif case == "oracle-unannotated":
+        args, words = ["train", "policy", "--env", "FetchSlide-v4", "--mode", "offline", "--ca", "oracle-ca1",
+                       "--her", "final", "--dataset", slide / "slide", "--epochs", "1"], \
+            ["annotation.orig.reward", "ka annotate", "--strategy oracle-ca1"]
     elif case == "workers":
         args, words = ["annotate", "--dataset", data, "--strategy", "ca1", "--decisive", "--workers", "0"], ["--workers"]
     else:

@@ -6,8 +6,9 @@ after a null continuation depends on t.
 
 1. Rate: scripted FetchSlide episodes are collected in this process; the successful ones go to
    `--workers` processes (the forkserver pool of `kaoffline.collect`), each replaying its episode
-   from the recorded state at reset and searching the hold continuation alone (what `ka annotate
-   --decisive` runs by default), then both (hold, lift). Prints successful episodes/s per search
+   from the recorded state at reset and searching the hold continuation alone (`ka annotate
+   --decisive`'s default continuation, under the episode's goal; annotate also searches the hindsight
+   goal of every episode), then both (hold, lift). Prints successful episodes/s per search
    against the issue's budget (20/s on 2 workers).
 2. Study (`--study`): every t of each successful episode (search "scan"), for scripted Slide and
    Push episodes with and without action noise: how often success is not monotone in t, how often

@@ -3,13 +3,14 @@
     .venv/bin/python scripts/decisive_study.py --episodes 300 --out results/decisive
 
 For each behaviour (the scripted steady-push expert, the random striker, and the trained policies'
-own episodes that `scripts/learned_key_actions.py --decisive` recorded, when they exist): collect
+own episodes that `scripts/learned_key_actions.py` recorded, when they exist): collect
 `--episodes` episodes, annotate them with `ka annotate --decisive` under both null continuations
 (hold, lift) with the paper grid's FetchSlide predictor, and report per goal variant:
 - the share of key actions exactly on the decisive step and within +-1 of it;
-- beside it, the contact ground truth on the same episodes: key action within +-1 of the last
-  contact, and how often the decisive step is itself within +-1 of the last contact (do the two
-  ground truths agree?);
+- beside it, the contact ground truth: on the episodes that touch the object and have a key
+  action, the key action within +-1 of the decisive step and within +-1 of the last contact (one
+  denominator), and on all that touch it how often the decisive step is itself within +-1 of the
+  last contact (do the two ground truths agree?);
 - a histogram of key minus decisive step.
 Writes `<out>/study.md`, `<out>/study.csv` and `<out>/histogram.png`; the datasets go to
 `<out>/data/` (not committed). Reruns reuse the datasets that are already there.
@@ -66,7 +67,9 @@ def rows_of(behaviour: str, root: Path, continuation: str) -> list[dict]:
         rows.append({"behaviour": behaviour, "continuation": continuation, "variant": variant,
                      "successful_at_end": d["episodes"], "with_key_action": d["with_key_action"],
                      "key_on_decisive": d["exact_share"], "key_within_1_of_decisive": d["accuracy"],
-                     "touched": c.get("episodes"), "key_within_1_of_last_contact": c.get("key_accuracy"),
+                     "touched": c.get("episodes"), "touched_with_key": c.get("with_key_action"),
+                     "same_episodes_key_within_1_of_decisive": c.get("key_decisive_accuracy"),
+                     "key_within_1_of_last_contact": c.get("key_accuracy"),
                      "decisive_within_1_of_last_contact": c.get("agreement"),
                      "histogram": json.dumps(d["key_minus_decisive"]),
                      "continuation_steps_per_episode": round(ann["decisive"]["continuation_steps"]
@@ -132,8 +135,8 @@ def main() -> int:
     frame.to_csv(out / "study.csv", index=False)
     histogram_png(frame, out / "histogram.png")
     shown = frame.drop(columns=["histogram"]).copy()
-    for c in ("key_on_decisive", "key_within_1_of_decisive", "key_within_1_of_last_contact",
-              "decisive_within_1_of_last_contact"):
+    for c in ("key_on_decisive", "key_within_1_of_decisive", "same_episodes_key_within_1_of_decisive",
+              "key_within_1_of_last_contact", "decisive_within_1_of_last_contact"):
         shown[c] = shown[c].map(pct)
     command = " ".join([".venv/bin/python", "scripts/decisive_study.py", *sys.argv[1:]])
     lines = ["| " + " | ".join(shown.columns) + " |", "|" + " --- |" * len(shown.columns)]

@@ -37,7 +37,11 @@ def main() -> int:
     train = cfg["train_config"]
     epoch = cfg["epoch"]
     progress = list(csv.DictReader((run / "progress.csv").open()))
-    row = next(r for r in progress if int(float(r["epoch"])) == epoch)
+    row = next((r for r in progress if int(float(r["epoch"])) == epoch), None)
+    if row is None:
+        raise SystemExit(f"{run / 'progress.csv'}: no row for epoch {epoch} (the checkpoint's); is this its run?")
+    if out.exists():
+        raise SystemExit(f"{out}: already exists; remove it or choose another --out")
     weights = (ckpt / "policy.safetensors").read_bytes()
     evaluation = None
     ev = run / f"eval-{args.checkpoint}" / "eval.json"
@@ -78,8 +82,6 @@ def main() -> int:
     lines += ["    ka eval --policy " + str(out) + f" --env {t['env_id']} --episodes 1000 --out runs/eval-{out.name}", "",
               f"`policy.safetensors` sha256 `{provenance['sha256']}`; everything else in `provenance.json`.", ""]
     (tmp / "README.md").write_text("\n".join(lines))
-    if out.exists():
-        shutil.rmtree(out)
     tmp.rename(out)
     print(f"{out}: epoch {epoch}, {len(weights)} bytes of weights")
     return 0

@@ -75,7 +75,7 @@ def main() -> int:
     ap.add_argument("--predictor", help="default: the one the experiment's CA runs use")
     ap.add_argument("--out", default="results/paper/key_actions")
     ap.add_argument("--no-decisive", dest="decisive", action="store_false",
-                    help="leave out the decisive steps (they replay every successful episode)")
+                    help="leave out the decisive steps (they replay every episode: the hindsight goal's, and the episode goal's where it succeeds)")
     ap.add_argument("--workers", type=int, default=1, help="processes for collection and the replays")
     args = ap.parse_args()
 

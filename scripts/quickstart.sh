@@ -2,7 +2,9 @@
 # The README's first command: install, then run the whole pipeline on a small budget and write a
 # report. Budget (defaults): 50 scripted (noisy) + 50 random FetchPush-v4 episodes; predictor 5
 # epochs; CA_1 annotation; DDPG+HER 3 epochs with and without CA_1 (HER final, seed 0, 1 worker,
-# 50 cycles each); 200 evaluation episodes per policy. About 5 minutes on 2 cores after install.
+# 50 cycles each); 200 evaluation episodes per policy; beside them, the same evaluation of the committed
+# full-budget policy (policies/fetchpush-ca1-200ep: 200 epochs of the paper grid). About 5 minutes
+# on 2 cores after install.
 # Smaller budgets for tests: EPISODES, PRED_EPOCHS, RL_EPOCHS, CYCLES, EVAL_EPISODES.
 # Re-running starts from scratch (the folder is removed first).
 set -euo pipefail
@@ -15,6 +17,7 @@ export HF_HUB_OFFLINE=1 MUJOCO_GL=egl
 OUT=${OUT:-out/quickstart}
 EPISODES=${EPISODES:-50} PRED_EPOCHS=${PRED_EPOCHS:-5} RL_EPOCHS=${RL_EPOCHS:-3} CYCLES=${CYCLES:-50}
 EVAL_EPISODES=${EVAL_EPISODES:-200}
+FULL_POLICY=${FULL_POLICY:-policies/fetchpush-ca1-200ep}   # committed: what the pipeline gives at the paper's budget
 KA=.venv/bin/ka
 rm -rf "$OUT"
 $KA collect --env FetchPush-v4 --policy scripted --noise-std 0.1 --episodes "$EPISODES" --seed 0 --workers 2 --format both --out "$OUT/push-scripted"
@@ -28,11 +31,13 @@ for CA in none ca1; do
         --ca "$CA" --her final --epochs "$RL_EPOCHS" --cycles "$CYCLES" --seed 0 --no-progress
     $KA eval --policy "$OUT/runs/$CA" --env FetchPush-v4 --episodes "$EVAL_EPISODES" --out "$OUT/eval/$CA" --seed 0 --no-progress
 done
+$KA eval --policy "$FULL_POLICY" --env FetchPush-v4 --episodes "$EVAL_EPISODES" --out "$OUT/eval/ca1-200ep" --seed 0 --no-progress
 BUDGET="collect ${EPISODES} scripted + ${EPISODES} random FetchPush-v4 episodes; predictor ${PRED_EPOCHS} epochs (lr 1e-3);"
 BUDGET="$BUDGET DDPG+HER ${RL_EPOCHS} epochs x ${CYCLES} cycles (1 worker, HER final, seed 0, replay starts with the annotated scripted episodes);"
-BUDGET="$BUDGET ${EVAL_EPISODES} evaluation episodes per policy"
+BUDGET="$BUDGET ${EVAL_EPISODES} evaluation episodes per policy;"
+BUDGET="$BUDGET ca1-200ep: the committed policy $FULL_POLICY, trained at the paper's budget (200 epochs, see its README.md)"
 $KA report --run none="$OUT/runs/none" --run ca1="$OUT/runs/ca1" --eval none="$OUT/eval/none" --eval ca1="$OUT/eval/ca1" \
-    --dataset "$OUT/push-scripted-ca1" --budget "$BUDGET" --out "$OUT/report"
+    --eval ca1-200ep="$OUT/eval/ca1-200ep" --dataset "$OUT/push-scripted-ca1" --budget "$BUDGET" --out "$OUT/report"
 cat <<DONE
 
 quickstart artefacts under $OUT/:
@@ -41,5 +46,6 @@ quickstart artefacts under $OUT/:
   push-scripted-ca1/                                   annotated dataset (CA_1)
   runs/none, runs/ca1 (progress.csv, curves.png)       DDPG+HER without / with CA_1
   eval/none, eval/ca1 (eval.json, dot_maps.png)        evaluation of the best policies
+  eval/ca1-200ep                                       the same for the committed 200-epoch CA_1 policy
   report/report.md                                     the report: numbers, curves, dot maps, a predicted-reward heatmap
 DONE

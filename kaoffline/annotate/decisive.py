@@ -124,10 +124,12 @@ def _run(tasks: list, env_id: str, zone: str, workers: int):
 
 def decisive_accuracy(keys: np.ndarray, decisive: np.ndarray, contact: np.ndarray | None, eligible: np.ndarray,
                       tolerance: int = 1) -> dict:
-    """Key actions against the decisive step, over the `eligible` episodes that have one:
-    exactly on it, within +-tolerance, the histogram of key minus decisive; and, on those that
-    touch the object, the contact ground truth beside it (key and decisive step within +-tolerance
-    of the last contact: how often the two ground truths agree)."""
+    """Key actions against the decisive step, over the `eligible` episodes that have one and a key
+    action: exactly on it, within +-tolerance, the histogram of key minus decisive. On those that
+    touch the object, the contact ground truth beside it: the decisive step within +-tolerance of
+    the last contact over all of them (how often the two ground truths agree), and the key action
+    within +-tolerance of the last contact and of the decisive step over those with a key action
+    (one denominator for both)."""
     has = eligible & (decisive >= 0)
     keyed = has & (keys >= 0)
     diff = (keys - decisive)[keyed]
@@ -140,14 +142,18 @@ def decisive_accuracy(keys: np.ndarray, decisive: np.ndarray, contact: np.ndarra
     if contact is not None:
         any_contact, _, last = contact_bounds(contact)
         touched = has & any_contact
-        m = int(touched.sum())
+        m, mk = int(touched.sum()), int((touched & (keys >= 0)).sum())
         agree = touched & (np.abs(decisive - last) <= tolerance)
+        # over the same episodes as `accuracy` (a key action and a decisive step), so the two compare
         key_hit = touched & (keys >= 0) & (np.abs(keys - last) <= tolerance)
-        out["contact"] = {"episodes": m,
+        key_on_decisive = touched & (keys >= 0) & (np.abs(keys - decisive) <= tolerance)
+        out["contact"] = {"episodes": m, "with_key_action": mk,
                           "decisive_within_last_contact": int(agree.sum()),
                           "agreement": float(agree.sum() / m) if m else None,
                           "key_within_last_contact": int(key_hit.sum()),
-                          "key_accuracy": float(key_hit.sum() / m) if m else None,
+                          "key_accuracy": float(key_hit.sum() / mk) if mk else None,
+                          "key_within_decisive": int(key_on_decisive.sum()),
+                          "key_decisive_accuracy": float(key_on_decisive.sum() / mk) if mk else None,
                           "decisive_minus_last_contact": {str(d): c for d, c in sorted(
                               Counter((decisive - last)[touched].tolist()).items())}}
     return out

@@ -23,6 +23,7 @@ from kaoffline.credit import strategy, variant_goals_and_rewards
 from kaoffline.data.convert import load_frames
 from kaoffline.data.lerobot_io import LeRobotWriter, dataset_fingerprint
 from kaoffline.data.schema import DataError
+from kaoffline.envs import make_env
 from kaoffline.envs.replay import ReplayError, load_replay
 from kaoffline.locks import writer_lock
 from kaoffline.predictor import episodes_by_index, load_predictor, model_inputs
@@ -111,6 +112,9 @@ def _replay_data(src: Path, ep: dict[str, np.ndarray], strategy_name: str):
         data = load_replay(src)
     except ReplayError as e:
         raise DecisiveError(f"{why}: {e}") from None
+    if not make_env(data.env_id, zone=data.zone).restores_mid_episode:   # refused here, before any write
+        raise DecisiveError(f"{src}: {why} restores the state after each step, exact only in FetchReach, FetchPush "
+                            f"and FetchSlide, not {data.env_id}")
     if not np.array_equal(data.episode_index, ep["episode_index"][:, 0]) or data.actions.shape != ep["action"].shape:
         raise DecisiveError(f"{src}: the replay's episodes are not the dataset's (episode index or length differ)")
     return data

@@ -282,15 +282,16 @@ class _States:
         _require_mid_episode(env)
         self.env, self.actions = env, np.asarray(actions, dtype=np.float32)
         self.states = [np.asarray(initial_state, dtype=np.float64)]  # states[t]: before step t
-        self.recorded, self.on_diverge = recorded, on_diverge
+        self.recorded, self.on_diverge, self.diverged = recorded, on_diverge, False
 
     def after(self, t: int) -> np.ndarray:
         while len(self.states) <= t + 1:
             k = len(self.states) - 1
             self.env.set_sim_state(self.states[k], k)
             o = self.env.step(self.actions[k])[0]
-            if self.recorded is not None and k + 1 < len(self.recorded) and \
+            if self.recorded is not None and not self.diverged and k + 1 < len(self.recorded) and \
                     (o["observation"].astype(np.float32) != self.recorded[k + 1]).any():
+                self.diverged = True
                 self.on_diverge(k + 1)
             self.states.append(self.env.get_sim_state())
         return self.states[t + 1]

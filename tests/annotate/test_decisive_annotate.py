@@ -137,6 +137,53 @@ def test_the_oracle_credits_the_decisive_step_with_ca1(slide, tmp_path):
     assert (tmp_path / "run/progress.csv").exists()
 
 
+def test_oracle_ca2_credits_from_the_decisive_step_under_both_goals(slide, tmp_path):
+    from kaoffline.credit import assign_ca2
+
+    ka("annotate", "--dataset", slide / "slide", "--predictor", slide / "pred", "--strategy", "oracle-ca2",
+       "--out", tmp_path / "o2", "--no-progress")
+    ep = _episodes(tmp_path / "o2", ["next.reward", "next.observation.achieved_goal", *(
+        f"annotation.{v}.{c}" for v in ("orig", "final") for c in ("decisive", "key_action", "reward"))])
+    # the hindsight goal's rewards, from the distances (Fetch's 0.05 m)
+    final = ep["next.observation.achieved_goal"][:, -1:, :]
+    dist = np.linalg.norm(ep["next.observation.achieved_goal"] - final, axis=-1)
+    rewards = {"orig": ep["next.reward"][..., 0], "final": np.where(dist < 0.05, 0.0, -1.0).astype(np.float32)}
+    for v in ("orig", "final"):
+        np.testing.assert_array_equal(ep[f"annotation.{v}.key_action"], ep[f"annotation.{v}.decisive"])
+        for e in range(len(rewards[v])):
+            flags = ep[f"annotation.{v}.decisive"][e, :, 0]
+            want = assign_ca2(rewards[v][e], int(np.argmax(flags)), None) if flags.any() else rewards[v][e]
+            np.testing.assert_array_equal(ep[f"annotation.{v}.reward"][e, :, 0], want, err_msg=f"{v} {e}")
+
+
+def test_a_dataset_that_replays_differently_is_refused_naming_episode_and_step(slide, tmp_path):
+    """One observation changed in the recording: the replay no longer reproduces it from that step."""
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    src = tmp_path / "edited"
+    shutil.copytree(slide / "slide", src)
+    f = read_frames(src)
+    won = np.flatnonzero(f["next.success"][:, 0] & (f["frame_index"] == 49))
+    e = int(f["episode_index"][won[0]])
+    path = next((src / "data").rglob("*.parquet"))
+    table = pq.read_table(path)
+    states = table.column("observation.state").to_pylist()
+    row = int(np.flatnonzero((f["episode_index"] == e) & (f["frame_index"] == 3))[0])
+    states[row] = [states[row][0] + 1e-3, *states[row][1:]]
+    import pyarrow as pa
+
+    col = table.schema.get_field_index("observation.state")
+    table = table.set_column(col, table.schema.field(col), pa.array(states, type=table.schema.field(col).type))
+    pq.write_table(table, path)
+    r = ka("annotate", "--dataset", src, "--predictor", slide / "pred", "--strategy", "ca1", "--decisive",
+           "--out", tmp_path / "out", check=False)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert f"episode {e} replays differently from step 3" in r.stderr
+    assert not (tmp_path / "out").exists()
+
+
 def test_credit_episodes_refuses_an_oracle_without_decisive_steps():
     with pytest.raises(CreditError, match="oracle-ca2.*decisive"):
         credit_episodes({}, None, CreditConfig(strategy="oracle-ca2"))
@@ -155,7 +202,9 @@ def test_decisive_accuracy_hand_worked():
     assert (s["episodes"], s["with_key_action"], s["exact"], s["within_tolerance"]) == (4, 3, 1, 2)
     assert s["key_minus_decisive"] == {"-1": 1, "0": 1, "2": 1}
     c = s["contact"]
-    assert (c["episodes"], c["decisive_within_last_contact"], c["key_within_last_contact"]) == (3, 2, 2)
+    assert (c["episodes"], c["with_key_action"], c["decisive_within_last_contact"]) == (3, 3, 2)
+    # key vs last contact (10, 5, 8): 10 yes, 12 no, 7 yes; key vs decisive: 0, 2, -1 -> yes, no, yes
+    assert (c["key_within_last_contact"], c["key_within_decisive"]) == (2, 2) and c["key_accuracy"] == 2 / 3
     assert c["decisive_minus_last_contact"] == {"0": 2, "5": 1}
 
 

@@ -113,8 +113,11 @@ def test_ctrl_c_keeps_every_completed_episode_then_resume(tmp_path):
     # enough episodes that the child cannot finish before the signal on a loaded machine (80 once did)
     args = ["collect", "--env", "FetchPush-v4", "--episodes", "200", "--seed", "4", "--out", out,
             "--flush-every", "7", "--no-progress"]
+    # the child starts with Ctrl-C's default action whatever this process inherited or set (an
+    # ignored SIGINT is inherited across exec, and Python then installs no KeyboardInterrupt)
     proc = subprocess.Popen([sys.executable, "-m", "kaoffline.cli.main", *map(str, args)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 60
     while time.time() < deadline and not list((out / "data").glob("*/*.parquet")):
         time.sleep(0.02)

@@ -17,5 +17,7 @@ def test_quickstart_runs_the_whole_pipeline(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     report = (tmp_path / "qs/report/report.md").read_text()
     assert "| none (ca=none, her=final) | 1 |" in report and "| ca1 (ca=ca1, her=final) | 1 |" in report
-    for png in ("curves.png", "dot_maps_none.png", "dot_maps_ca1.png"):
+    # the committed full-budget policy is evaluated beside them
+    assert "| ca1-200ep | 10 |" in report
+    for png in ("curves.png", "dot_maps_none.png", "dot_maps_ca1.png", "dot_maps_ca1-200ep.png"):
         assert (tmp_path / "qs/report" / png).stat().st_size > 1000

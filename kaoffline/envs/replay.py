@@ -139,21 +139,37 @@ def load_replay(root: str | Path, env: FetchEnv | None = None) -> ReplayData:
 
     root = Path(root)
     info, meta = read_info(root), read_provenance(root)
-    env_id, zone = meta.get("env_id"), meta.get("zone", "all")
-    if not isinstance(env_id, str):
-        raise ReplayError(f"{root / 'meta/kaoffline.json'}: no 'env_id' (expected the Fetch env that recorded it)")
-    env = env if env is not None else make_env(env_id, zone=zone)
+    env = env if env is not None else replay_env(root, meta)
     check_replayable(root, info, meta, env.sim_state_names())
     frames = read_frames(root, columns=[SIM_STATE_KEY, "action", "next.success", "observation.state", "frame_index"])
-    ep = episodes_array(frames, str(root))
+    return replay_data(root, meta, episodes_array(frames, str(root)))
+
+
+def _env_id(root: Path, meta: dict) -> str:
+    env_id = meta.get("env_id")
+    if not isinstance(env_id, str):
+        raise ReplayError(f"{root / 'meta/kaoffline.json'}: no 'env_id' (expected the Fetch env that recorded it)")
+    return env_id
+
+
+def replay_env(root: str | Path, meta: dict) -> FetchEnv:
+    """The env (and goal zone) that recorded a dataset, from its provenance."""
+    return make_env(_env_id(Path(root), meta), zone=meta.get("zone", "all"))
+
+
+def replay_data(root: str | Path, meta: dict, ep: dict[str, np.ndarray]) -> ReplayData:
+    """ReplayData from (E, T, ...) episode arrays already read (with SIM_STATE_KEY, action,
+    next.success, observation.state, frame_index, episode_index) of a dataset that
+    `check_replayable` accepted."""
+    root = Path(root)
     states = ep[SIM_STATE_KEY]
     if not (states == states[:, :1]).all():
         raise ReplayError(f"{root}: {SIM_STATE_KEY!r} differs between frames of one episode (expected the state "
                           "at reset on every frame)")
     if not (ep["frame_index"] == np.arange(ep["frame_index"].shape[1])).all():
         raise ReplayError(f"{root}: episodes do not start at frame 0 (replay starts from the state at reset)")
-    return ReplayData(root, env_id, zone, states[:, 0], ep["action"], ep["next.success"][..., 0].astype(bool),
-                      ep["observation.state"], ep["episode_index"][:, 0])
+    return ReplayData(root, _env_id(root, meta), meta.get("zone", "all"), states[:, 0], ep["action"],
+                      ep["next.success"][..., 0].astype(bool), ep["observation.state"], ep["episode_index"][:, 0])
 
 
 def check_replay(data: ReplayData, episode: int, replayed: dict[str, np.ndarray]) -> None:
@@ -365,4 +381,4 @@ def success_after(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray,
 
 __all__ = ["CONTINUATIONS", "SEARCHES", "Continuations", "ReplayData", "ReplayError", "check_replay",
            "check_replayable", "collect_command", "continuation_success", "episode_states", "load_replay",
-           "replay_episode", "rest_height", "settled", "success_after"]
+           "replay_data", "replay_env", "replay_episode", "rest_height", "settled", "success_after"]

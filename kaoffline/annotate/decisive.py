@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kaoffline.envs import contact_bounds
-from kaoffline.envs.replay import CONTINUATIONS, ReplayData, ReplayError
+from kaoffline.envs.replay import CONTINUATIONS, ReplayData, ReplayedStates, ReplayError, success_after
 from kaoffline.settings import check_fields, setting
 
 SEARCH = "first"   # exact whatever the shape of success in t (docs/decisive.md: bisect is not)
@@ -53,12 +53,10 @@ def _setup(env_id: str, zone: str) -> None:
 
 def _episode(task: tuple) -> tuple[int, dict[str, int], int, int | None]:
     """(row, {variant: decisive step or -1}, continuation steps, first diverging step or None)."""
-    from kaoffline.envs.replay import _States, success_after
-
     row, initial_state, actions, recorded, wanted, kind = task
     env = _ENV["env"]
     diverged: list[int] = []
-    states = _States(env, initial_state, actions, recorded, on_diverge=diverged.append)
+    states = ReplayedStates(env, initial_state, actions, recorded, on_diverge=diverged.append)
     out, steps = {}, 0
     for v, goal, final_success in wanted:
         c = success_after(env, initial_state, actions, final_success, kinds=(kind,), search=SEARCH, goal=goal,

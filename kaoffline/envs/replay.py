@@ -287,7 +287,7 @@ def episode_states(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray
     return out
 
 
-class _States:
+class ReplayedStates:
     """The states after steps 0..t, replayed on demand up to the largest t asked for. Continuations
     run in the same env in between, so each replay step restores the state before it first.
     `recorded` (T, obs_dim) float32 observations: each replayed step is checked against them
@@ -325,7 +325,7 @@ def with_goal(state: np.ndarray, goal: np.ndarray | None) -> np.ndarray:
 
 def success_after(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray, final_success: bool,
                   kinds=tuple(CONTINUATIONS), search: str = "first", early_exit: bool = True,
-                  goal: np.ndarray | None = None, states: _States | None = None) -> dict[str, Continuations]:
+                  goal: np.ndarray | None = None, states: ReplayedStates | None = None) -> dict[str, Continuations]:
     """For each null continuation kind: whether a_0..a_t then the continuation ends in success,
     for t in 0..T-1 (t = T-1 has no continuation: the recorded `final_success`).
 
@@ -344,7 +344,7 @@ def success_after(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray,
         if kind not in CONTINUATIONS:
             raise EnvError(f"continuation {kind!r}: expected one of {', '.join(CONTINUATIONS)}")
     t_len = len(actions)
-    states = states if states is not None else _States(env, initial_state, actions)
+    states = states if states is not None else ReplayedStates(env, initial_state, actions)
     out = {}
     for kind in kinds:
         s = np.full(t_len, -1, np.int8)
@@ -379,6 +379,6 @@ def success_after(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray,
     return out
 
 
-__all__ = ["CONTINUATIONS", "SEARCHES", "Continuations", "ReplayData", "ReplayError", "check_replay",
+__all__ = ["CONTINUATIONS", "SEARCHES", "Continuations", "ReplayData", "ReplayError", "ReplayedStates", "check_replay",
            "check_replayable", "collect_command", "continuation_success", "episode_states", "load_replay",
            "replay_data", "replay_env", "replay_episode", "rest_height", "settled", "success_after"]

@@ -23,8 +23,7 @@ from kaoffline.credit import strategy, variant_goals_and_rewards
 from kaoffline.data.convert import load_frames
 from kaoffline.data.lerobot_io import LeRobotWriter, dataset_fingerprint
 from kaoffline.data.schema import DataError
-from kaoffline.data.reader import read_info
-from kaoffline.envs.replay import ReplayError, check_replayable, replay_data, replay_env
+from kaoffline.envs.replay import ReplayError, replay_data, replayable_env
 from kaoffline.locks import writer_lock
 from kaoffline.predictor import episodes_by_index, load_predictor, model_inputs
 
@@ -52,7 +51,7 @@ def annotate_dataset(src: str, predictor: str, out: str, cfg: AnnotateConfig, de
                         f"'observation.state' has size {obs_dim}")
     if model.cfg.env_id and meta.get("env_id") and model.cfg.env_id != meta["env_id"]:
         raise DataError(f"{pred_path / 'config.json'}: env_id is {model.cfg.env_id!r}, but {src_path} was collected in {meta['env_id']!r}")
-    replay = _replay_data(src_path, ep, meta, cfg.strategy) if want_decisive else None
+    replay = _replay_data(src_path, ep, meta, features, cfg.strategy) if want_decisive else None
 
     # the inputs are checked: lock the output, and look again that no one made it meanwhile
     with writer_lock(out_path, "--out"):
@@ -101,7 +100,7 @@ def annotate_dataset(src: str, predictor: str, out: str, cfg: AnnotateConfig, de
                 **({"decisive": decisive_stats} if decisive_stats else {})}
 
 
-def _replay_data(src: Path, ep: dict[str, np.ndarray], meta: dict, strategy_name: str):
+def _replay_data(src: Path, ep: dict[str, np.ndarray], meta: dict, features: dict, strategy_name: str):
     """The episodes `ep` (already read) as replay needs them; a one-line error when the dataset
     cannot be replayed (an MCAP recording, no simulator state, PickAndPlace)."""
     why = "--decisive" if strategy(strategy_name).keys == "predicted" else f"--strategy {strategy_name}"
@@ -109,8 +108,7 @@ def _replay_data(src: Path, ep: dict[str, np.ndarray], meta: dict, strategy_name
         raise DecisiveError(f"{src}: {why} replays the simulator state at reset, which MCAP recordings leave out; "
                             "annotate the LeRobot dataset it was recorded beside (`ka collect --format both`)")
     try:
-        env = replay_env(src, meta)
-        check_replayable(src, read_info(src), meta, env.sim_state_names())
+        env = replayable_env(src, features, meta, len(ep["action"]))   # features: meta/info.json's, already read
         data = replay_data(src, meta, ep)
     except ReplayError as e:
         raise DecisiveError(f"{why}: {e}") from None

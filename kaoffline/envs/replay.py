@@ -113,23 +113,24 @@ def collect_command(meta: dict, episodes: int | None = None) -> str:
     return " ".join(parts)
 
 
-def check_replayable(root: Path, info: dict, meta: dict, names: list[str]) -> None:
-    """Raise ReplayError unless the dataset holds the simulator state at reset in `names`' layout."""
-    feature = info.get("features", {}).get(SIM_STATE_KEY)
+def check_replayable(root: Path, features: dict, meta: dict, names: list[str], episodes: int | None = None) -> None:
+    """Raise ReplayError unless the dataset's `features` (meta/info.json's) hold the simulator state
+    at reset in `names`' layout; `episodes`: its episode count, for the `ka collect` command."""
+    feature = features.get(SIM_STATE_KEY)
     if feature is None:
         raise ReplayError(f"{Path(root) / 'meta/info.json'}: no {SIM_STATE_KEY!r} feature (the simulator state "
                           f"at reset that replay starts from; collected before kaoffline recorded it); "
-                          f"record it with `{collect_command(meta, info.get('total_episodes'))}`")
+                          f"record it with `{collect_command(meta, episodes)}`")
     if feature.get("dtype") != "float64" or list(feature.get("shape", [])) != [len(names)]:
         raise ReplayError(f"{Path(root) / 'meta/info.json'}: feature {SIM_STATE_KEY!r} is "
                           f"{feature.get('dtype')}{tuple(feature.get('shape', []))}, expected float64({len(names)},) "
                           f"for {meta.get('env_id')} (a conversion lost precision?); "
-                          f"record it with `{collect_command(meta, info.get('total_episodes'))}`")
+                          f"record it with `{collect_command(meta, episodes)}`")
     if feature.get("names") not in (None, names):
         recorded = (meta.get("packages") or {}).get("mujoco", "unknown")
         raise ReplayError(f"{Path(root) / 'meta/info.json'}: feature {SIM_STATE_KEY!r} has another value layout "
                           f"than this MuJoCo's for {meta.get('env_id')} (recorded with mujoco {recorded}); "
-                          f"replay with that version, or record again with `{collect_command(meta, info.get('total_episodes'))}`")
+                          f"replay with that version, or record again with `{collect_command(meta, episodes)}`")
 
 
 def load_replay(root: str | Path, env: FetchEnv | None = None) -> ReplayData:
@@ -139,8 +140,7 @@ def load_replay(root: str | Path, env: FetchEnv | None = None) -> ReplayData:
 
     root = Path(root)
     info, meta = read_info(root), read_provenance(root)
-    env = env if env is not None else replay_env(root, meta)
-    check_replayable(root, info, meta, env.sim_state_names())
+    replayable_env(root, info.get("features", {}), meta, info.get("total_episodes"), env)
     frames = read_frames(root, columns=[SIM_STATE_KEY, "action", "next.success", "observation.state", "frame_index"])
     return replay_data(root, meta, episodes_array(frames, str(root)))
 
@@ -155,6 +155,14 @@ def _env_id(root: Path, meta: dict) -> str:
 def replay_env(root: str | Path, meta: dict) -> FetchEnv:
     """The env (and goal zone) that recorded a dataset, from its provenance."""
     return make_env(_env_id(Path(root), meta), zone=meta.get("zone", "all"))
+
+
+def replayable_env(root: str | Path, features: dict, meta: dict, episodes: int | None = None,
+                   env: FetchEnv | None = None) -> FetchEnv:
+    """`replay_env` (or `env`), once `check_replayable` has accepted the dataset for it."""
+    env = env if env is not None else replay_env(root, meta)
+    check_replayable(Path(root), features, meta, env.sim_state_names(), episodes)
+    return env
 
 
 def replay_data(root: str | Path, meta: dict, ep: dict[str, np.ndarray]) -> ReplayData:
@@ -381,4 +389,4 @@ def success_after(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray,
 
 __all__ = ["CONTINUATIONS", "SEARCHES", "Continuations", "ReplayData", "ReplayError", "ReplayedStates", "check_replay",
            "check_replayable", "collect_command", "continuation_success", "episode_states", "load_replay",
-           "replay_data", "replay_env", "replay_episode", "rest_height", "settled", "success_after"]
+           "replay_data", "replay_env", "replay_episode", "replayable_env", "rest_height", "settled", "success_after"]

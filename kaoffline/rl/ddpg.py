@@ -9,7 +9,6 @@ targets once per cycle (`update_targets`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -17,6 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from kaoffline.rl.adam import ReferenceAdam
 from kaoffline.rl.backprop import MLPWeights, ddpg_losses_and_grads
 from kaoffline.rl.normalizer import Normalizer
 from kaoffline.subnormals import flushed_subnormals
@@ -88,40 +88,6 @@ def target_q(reward: torch.Tensor, q_next: torch.Tensor, gamma: float, clip_retu
     return torch.clamp(y, -1.0 / (1.0 - gamma), 0.0) if clip_return else y
 
 
-def reference_eps(eps: float, beta2: float, step: int) -> float:
-    """The epsilon that makes torch's Adam the reference's MpiAdam (baselines `common/mpi_adam.py`):
-    MpiAdam steps theta -= lr sqrt(1 - b2^t) / (1 - b1^t) * m / (sqrt(v) + eps), i.e. eps is added
-    to the uncorrected sqrt(v); torch adds it to sqrt(v / (1 - b2^t)). Equal for eps / sqrt(1 - b2^t)."""
-    return eps / math.sqrt(1.0 - beta2 ** step)
-
-
-@torch.no_grad()
-def adam_step(opt: torch.optim.Adam) -> None:
-    """The reference's Adam step (`reference_eps`) with torch's fused Adam kernel, called without
-    the Optimizer machinery around it (~0.15 ms a call here, as long as the kernel) on the
-    optimizer's own state, so checkpoints are torch's. `tests/rl` checks it against MpiAdam's
-    recursion."""
-    group = opt.param_groups[0]
-    params = group["params"]
-    beta1, beta2 = group["betas"]
-    if len(opt.param_groups) != 1 or not group["fused"] or any(p not in opt.state for p in params):
-        # first step (creates the state) or a configuration this shortcut does not cover
-        step = int(opt.state[params[0]]["step"]) + 1 if params[0] in opt.state else 1
-        eps, group["eps"] = group["eps"], reference_eps(group["eps"], beta2, step)
-        try:
-            opt.step()
-        finally:
-            group["eps"] = eps
-        return
-    state = [opt.state[p] for p in params]
-    steps = [s["step"] for s in state]
-    torch._foreach_add_(steps, 1)
-    torch._fused_adam_(params, [p.grad for p in params], [s["exp_avg"] for s in state], [s["exp_avg_sq"] for s in state],
-                       [], steps, amsgrad=group["amsgrad"], lr=group["lr"], beta1=beta1, beta2=beta2,
-                       weight_decay=group["weight_decay"], eps=reference_eps(group["eps"], beta2, int(steps[0])),
-                       maximize=group["maximize"])
-
-
 class ComputeWeights(NamedTuple):
     """The four networks' weights in the compute dtype (`kaoffline.rl.backprop.MLPWeights`), in
     the order `ddpg_losses_and_grads` takes them."""
@@ -146,8 +112,8 @@ class DDPG:
         for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
             p.requires_grad_(False)
         # fused Adam: one kernel per step instead of ~10 per parameter (a third of the update's time otherwise)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor, fused=True)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, fused=True)
+        self.actor_opt = ReferenceAdam(self.actor.parameters(), lr=cfg.lr_actor)
+        self.critic_opt = ReferenceAdam(self.critic.parameters(), lr=cfg.lr_critic)
         self.o_norm = Normalizer(cfg.obs_dim, cfg.norm_eps, cfg.clip_obs, cfg.clip_norm)
         self.g_norm = Normalizer(cfg.goal_dim, cfg.norm_eps, cfg.clip_obs, cfg.clip_norm)
         dtype = torch.bfloat16 if cfg.precision == "bf16" else torch.float32
@@ -189,8 +155,8 @@ class DDPG:
         with flushed_subnormals():
             losses = ddpg_losses_and_grads(*self.weights, x, x2, u, r, gamma=cfg.gamma, clip_return=cfg.clip_return,
                                            max_u=cfg.max_u, action_l2=cfg.action_l2, loss_scale=loss_scale)
-            adam_step(self.critic_opt)
-            adam_step(self.actor_opt)
+            self.critic_opt.step()
+            self.actor_opt.step()
         return losses
 
     @torch.no_grad()

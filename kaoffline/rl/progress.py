@@ -24,10 +24,10 @@ def write_progress(run: Path, history: list[dict]) -> None:
 def plot_curves(histories: dict[str, list[dict]], path: Path, title: str) -> None:
     """Success and mean Q per epoch (the paper's Figs. 10-11) of one run (test and exploring train
     success) or of several runs on one plot (test success of each)."""
-    from kaoffline.plotting import pyplot
+    from matplotlib.figure import Figure   # not pyplot: no figure manager to import or close (a train run's start-up)
 
-    plt = pyplot()
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig = Figure(figsize=(10, 3.6))
+    a, b = fig.subplots(1, 2)
     for name, history in histories.items():
         epochs = [h["epoch"] for h in history]
         label = "test" if len(histories) == 1 else name
@@ -41,5 +41,4 @@ def plot_curves(histories: dict[str, list[dict]], path: Path, title: str) -> Non
     fig.tight_layout()
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=110)
-    plt.close(fig)
     tmp.replace(path)

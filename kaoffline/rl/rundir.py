@@ -61,8 +61,7 @@ def check_resumable(run: Path, cfg: PolicyTrainConfig, threads_auto: bool) -> No
 
 
 def save_checkpoint(trainer: Trainer) -> None:
-    """End of an epoch: record its rollouts, then the best policy, then `last` (the commit point)."""
-    """Record the epoch's rollouts, then the best policy, then `last` (the commit point of a resume)."""
+    """End of an epoch: record its rollouts, then the best policy, then `last` (the commit point of a resume)."""
     row = trainer.history[-1]
     if trainer.recorder is not None:
         trainer.record(trainer._recorded)

@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# The oracle strategies' upper bound, offline (docs/decisive.md): one FetchSlide dataset, annotated
+# three ways, trained on three times, each best policy scored on the same deterministic episodes.
+#
+#   PRED=/work/grid/paper/predictors/<hash>/predictor bash scripts/oracle_study.sh
+#
+# - data: `ka collect` of EPISODES random-strike episodes (the behaviour the grid's Slide predictor
+#   was trained on, other seeds), with the simulator state that `--decisive` replays from;
+# - none: the dataset as collected; ca1: `ka annotate --strategy ca1` with the predictor PRED;
+#   oracle-ca1: `ka annotate --strategy oracle-ca1` (the decisive step found by exact replay);
+# - each: `ka train policy --mode offline --her final --ca <method>`, WORKERS workers, EPOCHS epochs,
+#   seed SEED; then `ka eval` of its best policy on EVAL episodes, and `ka report` of the three.
+#
+# Every step is skipped when its output exists, and training resumes: rerun the same command to
+# continue. Datasets and runs go to WORK (outside the checkout); the report to OUT.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PRED=${PRED:?set PRED to a FetchSlide predictor folder from ka train predictor}
+WORK=${WORK:-/work/oracle}
+OUT=${OUT:-results/oracle}
+EPISODES=${EPISODES:-2000}
+EPOCHS=${EPOCHS:-30}
+WORKERS=${WORKERS:-1}
+SEED=${SEED:-0}
+EVAL=${EVAL:-1000}
+PROCS=${PROCS:-2}   # processes for collection and the replays
+export HF_HUB_OFFLINE=1 MUJOCO_GL=egl
+KA=.venv/bin/ka
+mkdir -p "$WORK"
+
+$KA collect --env FetchSlide-v4 --policy scripted-random-strike --noise-std 0.1 --episodes "$EPISODES" --seed 100 \
+  --workers "$PROCS" --out "$WORK/data" --no-progress
+for s in ca1 oracle-ca1; do
+  [ -d "$WORK/data-$s" ] || $KA annotate --dataset "$WORK/data" --predictor "$PRED" --strategy "$s" --workers "$PROCS" \
+    --no-progress --out "$WORK/data-$s"
+done
+
+runs=() evals=()
+for m in none ca1 oracle-ca1; do
+  data="$WORK/data"; [ "$m" = none ] || data="$WORK/data-$m"
+  run="$WORK/runs/$m-s$SEED"
+  $KA train policy --env FetchSlide-v4 --mode offline --her final --ca "$m" --dataset "$data" --workers "$WORKERS" \
+    --epochs "$EPOCHS" --seed "$SEED" --no-progress --out "$run" | tail -n 3
+  [ -f "$run/eval-best/eval.json" ] || $KA eval --policy "$run" --env FetchSlide-v4 --episodes "$EVAL" --no-progress \
+    --out "$run/eval-best"
+  runs+=(--run "$m=$run") evals+=(--eval "$m=$run/eval-best")
+done
+$KA report "${runs[@]}" "${evals[@]}" --dataset "$WORK/data-oracle-ca1" --out "$OUT" \
+  --budget "FetchSlide-v4 offline, HER final: $EPISODES random-strike episodes (seed 100, noise 0.1), $WORKERS worker(s), $EPOCHS epochs, seed $SEED; best policy on $EVAL episodes"

@@ -4,8 +4,9 @@
 #
 #   PRED=/work/grid/paper/predictors/<hash>/predictor bash scripts/oracle_study.sh
 #
-# - data: `ka collect` of EPISODES random-strike episodes (the behaviour the grid's Slide predictor
-#   was trained on, other seeds), with the simulator state that `--decisive` replays from;
+# - data: `ka collect` of EPISODES episodes of BEHAVIOUR (default: random strikes, what the grid's
+#   Slide predictor was trained on, other seeds; or a policy checkpoint) with NOISE / RANDOM_EPS,
+#   with the simulator state that `--decisive` replays from;
 # - none: the dataset as collected; ca1: `ka annotate --strategy ca1` with the predictor PRED;
 #   oracle-ca1: `ka annotate --strategy oracle-ca1` (the decisive step found by exact replay);
 # - each: `ka train policy --mode offline --her final --ca <method>`, WORKERS workers, EPOCHS epochs,
@@ -19,6 +20,9 @@ PRED=${PRED:?set PRED to a FetchSlide predictor folder from ka train predictor}
 WORK=${WORK:-/work/oracle}
 OUT=${OUT:-results/oracle}
 EPISODES=${EPISODES:-2000}
+BEHAVIOUR=${BEHAVIOUR:-scripted-random-strike}
+NOISE=${NOISE:-0.1}
+RANDOM_EPS=${RANDOM_EPS:-0.0}
 EPOCHS=${EPOCHS:-30}
 WORKERS=${WORKERS:-1}
 SEED=${SEED:-0}
@@ -28,8 +32,8 @@ export HF_HUB_OFFLINE=1 MUJOCO_GL=egl
 KA=.venv/bin/ka
 mkdir -p "$WORK"
 
-$KA collect --env FetchSlide-v4 --policy scripted-random-strike --noise-std 0.1 --episodes "$EPISODES" --seed 100 \
-  --workers "$PROCS" --out "$WORK/data" --no-progress
+$KA collect --env FetchSlide-v4 --policy "$BEHAVIOUR" --noise-std "$NOISE" --random-eps "$RANDOM_EPS" --episodes "$EPISODES" \
+  --seed 100 --workers "$PROCS" --out "$WORK/data" --no-progress
 for s in ca1 oracle-ca1; do
   [ -d "$WORK/data-$s" ] || $KA annotate --dataset "$WORK/data" --predictor "$PRED" --strategy "$s" --workers "$PROCS" \
     --no-progress --out "$WORK/data-$s"
@@ -46,4 +50,4 @@ for m in none ca1 oracle-ca1; do
   runs+=(--run "$m=$run") evals+=(--eval "$m=$run/eval-best")
 done
 $KA report "${runs[@]}" "${evals[@]}" --dataset "$WORK/data-oracle-ca1" --out "$OUT" \
-  --budget "FetchSlide-v4 offline, HER final: $EPISODES random-strike episodes (seed 100, noise 0.1), $WORKERS worker(s), $EPOCHS epochs, seed $SEED; best policy on $EVAL episodes"
+  --budget "FetchSlide-v4 offline, HER final: $EPISODES episodes of $BEHAVIOUR (seed 100, noise $NOISE, random actions $RANDOM_EPS), $WORKERS worker(s), $EPOCHS epochs, seed $SEED; best policy on $EVAL episodes"

@@ -10,3 +10,11 @@ def pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def file_figure(**kw):
+    """A figure only ever saved to a file: `matplotlib.figure.Figure`, never registered with pyplot,
+    so nothing to close, and pyplot's import (~0.2 s) stays out of a train run's start-up."""
+    from matplotlib.figure import Figure
+
+    return Figure(**kw)

@@ -24,9 +24,9 @@ def write_progress(run: Path, history: list[dict]) -> None:
 def plot_curves(histories: dict[str, list[dict]], path: Path, title: str) -> None:
     """Success and mean Q per epoch (the paper's Figs. 10-11) of one run (test and exploring train
     success) or of several runs on one plot (test success of each)."""
-    from matplotlib.figure import Figure   # not pyplot: no figure manager to import or close (a train run's start-up)
+    from kaoffline.plotting import file_figure
 
-    fig = Figure(figsize=(10, 3.6))
+    fig = file_figure(figsize=(10, 3.6))
     a, b = fig.subplots(1, 2)
     for name, history in histories.items():
         epochs = [h["epoch"] for h in history]

@@ -62,7 +62,10 @@ case "${1:-status}" in
     [ -f "$LOG" ] && tail -n 5 "$LOG"
     ;;
   export)
-    (cd "$(frozen_code)" && .venv/bin/ka reproduce "$SPEC" --out "$GRID" --report-only >/dev/null)
+    # the report only reads the run directories: this checkout's code draws it, so a new table in
+    # the report reaches runs the frozen code trained
+    frozen_code >/dev/null
+    .venv/bin/ka reproduce "$SPEC" --out "$GRID" --report-only >/dev/null
     dest=results/paper
     rm -rf "$dest.tmp" && mkdir -p "$dest.tmp/runs"
     cp -r "$GRID/report/." "$dest.tmp/report"

@@ -19,6 +19,22 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+def paired_difference(a, b, z: float = 1.959964) -> tuple[float, float, float]:
+    """Mean success of `a` minus that of `b` over paired episodes (episode i of each had the same
+    goal), with its 95% Wald interval for paired proportions: only the discordant pairs (one
+    succeeded, the other failed) carry information, so it is narrower than two separate intervals."""
+    a, b = np.asarray(a, bool), np.asarray(b, bool)
+    if a.shape != b.shape:
+        raise ValueError(f"paired episodes: {a.shape} against {b.shape}")
+    n = len(a)
+    if n == 0:
+        return (float("nan"), float("nan"), float("nan"))
+    only_a, only_b = int((a & ~b).sum()), int((b & ~a).sum())
+    d = (only_a - only_b) / n
+    half = z * math.sqrt(max(only_a + only_b - n * d * d, 0.0)) / n
+    return (d, d - half, d + half)
+
+
 def success_summary(success: np.ndarray, goals: np.ndarray, final_distance: np.ndarray) -> dict:
     """`success_rate`, its interval, `n_episodes`, per-zone rates (near / far by the arm's reach)
     and the final object-goal distance of failures."""

@@ -1,5 +1,6 @@
 """The report of a grid, from whatever its run directories hold: tables next to the paper's
-numbers, median-over-seeds curves, dot maps, failure distances, per-zone success, budget.
+numbers, median-over-seeds curves, dot maps, failure distances, per-zone success, the paper's
+guideline checked claim by claim (paired by goal), budget.
 
     --out/report/report.md        every table, the figures linked
     --out/report/results.csv      one row per experiment and method (the table of report.md)
@@ -19,6 +20,11 @@ from kaoffline.reproduce.runs import eval_dir, progress_rows, read_eval, run_sta
 from kaoffline.reproduce.spec import Run
 
 MA_WINDOW = 50   # the paper's curves: 50-epoch moving average
+# The paper's guideline (its contribution 5, Experiments C-E): CA_1 beats CA_2 and DDPG+HER on goals
+# within the arm's reach, CA_2 beats both beyond it, so switching by zone beats all three overall.
+# (zone of the goals, the method said to win, the method said to lose)
+GUIDELINE = (("near", "ca1", "ca2"), ("near", "ca1", "none"), ("far", "ca2", "ca1"), ("far", "ca2", "none"),
+             ("all", "zone", "none"), ("all", "zone", "ca1"), ("all", "zone", "ca2"))
 
 
 # -- numbers ------------------------------------------------------------------------------------
@@ -143,6 +149,58 @@ def zones_table(runs: pd.DataFrame, spec: dict, experiment: str) -> str:
     return md_table(["method", "near: mean +- std over seeds; pooled [95% interval] of episodes", "far"], rows)
 
 
+def _best_outcomes(runs: list[Run], finished: set[str], experiment: str) -> dict[tuple[str, int], tuple]:
+    """(method, seed) -> (goals, success) of each finished run's best-policy evaluation."""
+    out = {}
+    for r in runs:
+        if r.experiment == experiment and r.id in finished:
+            with np.load(eval_dir(r.dir, "best") / "episodes.npz") as z:
+                out[r.method, r.seed] = (z["goal"], z["success"].astype(bool))
+    return out
+
+
+def guideline_table(runs: list[Run], finished: set[str], spec: dict, experiment: str) -> str | None:
+    """Each claim of GUIDELINE this experiment can test, on the best policies' evaluation episodes:
+    the paired success difference (the same goals for every run; the seeds both methods finished
+    pooled), its 95% interval, and whether the claim holds, is reversed or is not separated. An
+    environment without zones (FetchPush) gets the near claims on all its goals: the paper counts
+    it with the near zone, as a task where every action moves the object (EDAR)."""
+    from kaoffline.envs import ZONED_ENV_IDS
+    from kaoffline.envs.zones import goal_zone
+    from kaoffline.evaluate.core import paired_difference
+
+    e = spec["experiments"][experiment]
+    zoned = e["env"] in ZONED_ENV_IDS
+    outcomes = _best_outcomes(runs, finished, experiment)
+    rows = []
+    for zone, win, lose in GUIDELINE:
+        if win not in e["methods"] or lose not in e["methods"] or (not zoned and zone == "far"):
+            continue
+        seeds = sorted(s for (m, s) in outcomes if m == win and (lose, s) in outcomes)
+        a, b, per_seed = [], [], []
+        for s in seeds:
+            (goals, sa), (goals_b, sb) = outcomes[win, s], outcomes[lose, s]
+            if not np.array_equal(goals, goals_b):
+                raise ValueError(f"{experiment} {win}-s{s} and {lose}-s{s}: evaluated on different goals, so not paired")
+            keep = np.ones(len(sa), bool) if zone == "all" or not zoned else goal_zone(goals) == zone
+            a.append(sa[keep])
+            b.append(sb[keep])
+            per_seed.append(100 * paired_difference(sa[keep], sb[keep])[0])
+        label = zone if zoned else "all (EDAR, as near)"
+        n = sum(len(x) for x in a)
+        if not n:
+            rows.append([label, f"{win} > {lose}", 0, 0, "-", "-", "waiting for both runs"])
+            continue
+        d, lo, hi = (100 * v for v in paired_difference(np.concatenate(a), np.concatenate(b)))
+        verdict = "holds" if lo > 0 else "reversed" if hi < 0 else "not separated"
+        rows.append([label, f"{win} > {lose}", len(seeds), n, f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]",
+                     ", ".join(f"{x:+.1f}" for x in per_seed), verdict])
+    if not rows:
+        return None
+    return md_table(["goals", "claim", "seeds", "paired episodes", "difference, points [95% interval]",
+                     "per seed", "verdict"], rows)
+
+
 def budget_section(runs: pd.DataFrame, spec: dict) -> str:
     rows = [[r.run, f"{r.epochs_done}/{r.epochs}", _hms(r.wall_time_s),
              f"{r.wall_time_s / r.epochs_done:.1f}" if r.epochs_done else "-", r.cpus, f"{r.cpu_hours:.2f}"]
@@ -263,6 +321,13 @@ def write_report(spec: dict, runs: list[Run], out: str | Path, spec_path: str) -
         if e["env"] in ZONED_ENV_IDS:
             md += ["Per-zone success of the best policies (near: goals within the arm's reach):", "",
                    zones_table(table, spec, name), ""]
+        guideline = guideline_table(runs, finished, spec, name)
+        if guideline:
+            md += ["The paper's guideline checked on the best policies: CA_1 wins within the arm's reach, CA_2 "
+                   "beyond it, switching by zone wins overall. Differences in success points, paired by goal "
+                   "(every run is evaluated on the same goals) over the seeds both methods finished; the interval "
+                   "is over episodes, so seed-to-seed spread is not in it (the per-seed column shows it).", "",
+                   guideline, ""]
         for method in e["methods"]:
             pictures = plot_episodes(runs, finished, name, method, folder)
             if pictures:

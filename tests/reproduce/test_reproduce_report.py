@@ -87,6 +87,11 @@ def test_report_of_finished_and_partial_runs(tmp_path):
     # per zone: near 80 and 60 -> 70 +- 14.1 (sample std: sqrt((10^2 + 10^2) / 1)); pooled 28 of 40
     assert "| none | 70.0 +- 14.1 (n=2); pooled 70.0 [" in md and "] of 40 | 30.0 +- 14.1 (n=2); pooled 30.0 [" in md
     assert "2-epoch moving average" in md   # 8 epochs: a quarter of them
+    # the guideline: with none and ca1 only "ca1 > none" near the arm is testable, on seed 0 alone
+    # (ca1-s1 is unfinished). Near pairs: ca1 20 of 20, none 16 of 20, all 4 discordant for ca1:
+    # +20 points, half width 1.959964 x sqrt(4 - 20 x 0.2^2) / 20 = 17.53
+    assert "| near | ca1 > none | 1 | 20 | +20.0 [+2.5, +37.5] | +20.0 | holds |" in md
+    assert "far | ca2" not in md and "zone >" not in md
 
     table = pd.read_csv(report / "runs.csv")
     partial = table[table.run == "slide/ca1-s1"].iloc[0]
@@ -100,6 +105,35 @@ def test_report_of_finished_and_partial_runs(tmp_path):
     assert not (write_report(spec, list(runs.values()), tmp_path, "s.toml") / "stale.txt").exists()
     assert not list(tmp_path.glob(".report*"))
     assert json.loads(json.dumps(results.to_dict()))   # plain values
+
+
+def test_the_guideline_table_says_holds_reversed_not_separated_and_waiting(tmp_path):
+    from kaoffline.reproduce.report import guideline_table
+
+    spec = parse_spec(SPEC.replace('methods = ["none", "ca1"]', 'methods = ["none", "ca1", "ca2", "zone"]'), "s.toml")
+    runs = {r.id: r for r in plan_runs(spec, tmp_path)}
+    near_far = lambda near, far: np.array([True] * near + [False] * (20 - near) + [True] * far + [False] * (20 - far))  # noqa: E731
+    fake_run(runs["slide/none-s0"], 8, near_far(18, 2))
+    fake_run(runs["slide/ca1-s0"], 8, near_far(17, 3))
+    fake_run(runs["slide/ca2-s0"], 8, near_far(8, 16))
+    finished = {"slide/none-s0", "slide/ca1-s0", "slide/ca2-s0"}
+    rows = {line.split(" | ")[1]: line for line in guideline_table(list(runs.values()), finished, spec, "slide").splitlines()[2:]}
+    # near, ca1 against ca2: 9 discordant pairs for ca1, none against it: +45 points
+    assert rows["ca1 > ca2"].startswith("| near | ca1 > ca2 | 1 | 20 | +45.0 [") and rows["ca1 > ca2"].endswith("| holds |")
+    # near, ca1 17 against none 18 (ca1's successes are a subset of none's): -5 [-14.6, +4.6]
+    assert rows["ca1 > none"] == "| near | ca1 > none | 1 | 20 | -5.0 [-14.6, +4.6] | -5.0 | not separated |"
+    assert rows["ca2 > ca1"].startswith("| far | ca2 > ca1 | 1 | 20 | +65.0 [") and rows["ca2 > ca1"].endswith("| holds |")
+    # the zone-adaptive run has not finished: its claims wait
+    assert rows["zone > none"] == "| all | zone > none | 0 | 0 | - | - | waiting for both runs |"
+    # a claim the other way round reads "reversed": ca2's near success against ca1's
+    fake_run(runs["slide/zone-s0"], 8, near_far(8, 3))
+    finished.add("slide/zone-s0")
+    rows = {line.split(" | ")[1]: line for line in guideline_table(list(runs.values()), finished, spec, "slide").splitlines()[2:]}
+    assert rows["zone > none"].endswith("| reversed |") and rows["zone > ca2"].endswith("| reversed |")
+    # FetchPush has no zones: the near claims on all 40 goals, no far claims
+    push = parse_spec(SPEC.replace('env = "FetchSlide-v4"', 'env = "FetchPush-v4"'), "s.toml")
+    table = guideline_table(list(plan_runs(push, tmp_path)), finished, push, "slide")
+    assert "| all (EDAR, as near) | ca1 > none | 1 | 40 | +0.0 [" in table and "ca2 > ca1" not in table
 
 
 def test_moving_average_matches_its_definition():

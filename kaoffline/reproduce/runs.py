@@ -83,7 +83,7 @@ def check_resumable(run: Run) -> None:
     the driver before Ray starts, so that a changed setting is one line, not a failed trial.
     Settings the trainer resolves on the machine (precision `auto`, thread counts) are left to
     train_policy's own check in the trial."""
-    from kaoffline.rl.config import RESUME_KEYS
+    from kaoffline.rl.config import RESUME_KEYS, resume_value
 
     path = Path(run.dir) / "config.json"
     if not path.exists():
@@ -92,7 +92,7 @@ def check_resumable(run: Run) -> None:
         return
     saved = json.loads(path.read_text())
     for key in RESUME_KEYS:
-        if key in run.spec_keys and saved.get(key) != run.train.get(key):
+        if key in run.spec_keys and resume_value(key, saved.get(key)) != resume_value(key, run.train.get(key)):
             raise SpecError(f"{path}: this run directory holds a run with {key}={json.dumps(saved.get(key))}, the spec "
                             f"asks for {key}={json.dumps(run.train.get(key))}; choose another --out (or the spec it was run with)")
     done = run_state(run).epochs_done

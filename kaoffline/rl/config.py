@@ -3,6 +3,7 @@ command line parses fast)."""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, fields
 
 from kaoffline.credit import STRATEGY_NAMES, CreditConfig, strategy
@@ -23,6 +24,14 @@ RESUME_KEYS = ("env_id", "zone", "ca", "her", "mode", "workers", "seed", "datase
                "learner_threads",
                # the replay keeps rewards and key actions worked out with these
                "distribution_length", "offset_length", "min_nominations")
+
+
+def resume_value(key: str, value):
+    """A RESUME_KEYS setting as a resume compares it: a path by the file it names (`runs/p`,
+    `./runs/p/` and its absolute path are one predictor), anything else as it is."""
+    if key not in ("predictor", "datasets") or value is None:
+        return value
+    return [os.path.realpath(v) for v in value] if isinstance(value, list) else os.path.realpath(value)
 
 
 PRECISIONS = ("auto", "fp32", "bf16")

@@ -18,7 +18,7 @@ from kaoffline.data.atomic import atomic_dir
 from kaoffline.data.validate import read_json
 from kaoffline.policies.trained import POLICY_CONFIG, POLICY_WEIGHTS
 from kaoffline.rl.checkpoint import STATE_TREE, CheckpointError, load_replay, load_state, prune_replay_chunks, save_replay_chunk, save_state
-from kaoffline.rl.config import RESUME_KEYS, PolicyTrainConfig, TrainError
+from kaoffline.rl.config import RESUME_KEYS, PolicyTrainConfig, TrainError, resume_value
 from kaoffline.rl.progress import plot_curves, write_progress
 
 if TYPE_CHECKING:
@@ -55,7 +55,7 @@ def check_resumable(run: Path, cfg: PolicyTrainConfig, threads_auto: bool) -> No
         cfg.learner_threads = saved["learner_threads"]
         torch.set_num_threads(cfg.learner_threads)
     for key in RESUME_KEYS:
-        if saved.get(key) != asdict(cfg).get(key):
+        if resume_value(key, saved.get(key)) != resume_value(key, asdict(cfg).get(key)):
             raise TrainError(f"{run / 'config.json'}: this run directory holds a run with {key}={json.dumps(saved.get(key))}, "
                              f"the command has {key}={json.dumps(asdict(cfg).get(key))}; choose another --out")
 

@@ -154,3 +154,21 @@ def test_auto_precision_is_resolved_and_recorded(tmp_path):
     assert saved["precision"] == ("bf16" if native_bf16() else "fp32")
     second = train_policy(tiny(tmp_path / "run", epochs=2))       # auto again: the same run continues
     assert second["resumed_from_epoch"] == 1
+
+
+def test_resume_compares_paths_by_the_files_they_name(tmp_path, monkeypatch):
+    from dataclasses import asdict
+
+    from kaoffline.rl.config import TrainError
+    from kaoffline.rl.rundir import check_resumable
+
+    monkeypatch.chdir(tmp_path)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps(asdict(tiny(run, ca="ca1", predictor="runs/p", datasets=["data/d"]))))
+    # the same files spelled another way: the same run
+    check_resumable(run, tiny(run, ca="ca1", predictor="./runs/p/", datasets=[str(tmp_path / "data" / "d")]), False)
+    with pytest.raises(TrainError, match=r"config.json: this run directory holds a run with predictor=\"runs/p\""):
+        check_resumable(run, tiny(run, ca="ca1", predictor="runs/q", datasets=["data/d"]), False)
+    with pytest.raises(TrainError, match="datasets"):
+        check_resumable(run, tiny(run, ca="ca1", predictor="runs/p", datasets=["data/d", "data/e"]), False)

@@ -174,8 +174,10 @@ def guideline_table(runs: list[Run], finished: set[str], spec: dict, experiment:
     outcomes = _best_outcomes(runs, finished, experiment)
     rows = []
     for zone, win, lose in GUIDELINE:
-        if win not in e["methods"] or lose not in e["methods"] or (not zoned and zone == "far"):
+        if win not in e["methods"] or lose not in e["methods"]:
             continue
+        if (not zoned and zone == "far") or (zoned and e["zone"] != "all" and zone not in ("all", e["zone"])):
+            continue   # no goals of that zone here: far-zone FetchSlide tests the far claims only
         seeds = sorted(s for (m, s) in outcomes if m == win and (lose, s) in outcomes)
         a, b, per_seed = [], [], []
         for s in seeds:

@@ -134,6 +134,10 @@ def test_the_guideline_table_says_holds_reversed_not_separated_and_waiting(tmp_p
     push = parse_spec(SPEC.replace('env = "FetchSlide-v4"', 'env = "FetchPush-v4"'), "s.toml")
     table = guideline_table(list(plan_runs(push, tmp_path)), finished, push, "slide")
     assert "| all (EDAR, as near) | ca1 > none | 1 | 40 | +0.0 [" in table and "ca2 > ca1" not in table
+    # far-zone FetchSlide has no near goals: its table holds the far claims only
+    far = parse_spec(SPEC.replace('zone = "all"', 'zone = "far"').replace('methods = ["none", "ca1"]', 'methods = ["none", "ca1", "ca2"]'), "s.toml")
+    table = guideline_table(list(plan_runs(far, tmp_path / "far")), set(), far, "slide")
+    assert [line.split(" | ")[:2] for line in table.splitlines()[2:]] == [["| far", "ca2 > ca1"], ["| far", "ca2 > none"]]
 
 
 def test_moving_average_matches_its_definition():

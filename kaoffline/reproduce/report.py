@@ -216,12 +216,15 @@ def budget_section(runs: pd.DataFrame, spec: dict) -> str:
         if not len(mine):
             continue
         per_epoch = float((mine.wall_time_s / mine.epochs_done).mean())
+        # each run's own CPUs times its own speed: a run given more CPUs is faster, not dearer by their ratio
+        cpu_per_epoch = float((mine.wall_time_s / mine.epochs_done * mine.cpus).mean())
         n_runs = len(e["methods"]) * len(e["seeds"])
-        cpus = int(mine.cpus.max())
-        est.append([name, f"{per_epoch:.1f}", n_runs, cpus, f"{per_epoch * e['epochs'] * n_runs * cpus / 3600:.1f}",
-                    f"{per_epoch * e['epochs'] / 3600:.1f}"])
+        lo, hi = int(mine.cpus.min()), int(mine.cpus.max())
+        est.append([name, f"{per_epoch:.1f}", n_runs, str(lo) if lo == hi else f"{lo}-{hi}",
+                    f"{cpu_per_epoch * e['epochs'] * n_runs / 3600:.1f}", f"{per_epoch * e['epochs'] / 3600:.1f}"])
     if est:
-        text += ["", "Planning the whole grid at the speed measured here (s / epoch: mean over the runs that trained):", "",
+        text += ["", "Planning the whole grid at the speed measured here (means over the runs that trained: s / epoch, "
+                 "and CPU-seconds / epoch for the CPU-hours):", "",
                  md_table(["experiment", "s / epoch", "runs", "CPUs per run", "CPU-hours, all runs", "hours per run"], est)]
     return "\n".join(text)
 

@@ -140,6 +140,20 @@ def test_the_guideline_table_says_holds_reversed_not_separated_and_waiting(tmp_p
     assert [line.split(" | ")[:2] for line in table.splitlines()[2:]] == [["| far", "ca2 > ca1"], ["| far", "ca2 > none"]]
 
 
+def test_the_plan_weighs_each_run_by_its_own_cpus():
+    from kaoffline.reproduce.report import budget_section
+
+    spec = parse_spec(SPEC, "s.toml")   # slide: 2 methods x 2 seeds, 8 epochs
+    spec["experiments"]["slide"]["epochs"] = 200
+    runs = pd.DataFrame([{"run": "slide/none-s0", "experiment": "slide", "epochs": 200, "epochs_done": 100,
+                          "wall_time_s": 36000.0, "cpus": 2, "cpu_hours": 20.0},
+                         {"run": "slide/ca1-s0", "experiment": "slide", "epochs": 200, "epochs_done": 50,
+                          "wall_time_s": 9000.0, "cpus": 1, "cpu_hours": 2.5}])
+    # s / epoch 360 and 180: mean 270, 15.0 h a run; CPU-s / epoch 720 and 180: mean 450,
+    # x 200 epochs x 4 runs / 3600 = 100.0 CPU-hours (not 270 x 2 CPUs x 800 / 3600 = 120)
+    assert "| slide | 270.0 | 4 | 1-2 | 100.0 | 15.0 |" in budget_section(runs, spec)
+
+
 def test_moving_average_matches_its_definition():
     x = np.array([0, 1, 1, 0, 1.0])
     np.testing.assert_allclose(moving_average(x, 2), [0, 0.5, 1, 0.5, 0.5])

@@ -83,7 +83,7 @@ def check_resumable(run: Run) -> None:
     the driver before Ray starts, so that a changed setting is one line, not a failed trial.
     Settings the trainer resolves on the machine (precision `auto`, thread counts) are left to
     train_policy's own check in the trial."""
-    from kaoffline.rl.config import RESUME_KEYS, resume_value
+    from kaoffline.rl.config import RESUME_KEYS, resume_mismatch
 
     path = Path(run.dir) / "config.json"
     if not path.exists():
@@ -91,10 +91,10 @@ def check_resumable(run: Run) -> None:
             raise SpecError(f"{run.dir}: exists and is not a `ka train policy` run directory; choose another --out")
         return
     saved = json.loads(path.read_text())
-    for key in RESUME_KEYS:
-        if key in run.spec_keys and resume_value(key, saved.get(key)) != resume_value(key, run.train.get(key)):
-            raise SpecError(f"{path}: this run directory holds a run with {key}={json.dumps(saved.get(key))}, the spec "
-                            f"asks for {key}={json.dumps(run.train.get(key))}; choose another --out (or the spec it was run with)")
+    key = resume_mismatch(saved, run.train, [k for k in RESUME_KEYS if k in run.spec_keys])
+    if key:
+        raise SpecError(f"{path}: this run directory holds a run with {key}={json.dumps(saved.get(key))}, the spec "
+                        f"asks for {key}={json.dumps(run.train.get(key))}; choose another --out (or the spec it was run with)")
     done = run_state(run).epochs_done
     if done > run.epochs:   # the report would show its numbers under the smaller budget
         raise SpecError(f"{Path(run.dir) / 'progress.csv'}: {run.id} has trained {done} epochs, more than the {run.epochs} "

@@ -34,6 +34,12 @@ def resume_value(key: str, value):
     return [os.path.realpath(v) for v in value] if isinstance(value, list) else os.path.realpath(value)
 
 
+def resume_mismatch(saved: dict, now: dict, keys=RESUME_KEYS) -> str | None:
+    """The first of `keys` whose setting differs between a run directory's config.json and this
+    command (compared by resume_value), or None: the run can continue."""
+    return next((k for k in keys if resume_value(k, saved.get(k)) != resume_value(k, now.get(k))), None)
+
+
 PRECISIONS = ("auto", "fp32", "bf16")
 
 

@@ -18,7 +18,7 @@ from kaoffline.data.atomic import atomic_dir
 from kaoffline.data.validate import read_json
 from kaoffline.policies.trained import POLICY_CONFIG, POLICY_WEIGHTS
 from kaoffline.rl.checkpoint import STATE_TREE, CheckpointError, load_replay, load_state, prune_replay_chunks, save_replay_chunk, save_state
-from kaoffline.rl.config import RESUME_KEYS, PolicyTrainConfig, TrainError, resume_value
+from kaoffline.rl.config import PolicyTrainConfig, TrainError, resume_mismatch
 from kaoffline.rl.progress import plot_curves, write_progress
 
 if TYPE_CHECKING:
@@ -54,10 +54,11 @@ def check_resumable(run: Path, cfg: PolicyTrainConfig, threads_auto: bool) -> No
         # `--learner-threads 0` continues with the run's own count, whatever the cores here: the same bits
         cfg.learner_threads = saved["learner_threads"]
         torch.set_num_threads(cfg.learner_threads)
-    for key in RESUME_KEYS:
-        if resume_value(key, saved.get(key)) != resume_value(key, asdict(cfg).get(key)):
-            raise TrainError(f"{run / 'config.json'}: this run directory holds a run with {key}={json.dumps(saved.get(key))}, "
-                             f"the command has {key}={json.dumps(asdict(cfg).get(key))}; choose another --out")
+    now = asdict(cfg)
+    key = resume_mismatch(saved, now)
+    if key:
+        raise TrainError(f"{run / 'config.json'}: this run directory holds a run with {key}={json.dumps(saved.get(key))}, "
+                         f"the command has {key}={json.dumps(now.get(key))}; choose another --out")
 
 
 def save_checkpoint(trainer: Trainer) -> None:

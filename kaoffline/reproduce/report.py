@@ -149,18 +149,20 @@ def zones_table(runs: pd.DataFrame, spec: dict, experiment: str) -> str:
     return md_table(["method", "near: mean +- std over seeds; pooled [95% interval] of episodes", "far"], rows)
 
 
-def _best_outcomes(runs: list[Run], finished: set[str], experiment: str) -> dict[tuple[str, int], tuple]:
-    """(method, seed) -> (goals, success) of each finished run's best-policy evaluation."""
+def best_episodes(runs: list[Run], finished: set[str], experiment: str) -> dict[tuple[str, int], tuple]:
+    """(method, seed) -> (goals, success, final distance) of each finished run's best-policy
+    evaluation, read once for the guideline table and the dot maps."""
     out = {}
     for r in runs:
         if r.experiment == experiment and r.id in finished:
             with np.load(eval_dir(r.dir, "best") / "episodes.npz") as z:
-                out[r.method, r.seed] = (z["goal"], z["success"].astype(bool))
+                out[r.method, r.seed] = (z["goal"], z["success"].astype(bool), z["final_distance"])
     return out
 
 
-def guideline_table(runs: list[Run], finished: set[str], spec: dict, experiment: str) -> str | None:
-    """Each claim of GUIDELINE this experiment can test, on the best policies' evaluation episodes:
+def guideline_table(episodes: dict[tuple[str, int], tuple], spec: dict, experiment: str) -> str | None:
+    """Each claim of GUIDELINE this experiment can test, on the best policies' evaluation episodes
+    (`best_episodes`):
     the paired success difference (the same goals for every run; the seeds both methods finished
     pooled), its 95% interval, and whether the claim holds, is reversed or is not separated. An
     environment without zones (FetchPush) gets the near claims on all its goals: the paper counts
@@ -171,17 +173,16 @@ def guideline_table(runs: list[Run], finished: set[str], spec: dict, experiment:
 
     e = spec["experiments"][experiment]
     zoned = e["env"] in ZONED_ENV_IDS
-    outcomes = _best_outcomes(runs, finished, experiment)
     rows = []
     for zone, win, lose in GUIDELINE:
         if win not in e["methods"] or lose not in e["methods"]:
             continue
         if (not zoned and zone == "far") or (zoned and e["zone"] != "all" and zone not in ("all", e["zone"])):
             continue   # no goals of that zone here: far-zone FetchSlide tests the far claims only
-        seeds = sorted(s for (m, s) in outcomes if m == win and (lose, s) in outcomes)
+        seeds = sorted(s for (m, s) in episodes if m == win and (lose, s) in episodes)
         a, b, per_seed = [], [], []
         for s in seeds:
-            (goals, sa), (goals_b, sb) = outcomes[win, s], outcomes[lose, s]
+            (goals, sa, _), (goals_b, sb, _) = episodes[win, s], episodes[lose, s]
             if not np.array_equal(goals, goals_b):
                 raise ValueError(f"{experiment} {win}-s{s} and {lose}-s{s}: evaluated on different goals, so not paired")
             keep = np.ones(len(sa), bool) if zone == "all" or not zoned else goal_zone(goals) == zone
@@ -271,23 +272,19 @@ def plot_curves(runs: list[Run], spec: dict, experiment: str, path: Path) -> int
     return w
 
 
-def plot_episodes(runs: list[Run], finished: set[str], experiment: str, method: str, folder: Path) -> list[str]:
+def plot_episodes(episodes: dict[tuple[str, int], tuple], experiment: str, method: str, folder: Path) -> list[str]:
     """Dot maps of the best policy's evaluation goals (the lowest finished seed) and the failures'
     final distances (every finished seed pooled): the paper's Figs. 16-17."""
     from kaoffline.evaluate.plots import save_distance_histogram, save_dot_maps
 
-    mine = sorted((r for r in runs if r.experiment == experiment and r.method == method and r.id in finished),
-                  key=lambda r: r.seed)
-    episodes = []
-    for r in mine:
-        with np.load(eval_dir(r.dir, "best") / "episodes.npz") as z:
-            episodes.append((r.seed, z["goal"], z["success"].astype(bool), z["final_distance"]))
-    if not episodes:
+    seeds = sorted(s for (m, s) in episodes if m == method)
+    if not seeds:
         return []
-    seed, goals, success, _ = episodes[0]
-    save_dot_maps(goals, success, folder / f"dot-maps-{method}.png", f"{experiment} {method} s{seed}")
-    save_distance_histogram(np.concatenate([e[3] for e in episodes]), np.concatenate([e[2] for e in episodes]),
-                            folder / f"failure-distance-{method}.png", f"{experiment} {method} ({len(episodes)} seeds)")
+    goals, success, _ = episodes[method, seeds[0]]
+    save_dot_maps(goals, success, folder / f"dot-maps-{method}.png", f"{experiment} {method} s{seeds[0]}")
+    mine = [episodes[method, s] for s in seeds]
+    save_distance_histogram(np.concatenate([e[2] for e in mine]), np.concatenate([e[1] for e in mine]),
+                            folder / f"failure-distance-{method}.png", f"{experiment} {method} ({len(seeds)} seeds)")
     return [f"dot-maps-{method}.png", f"failure-distance-{method}.png"]
 
 
@@ -326,7 +323,8 @@ def write_report(spec: dict, runs: list[Run], out: str | Path, spec_path: str) -
         if e["env"] in ZONED_ENV_IDS:
             md += ["Per-zone success of the best policies (near: goals within the arm's reach):", "",
                    zones_table(table, spec, name), ""]
-        guideline = guideline_table(runs, finished, spec, name)
+        episodes = best_episodes(runs, finished, name)
+        guideline = guideline_table(episodes, spec, name)
         if guideline:
             md += ["The paper's guideline checked on the best policies: CA_1 wins within the arm's reach, CA_2 "
                    "beyond it, switching by zone wins overall. Differences in success points, paired by goal "
@@ -334,7 +332,7 @@ def write_report(spec: dict, runs: list[Run], out: str | Path, spec_path: str) -
                    "is over episodes, so seed-to-seed spread is not in it (the per-seed column shows it).", "",
                    guideline, ""]
         for method in e["methods"]:
-            pictures = plot_episodes(runs, finished, name, method, folder)
+            pictures = plot_episodes(episodes, name, method, folder)
             if pictures:
                 md += [f"{method}: " + " ".join(f"![{p}]({name}/{p})" for p in pictures), ""]
     md += ["## Budget", "", budget_section(table, spec) if len(table) else "no runs", ""]

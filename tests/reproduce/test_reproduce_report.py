@@ -108,7 +108,7 @@ def test_report_of_finished_and_partial_runs(tmp_path):
 
 
 def test_the_guideline_table_says_holds_reversed_not_separated_and_waiting(tmp_path):
-    from kaoffline.reproduce.report import guideline_table
+    from kaoffline.reproduce.report import best_episodes, guideline_table
 
     spec = parse_spec(SPEC.replace('methods = ["none", "ca1"]', 'methods = ["none", "ca1", "ca2", "zone"]'), "s.toml")
     runs = {r.id: r for r in plan_runs(spec, tmp_path)}
@@ -117,7 +117,7 @@ def test_the_guideline_table_says_holds_reversed_not_separated_and_waiting(tmp_p
     fake_run(runs["slide/ca1-s0"], 8, near_far(17, 3))
     fake_run(runs["slide/ca2-s0"], 8, near_far(8, 16))
     finished = {"slide/none-s0", "slide/ca1-s0", "slide/ca2-s0"}
-    rows = {line.split(" | ")[1]: line for line in guideline_table(list(runs.values()), finished, spec, "slide").splitlines()[2:]}
+    rows = {line.split(" | ")[1]: line for line in guideline_table(best_episodes(list(runs.values()), finished, "slide"), spec, "slide").splitlines()[2:]}
     # near, ca1 against ca2: 9 discordant pairs for ca1, none against it: +45 points
     assert rows["ca1 > ca2"].startswith("| near | ca1 > ca2 | 1 | 20 | +45.0 [") and rows["ca1 > ca2"].endswith("| holds |")
     # near, ca1 17 against none 18 (ca1's successes are a subset of none's): -5 [-14.6, +4.6]
@@ -128,15 +128,15 @@ def test_the_guideline_table_says_holds_reversed_not_separated_and_waiting(tmp_p
     # a claim the other way round reads "reversed": ca2's near success against ca1's
     fake_run(runs["slide/zone-s0"], 8, near_far(8, 3))
     finished.add("slide/zone-s0")
-    rows = {line.split(" | ")[1]: line for line in guideline_table(list(runs.values()), finished, spec, "slide").splitlines()[2:]}
+    rows = {line.split(" | ")[1]: line for line in guideline_table(best_episodes(list(runs.values()), finished, "slide"), spec, "slide").splitlines()[2:]}
     assert rows["zone > none"].endswith("| reversed |") and rows["zone > ca2"].endswith("| reversed |")
     # FetchPush has no zones: the near claims on all 40 goals, no far claims
     push = parse_spec(SPEC.replace('env = "FetchSlide-v4"', 'env = "FetchPush-v4"'), "s.toml")
-    table = guideline_table(list(plan_runs(push, tmp_path)), finished, push, "slide")
+    table = guideline_table(best_episodes(list(plan_runs(push, tmp_path)), finished, "slide"), push, "slide")
     assert "| all (EDAR, as near) | ca1 > none | 1 | 40 | +0.0 [" in table and "ca2 > ca1" not in table
     # far-zone FetchSlide has no near goals: its table holds the far claims only
     far = parse_spec(SPEC.replace('zone = "all"', 'zone = "far"').replace('methods = ["none", "ca1"]', 'methods = ["none", "ca1", "ca2"]'), "s.toml")
-    table = guideline_table(list(plan_runs(far, tmp_path / "far")), set(), far, "slide")
+    table = guideline_table({}, far, "slide")
     assert [line.split(" | ")[:2] for line in table.splitlines()[2:]] == [["| far", "ca2 > ca1"], ["| far", "ca2 > none"]]
 
 

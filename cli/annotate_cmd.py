@@ -47,6 +47,7 @@ def run(args) -> int:
 
     from kaoffline.cli.progress import LazyBar
     from kaoffline.annotate import annotate_dataset
+    from kaoffline.data.card import accuracy_phrases
 
     bar = LazyBar(TextColumn("decisive steps"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                   total=0, disable=args.no_progress)
@@ -58,21 +59,8 @@ def run(args) -> int:
         s = r[v]
         line = (f"  {v:5s} goal: {s['successful_episodes']} successful episodes ({s['successful_from_start']} from the "
                 f"first step), {s['key_actions']} key actions")
-        acc = s.get("key_action_accuracy")
-        if acc and acc["episodes"]:
-            line += (f"; of {acc['episodes']} that reach the goal and touch the object, key action within "
-                     f"+-{acc['tolerance_steps']} step of the last contact in "
-                     f"{acc['within_tolerance']}/{acc['episodes']} ({acc['accuracy']:.1%}), inside the contact span "
-                     f"in {acc['within_contact_span']} ({acc['span_accuracy']:.1%})")
-        print(line)
-        dec = s.get("decisive_accuracy")
-        if dec and dec["with_key_action"]:
-            line = (f"        against the decisive step ({dec['episodes']} episodes, {dec['with_key_action']} with a key "
-                    f"action): exactly on it {dec['exact']} ({dec['exact_share']:.1%}), within +-{dec['tolerance_steps']} "
-                    f"{dec['within_tolerance']} ({dec['accuracy']:.1%})")
-            c = dec.get("contact")
-            if c and c["episodes"]:
-                line += (f"; decisive step within +-{dec['tolerance_steps']} of the last contact in "
-                         f"{c['decisive_within_last_contact']}/{c['episodes']} ({c['agreement']:.1%})")
-            print(line)
+        contact, decisive = accuracy_phrases(s, dcfg.continuation)
+        print(line + (f"; {contact}" if contact else ""))
+        if decisive:
+            print(f"        {decisive}")
     return 0

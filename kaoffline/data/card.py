@@ -43,6 +43,29 @@ def _pct(k: int, n: int) -> str:
     return f"{k} ({k / n:.1%})" if n else str(k)
 
 
+def accuracy_phrases(summary: dict, continuation: str | None = None) -> tuple[str | None, str | None]:
+    """The key-action summary of one goal variant (`annotation.summary.<v>` in meta/kaoffline.json)
+    in words, for the terminal and the card alike: (against the last contact, against the decisive
+    step, found with that `continuation`); None where the annotation has no such episodes."""
+    acc, dec = summary.get("key_action_accuracy"), summary.get("decisive_accuracy")
+    contact = decisive = None
+    if acc and acc.get("accuracy") is not None:
+        contact = (f"of {acc['episodes']} successful episodes that touch the object, key action within "
+                   f"+-{acc['tolerance_steps']} step of the last contact in {acc['within_tolerance']} "
+                   f"({acc['accuracy']:.1%}), inside the contact span in {acc['within_contact_span']} "
+                   f"({acc['span_accuracy']:.1%})")
+    if dec and dec.get("accuracy") is not None:
+        how = f"`{continuation}` continuation, " if continuation else ""
+        decisive = (f"against the decisive step ({how}{dec['episodes']} episodes, {dec['with_key_action']} with a key "
+                    f"action): exactly on it {dec['exact']} ({dec['exact_share']:.1%}), within "
+                    f"+-{dec['tolerance_steps']} {dec['within_tolerance']} ({dec['accuracy']:.1%})")
+        c = dec.get("contact") or {}
+        if c.get("agreement") is not None:
+            decisive += (f"; decisive step within +-{dec['tolerance_steps']} of the last contact in "
+                         f"{c['decisive_within_last_contact']}/{c['episodes']} ({c['agreement']:.1%})")
+    return contact, decisive
+
+
 def dataset_card(root: Path, repo_id: str | None = None, strict: bool = True) -> str:
     """The card's text; `strict=False` (a writer's card of what it was just given) shows the provenance's
     values as they are, where a reader refuses those of the wrong type."""
@@ -89,18 +112,8 @@ def dataset_card(root: Path, repo_id: str | None = None, strict: bool = True) ->
                 continue
             line = (f"- goal variant `{v}`: {s['successful_episodes']} successful episodes, "
                     f"{counts.get(f'key_actions_{v}', s['key_actions'])} key actions")
-            acc = s.get("key_action_accuracy")
-            if acc and acc.get("accuracy") is not None:
-                line += (f"; key action within +-{acc['tolerance_steps']} step of the last contact in "
-                         f"{acc['accuracy']:.1%} of {acc['episodes']} episodes (inside the contact span: {acc['span_accuracy']:.1%})")
-            dec = s.get("decisive_accuracy")
-            if dec and dec.get("accuracy") is not None:
-                line += (f"; against the decisive step (`{ann.get('decisive', {}).get('continuation', '?')}` continuation, "
-                         f"{dec['with_key_action']} episodes): exactly on it {dec['exact_share']:.1%}, within "
-                         f"+-{dec['tolerance_steps']} {dec['accuracy']:.1%}")
-                c = dec.get("contact") or {}
-                if c.get("agreement") is not None:
-                    line += f"; decisive step within +-{dec['tolerance_steps']} of the last contact in {c['agreement']:.1%}"
+            phrases = accuracy_phrases(s, ann.get("decisive", {}).get("continuation", "?"))
+            line += "".join(f"; {phrase}" for phrase in phrases if phrase)
             lines.append(line)
     lines += ["", "## Features", "", "| feature | dtype | shape |", "| --- | --- | --- |"]
     lines += [f"| `{k}` | {v['dtype']} | {tuple(v['shape'])} |" for k, v in info["features"].items()]

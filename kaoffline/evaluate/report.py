@@ -29,7 +29,7 @@ def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], d
     if budget:
         lines += [f"Budget: {budget}. The numbers are what this budget gives; they are not the paper's.", ""]
     if dataset:
-        from kaoffline.data.card import dataset_counts
+        from kaoffline.data.card import accuracy_phrases, dataset_counts
         from kaoffline.evaluate import figures
 
         ds = figures.load_annotated(dataset)
@@ -37,10 +37,9 @@ def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], d
         lines += ["## Annotated dataset", "", f"`{dataset}`: {counts['episodes']} episodes, strategy "
                   f"`{ds['annotation']['strategy']}`, key actions: {counts.get('key_actions_orig', 0)} (episode goal), "
                   f"{counts.get('key_actions_final', 0)} (final goal)."]
-        acc = ds["annotation"].get("summary", {}).get("orig", {}).get("key_action_accuracy")
-        if acc and acc.get("accuracy") is not None:
-            lines += [f"Key action within +-1 step of the last gripper-object contact: {acc['accuracy']:.1%} of "
-                      f"{acc['episodes']} successful episodes (inside the contact span: {acc['span_accuracy']:.1%})."]
+        contact, _ = accuracy_phrases(ds["annotation"].get("summary", {}).get("orig", {}))
+        if contact:
+            lines += [f"Key actions, episode goal: {contact}."]
         keyed = figures.successful_episodes(ds)
         if len(keyed):
             plt = pyplot()

@@ -73,3 +73,24 @@ def test_info_on_datasets_runs_and_other_things(tmp_path):
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "not a kaoffline" in r.stderr
     r = ka("card", tmp_path / "junk", check=False)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_accuracy_phrases_from_a_hand_written_summary():
+    from kaoffline.data.card import accuracy_phrases
+
+    # 8 successful episodes touch the object; 6 keys within +-1 of the last contact, 7 inside the span
+    acc = {"episodes": 8, "within_tolerance": 6, "accuracy": 0.75, "tolerance_steps": 1,
+           "within_contact_span": 7, "span_accuracy": 0.875}
+    dec = {"episodes": 5, "with_key_action": 4, "tolerance_steps": 1, "exact": 1, "exact_share": 0.25,
+           "within_tolerance": 3, "accuracy": 0.75, "contact": {"episodes": 5, "decisive_within_last_contact": 4,
+                                                                  "agreement": 0.8}}
+    contact, decisive = accuracy_phrases({"key_action_accuracy": acc, "decisive_accuracy": dec}, "hold")
+    assert contact == ("of 8 successful episodes that touch the object, key action within +-1 step of the last "
+                       "contact in 6 (75.0%), inside the contact span in 7 (87.5%)")
+    assert decisive == ("against the decisive step (`hold` continuation, 5 episodes, 4 with a key action): exactly "
+                        "on it 1 (25.0%), within +-1 3 (75.0%); decisive step within +-1 of the last contact in "
+                        "4/5 (80.0%)")
+    # nothing to score (no successful episode touched the object): no phrase, not "0 of 0"
+    empty = {"episodes": 0, "within_tolerance": 0, "accuracy": None, "tolerance_steps": 1,
+             "within_contact_span": 0, "span_accuracy": None}
+    assert accuracy_phrases({"key_action_accuracy": empty}) == (None, None)

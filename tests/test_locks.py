@@ -115,14 +115,17 @@ def test_reentrant_in_the_holding_thread_refused_in_another(tmp_path):
 
 def test_wait_s_waits_for_a_holder_that_finishes(tmp_path):
     target = tmp_path / "d"
-    holder = hold(target, hold_s=1.5)
+    # the holder's sleep starts after `before` (it is measured before the holder exists), so it lets
+    # go no sooner than before + 3 s; timing from after hold() returns would race the holder's clock
+    before = time.monotonic()
+    holder = hold(target, hold_s=3)
     t0 = time.monotonic()
     with pytest.raises(WriterBusy):
         with writer_lock(target, wait_s=0.3):
             pass
-    assert 0.3 <= time.monotonic() - t0 < 1.3
+    assert 0.3 <= time.monotonic() - t0 < 2.0   # gave up after wait_s, not when the holder let go
     with writer_lock(target, wait_s=30) as path:
-        assert time.monotonic() - t0 >= 1.5   # not before the holder let go
+        assert time.monotonic() - before >= 3   # not before the holder let go
         assert json.loads(path.read_text())["pid"] == os.getpid()
     assert holder.wait(timeout=30) == 0
 

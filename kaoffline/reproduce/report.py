@@ -42,12 +42,14 @@ def curve_window(epochs: int) -> int:
 
 def _cpus(run: Run) -> int:
     """The CPUs the run was given: the rollout processes its config.json records (the driver sets
-    them to the trial's CPUs), else one per worker."""
+    them to the trial's CPUs; config.json is written by the first invocation, so a run continued
+    with another `trial_cpus` keeps its first count), else what the spec asks for (`trial_cpus`,
+    else one per worker; the driver caps it at the cores)."""
     import json
 
     path = Path(run.dir) / "config.json"
     procs = json.loads(path.read_text()).get("rollout_procs", 0) if path.exists() else 0
-    return procs or run.workers
+    return procs or run.trial_cpus or run.workers
 
 
 def gather(runs: list[Run]) -> pd.DataFrame:
@@ -210,7 +212,8 @@ def budget_section(runs: pd.DataFrame, spec: dict) -> str:
             for r in runs.itertuples()]
     text = [md_table(["run", "epochs", "training wall time", "s / epoch", "CPUs", "CPU-hours"], rows), ""]
     text.append(f"Total so far: {runs.cpu_hours.sum():.2f} CPU-hours of training over {int((runs.epochs_done > 0).sum())} "
-                "runs (the evaluations and predictor builds come on top; CPU-hours = wall time x the CPUs Tune gave the run).")
+                "runs (the evaluations and predictor builds come on top; CPU-hours = wall time x the CPUs Tune gave the run's "
+                "first invocation: a run continued with fewer CPUs is overcounted).")
     est = []
     for name, e in spec["experiments"].items():
         mine = runs[(runs.experiment == name) & (runs.epochs_done > 0)]

@@ -179,3 +179,16 @@ def test_a_budget_below_what_a_run_trained_is_refused(tmp_path):
     short = {r.id: r for r in plan_runs(parse_spec(SPEC.replace("epochs = 8", "epochs = 5"), "s.toml"), tmp_path)}
     with pytest.raises(SpecError, match="trained 8 epochs, more than the 5 asked"):
         check_resumable(short["slide/none-s0"])
+
+
+def test_a_run_not_started_counts_the_cpus_its_spec_asks_for(tmp_path):
+    from kaoffline.reproduce.report import gather
+
+    # 4 workers: one CPU each without trial_cpus; trial_cpus = 1 asks for one in all
+    for text, cpus in ((SPEC, 4), (SPEC.replace("workers = 4", "workers = 4\ntrial_cpus = 1"), 1)):
+        runs = list(plan_runs(parse_spec(text, "s.toml"), tmp_path / str(cpus)))
+        table = gather(runs)
+        assert set(table.cpus) == {cpus} and set(table.cpu_hours) == {0.0}
+    # once trained, the count its config.json records (the CPUs Tune gave its first invocation)
+    fake_run(runs[0], 2, None)
+    assert gather(runs[:1]).cpus.iloc[0] == 2

@@ -14,6 +14,23 @@ from kaoffline.data import frames_to_episodes, read_frames, read_provenance
 from kaoffline.envs import compute_reward
 
 
+FLUSH_WAIT_S = 300   # generous: the first flush of a loaded machine's child can take minutes
+
+
+def wait_for_flush(proc: subprocess.Popen, out: Path, n_files: int, timeout: float = FLUSH_WAIT_S) -> None:
+    """Wait until `out` holds `n_files` parquet files; fail (and end the child) if it does not in time,
+    rather than signal a child that has written nothing yet."""
+    deadline = time.monotonic() + timeout
+    while len(list((out / "data").glob("*/*.parquet"))) < n_files:
+        if proc.poll() is not None:
+            pytest.fail(f"collect exited (code {proc.returncode}) before writing {n_files} parquet file(s) under {out / 'data'}")
+        if time.monotonic() > deadline:
+            proc.kill()
+            proc.wait()
+            pytest.fail(f"no flush within {timeout:.0f} s: fewer than {n_files} parquet file(s) under {out / 'data'}")
+        time.sleep(0.02)
+
+
 @pytest.fixture(scope="module")
 def push_dataset(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("collect") / "push"
@@ -92,9 +109,7 @@ def test_kill_9_then_resume_gives_exactly_n_whole_episodes(tmp_path):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen([sys.executable, "-m", "kaoffline.cli.main", *map(str, args)], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 60
-    while time.time() < deadline and len(list((out / "data").glob("*/*.parquet"))) < 2:
-        time.sleep(0.02)
+    wait_for_flush(proc, out, 2)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     partial = load_lerobot(out)
@@ -118,9 +133,7 @@ def test_ctrl_c_keeps_every_completed_episode_then_resume(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "kaoffline.cli.main", *map(str, args)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    deadline = time.time() + 60
-    while time.time() < deadline and not list((out / "data").glob("*/*.parquet")):
-        time.sleep(0.02)
+    wait_for_flush(proc, out, 1)
     time.sleep(0.3)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)

@@ -16,7 +16,8 @@ from kaoffline.credit import (
     assign,
     assign_ca1,
     assign_ca2,
-    assign_zone,
+    ca1_steps,
+    ca2_steps,
     detect_key_action,
     register,
     strategy,
@@ -45,25 +46,58 @@ def test_each_entry_equals_the_single_episode_reference(name, offset):
     e, t_len = 40, 12
     rewards = np.where(rng.random((e, t_len)) < 0.3, 0.0, -1.0).astype(np.float32)
     keys = rng.integers(-1, t_len, e)
-    # goals on both sides of FetchSlide's reach (x = reach_x(y) is the boundary)
+    # goals on both sides of FetchSlide's reach (x = reach_x(y) is the boundary): near iff side < 0
     y = rng.uniform(0.5, 1.0, e)
-    x = reach_x(y) + rng.choice([-0.05, 0.05], e)
+    side = rng.choice([-0.05, 0.05], e)
+    near = side < 0
+    assert near.any() and (~near).any() and (keys >= 0).any() and (keys < 0).any()
+    x = reach_x(y) + side
     goals = np.broadcast_to(np.stack([x, y, np.full(e, 0.42)], -1)[:, None, :], (e, t_len, 3))
     out, credited = assign(rewards, keys, goals, CreditConfig(strategy=name, distribution_length=3, offset_length=offset))
     assert out.dtype == np.float32 and credited.dtype == bool
     for n in range(e):
         k = int(keys[n])
-        if name == "none" or k < 0:
-            expected = rewards[n]
-        elif name == "ca1":
-            expected = assign_ca1(rewards[n], k, 3)
-        elif name == "ca2":
-            expected = assign_ca2(rewards[n], k, offset)
+        use = "none" if name == "none" or k < 0 else name
+        if use == "zone":
+            use = "ca1" if near[n] else "ca2"
+        if use == "none":
+            expected, steps = rewards[n], []
+        elif use == "ca1":
+            expected, steps = assign_ca1(rewards[n], k, 3), ca1_steps(k, 3).tolist()
         else:
-            expected = assign_zone(rewards[n], k, goals[n, 0], 3, offset)
+            expected, steps = assign_ca2(rewards[n], k, offset), ca2_steps(rewards[n], k, offset).tolist()
         np.testing.assert_array_equal(out[n], expected, err_msg=f"{name} episode {n}")
-    if name == "none":
-        assert not credited.any()
+        assert np.flatnonzero(credited[n]).tolist() == steps, f"{name} episode {n}"
+
+
+# Four episodes of T = 6, r = [-1, -1, -1, -1, -1, 0] (first success f = 5), D = 3, at FetchSlide's
+# reach boundary reach_x(0.75) = 1.4263 (a measured knot: np.interp returns it exactly). By hand:
+#  0: near (x = 1.2), key 3 -> CA_1: actions 3, 2, 1 get 0, -1/3, -2/3
+#  1: far (x = 1.4264), key 3 -> CA_2: actions 3 .. f-1 = 3, 4 get 0; O = 1: action 3 only
+#  2: far, no key -> unchanged, nothing credited
+#  3: near (x = 1.4263: on the boundary, x <= reach_x(y) is near), key 1 -> CA_1: actions 1, 0 get 0, -1/3
+ZONE_X = [1.2, 1.4264, 1.6, 1.4263]
+ZONE_KEYS = [3, 3, -1, 1]
+ZONE_HAND = {  # offset_length: (rewards, credited) of the four episodes
+    None: ([[-1, -2 / 3, -1 / 3, 0, -1, 0], [-1, -1, -1, 0, 0, 0], [-1, -1, -1, -1, -1, 0], [-1 / 3, 0, -1, -1, -1, 0]],
+           [[0, 1, 1, 1, 0, 0], [0, 0, 0, 1, 1, 0], [0, 0, 0, 0, 0, 0], [1, 1, 0, 0, 0, 0]]),
+    1: ([[-1, -2 / 3, -1 / 3, 0, -1, 0], [-1, -1, -1, 0, -1, 0], [-1, -1, -1, -1, -1, 0], [-1 / 3, 0, -1, -1, -1, 0]],
+        [[0, 1, 1, 1, 0, 0], [0, 0, 0, 1, 0, 0], [0, 0, 0, 0, 0, 0], [1, 1, 0, 0, 0, 0]]),
+}
+
+
+@pytest.mark.parametrize("offset", [None, 1])
+def test_zone_by_hand_near_rows_are_ca1_far_rows_ca2(offset):
+    assert reach_x(0.75) == 1.4263
+    rewards = np.tile(np.array([-1, -1, -1, -1, -1, 0], np.float32), (4, 1))
+    goals = np.zeros((4, 6, 3))
+    goals[..., 0] = np.array(ZONE_X)[:, None]
+    goals[..., 1], goals[..., 2] = 0.75, 0.42
+    out, credited = assign(rewards, np.array(ZONE_KEYS), goals,
+                           CreditConfig(strategy="zone", distribution_length=3, offset_length=offset))
+    hand_rewards, hand_credited = ZONE_HAND[offset]
+    np.testing.assert_allclose(out, hand_rewards, rtol=0, atol=1e-7)
+    assert credited.astype(int).tolist() == hand_credited
 
 
 @pytest.mark.parametrize("kw, words", [
@@ -140,10 +174,11 @@ def test_a_registered_strategy_annotates(toy):
     for n in range(e):
         r = rewards[n, :, 0].copy()
         k = detect_key_action(tables[n], (r == 0).astype(np.float32), 1) if n < 3 else None
+        assert (k is not None) == (n < 3)    # min_nominations = 1: every successful episode has a key
         if k is not None:
             r[k] = 0.0
         np.testing.assert_array_equal(cols["annotation.orig.reward"][n, :, 0], r)
-    assert summary["orig"]["successful_episodes"] == 3
+    assert summary["orig"]["successful_episodes"] == 3 and summary["orig"]["key_actions"] == 3
 
 
 # One episode of T = 6 on a line; goal x = 0.6 = ag[3]: r = [-1, -1, 0, 0, 0, 0]. The predictor's

@@ -2,6 +2,7 @@ import numpy as np
 
 from fake_env import T, fake_episodes
 from kaoffline.annotate import AnnotateConfig
+from kaoffline.credit import assign_ca1
 from kaoffline.envs import compute_reward
 from kaoffline.rl import contract_to_rows, lookup_rewards, predicted_rewards, sample_her_transitions, variant_rewards
 from kaoffline.rl.replay import UNKNOWN_KEY, EpisodeReplay
@@ -16,19 +17,63 @@ def step_predictor(states, goals, actions):
     return np.broadcast_to((np.arange(t_len) >= 3).astype(np.float32)[None, :, None], (e, t_len, P)).copy()
 
 
+def step_key(successes):
+    """The key action of `step_predictor`'s table, by hand from eq. 1 (P = 5): dP[t, j] = table[t, j]
+    - table[t-1, j+1] is 1 at t = 3 (j <= 3) and 0 elsewhere, so a success i nominates 3 when input 3
+    predicts it (3 <= i <= 3 + 3: dP_{3, i} = 1 needs j = i - 3 <= P - 2) and itself otherwise (all
+    zeros, ties to the later t); the key is the most nominated, ties to the later; min_nominations 1."""
+    votes = {}
+    for i in successes:
+        c = 3 if 3 <= i <= 6 else i
+        votes[c] = votes.get(c, 0) + 1
+    return max(votes, key=lambda t: (votes[t], t)) if votes else None
+
+
+# Rows of fake_episodes(40, seed=5) worked by hand (CA_1, D = 3: R = 0, -1/3, -2/3 to k, k-1, k-2;
+# a reward already 0 stays): (variant, episode, its success steps, key, rewards after credit)
+VARIANT_HAND = [
+    # successes 2..6: 2 nominates 2, 3..6 nominate 3 (4 votes): key 3; 3 and 2 are already 0, 1 gets -2/3
+    ("orig", 0, [2, 3, 4, 5, 6], 3, [-1, -2 / 3, 0, 0, 0, 0, 0, -1, -1, -1]),
+    # one success at 1: key 1 (1 vote); 1 stays 0, 0 gets -1/3 (the window stops at the start)
+    ("orig", 1, [1], 1, [-1 / 3, 0, -1, -1, -1, -1, -1, -1, -1, -1]),
+    # successes 5 (nominates 3) and 7 (nominates 7): one vote each, the later 7; 6 gets -1/3, 5 stays 0
+    ("orig", 15, [5, 7], 7, [-1, -1, -1, -1, -1, 0, -1 / 3, 0, -1, -1]),
+    # final goal = ag[T]: only the last step succeeds; key 9, 8 gets -1/3, 7 gets -2/3
+    ("final", 3, [9], 9, [-1, -1, -1, -1, -1, -1, -1, -2 / 3, -1 / 3, 0]),
+    # successes 0, 9 nominate themselves: key 9; 8 gets -1/3, 7 gets -2/3
+    ("final", 0, [0, 9], 9, [0, -1, -1, -1, -1, -1, -1, -2 / 3, -1 / 3, 0]),
+]
+
+
 def test_variant_rewards_credit_only_successful_episodes():
     ep = fake_episodes(40, seed=5)
     cfg = AnnotateConfig(strategy="ca1", distribution_length=3, min_nominations=1)
     r_orig, r_final = variant_rewards(ep, step_predictor, cfg)
+    assert r_orig.dtype == r_final.dtype == np.float32
     env_r = ep["next.reward"][..., 0]
+    # the final goal's sparse rewards, from the definition: 0 where ||ag[t+1] - ag[T]|| <= 0.05
+    ag2 = ep["next.observation.achieved_goal"].astype(np.float64)
+    fin_r = -(np.linalg.norm(ag2 - ag2[:, -1:], axis=-1) > 0.05).astype(np.float32)
+    assert (fin_r[:, -1] == 0).all()                                    # every episode succeeds under it
     failed = ~(env_r == 0).any(axis=1)
     assert failed.any() and (~failed).any()
     np.testing.assert_array_equal(r_orig[failed], env_r[failed])         # failed: untouched
-    changed = (r_orig != env_r).any(axis=1)
-    assert changed[~failed].any() and not changed[failed].any()
-    # under the final goal every episode succeeds at its last step at least
-    final_r = compute_reward(ep["next.observation.achieved_goal"], ep["next.observation.achieved_goal"][:, -1:])
-    assert (r_final != final_r).any()
+    keys = {"orig": [], "final": []}
+    for v, base, got in (("orig", env_r, r_orig), ("final", fin_r, r_final)):
+        for n in range(len(base)):
+            k = step_key(np.flatnonzero(base[n] == 0))
+            keys[v].append(k)
+            expected = base[n] if k is None else assign_ca1(base[n], k, 3)
+            np.testing.assert_array_equal(got[n], expected, err_msg=f"{v} episode {n}")
+    # both branches of the hand rule occur (key 3 from the table's step, a key nominating itself)
+    for v in keys:
+        found = [k for k in keys[v] if k is not None]
+        assert 3 in found and any(k != 3 for k in found), v
+    assert [k is None for k in keys["orig"]] == failed.tolist() and None not in keys["final"]
+    for v, n, successes, k, hand in VARIANT_HAND:
+        base, got = (env_r, r_orig) if v == "orig" else (fin_r, r_final)
+        assert np.flatnonzero(base[n] == 0).tolist() == successes and step_key(successes) == k, (v, n)
+        np.testing.assert_allclose(got[n], hand, rtol=0, atol=1e-7, err_msg=f"{v} episode {n}")
 
 
 def test_lookup_takes_the_variant_of_each_transition():

@@ -162,6 +162,31 @@ def best_episodes(runs: list[Run], finished: set[str], experiment: str) -> dict[
     return out
 
 
+def _paired(episodes: dict[tuple[str, int], tuple], experiment: str, win: str, lose: str,
+            keep=lambda goals: np.ones(len(goals), bool)):
+    """The paired success difference win - lose over the seeds both finished, on the goals `keep`
+    selects: (seeds, episodes, (d, lo, hi) in points or None, per-seed differences in points)."""
+    from kaoffline.evaluate.core import paired_difference
+
+    seeds = sorted(s for (m, s) in episodes if m == win and (lose, s) in episodes)
+    a, b, per_seed = [], [], []
+    for s in seeds:
+        (goals, sa, _), (goals_b, sb, _) = episodes[win, s], episodes[lose, s]
+        if not np.array_equal(goals, goals_b):
+            raise ValueError(f"{experiment} {win}-s{s} and {lose}-s{s}: evaluated on different goals, so not paired")
+        k = keep(goals)
+        a.append(sa[k])
+        b.append(sb[k])
+        per_seed.append(100 * paired_difference(sa[k], sb[k])[0])
+    n = sum(len(x) for x in a)
+    diff = tuple(100 * v for v in paired_difference(np.concatenate(a), np.concatenate(b))) if n else None
+    return seeds, n, diff, per_seed
+
+
+def _verdict(lo: float, hi: float) -> str:
+    return "holds" if lo > 0 else "reversed" if hi < 0 else "not separated"
+
+
 def guideline_table(episodes: dict[tuple[str, int], tuple], spec: dict, experiment: str) -> str | None:
     """Each claim of GUIDELINE this experiment can test, on the best policies' evaluation episodes
     (`best_episodes`):
@@ -171,7 +196,6 @@ def guideline_table(episodes: dict[tuple[str, int], tuple], spec: dict, experime
     it with the near zone, as a task where every action moves the object (EDAR)."""
     from kaoffline.envs import ZONED_ENV_IDS
     from kaoffline.envs.zones import goal_zone
-    from kaoffline.evaluate.core import paired_difference
 
     e = spec["experiments"][experiment]
     zoned = e["env"] in ZONED_ENV_IDS
@@ -181,29 +205,43 @@ def guideline_table(episodes: dict[tuple[str, int], tuple], spec: dict, experime
             continue
         if (not zoned and zone == "far") or (zoned and e["zone"] != "all" and zone not in ("all", e["zone"])):
             continue   # no goals of that zone here: far-zone FetchSlide tests the far claims only
-        seeds = sorted(s for (m, s) in episodes if m == win and (lose, s) in episodes)
-        a, b, per_seed = [], [], []
-        for s in seeds:
-            (goals, sa, _), (goals_b, sb, _) = episodes[win, s], episodes[lose, s]
-            if not np.array_equal(goals, goals_b):
-                raise ValueError(f"{experiment} {win}-s{s} and {lose}-s{s}: evaluated on different goals, so not paired")
-            keep = np.ones(len(sa), bool) if zone == "all" or not zoned else goal_zone(goals) == zone
-            a.append(sa[keep])
-            b.append(sb[keep])
-            per_seed.append(100 * paired_difference(sa[keep], sb[keep])[0])
+        keep = (lambda goals: goal_zone(goals) == zone) if zoned and zone != "all" else (lambda goals: np.ones(len(goals), bool))
+        seeds, n, diff, per_seed = _paired(episodes, experiment, win, lose, keep)
         label = zone if zoned else "all (EDAR, as near)"
-        n = sum(len(x) for x in a)
-        if not n:
+        if diff is None:
             rows.append([label, f"{win} > {lose}", 0, 0, "-", "-", "waiting for both runs"])
             continue
-        d, lo, hi = (100 * v for v in paired_difference(np.concatenate(a), np.concatenate(b)))
-        verdict = "holds" if lo > 0 else "reversed" if hi < 0 else "not separated"
+        d, lo, hi = diff
         rows.append([label, f"{win} > {lose}", len(seeds), n, f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]",
-                     ", ".join(f"{x:+.1f}" for x in per_seed), verdict])
+                     ", ".join(f"{x:+.1f}" for x in per_seed), _verdict(lo, hi)])
     if not rows:
         return None
     return md_table(["goals", "claim", "seeds", "paired episodes", "difference, points [95% interval]",
                      "per seed", "verdict"], rows)
+
+
+def paper_order_table(episodes: dict[tuple[str, int], tuple], spec: dict, experiment: str) -> str | None:
+    """Every pair of methods the paper has numbers for, ordered as its table orders them (the
+    higher mean first): its difference of means beside ours, paired by goal on all the
+    experiment's goals, and whether its order holds here, is reversed or is not separated."""
+    e = spec["experiments"][experiment]
+    paper = {m: v[0] for m, v in e.get("paper", {}).items() if m in e["methods"]}
+    rows = []
+    names = sorted(paper, key=lambda m: (-paper[m], e["methods"].index(m)))
+    for i, win in enumerate(names):
+        for lose in names[i + 1:]:
+            seeds, n, diff, per_seed = _paired(episodes, experiment, win, lose)
+            cells = [f"{win} > {lose}", f"{paper[win] - paper[lose]:+.2f}"]
+            if diff is None:
+                rows.append(cells + [0, 0, "-", "-", "waiting for both runs"])
+                continue
+            d, lo, hi = diff
+            rows.append(cells + [len(seeds), n, f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]",
+                                 ", ".join(f"{x:+.1f}" for x in per_seed), _verdict(lo, hi)])
+    if not rows:
+        return None
+    return md_table(["the paper's order", "the paper, points", "seeds", "paired episodes",
+                     "ours, points [95% interval]", "per seed", "verdict"], rows)
 
 
 def budget_section(runs: pd.DataFrame, spec: dict) -> str:
@@ -334,6 +372,11 @@ def write_report(spec: dict, runs: list[Run], out: str | Path, spec_path: str) -
                    "(every run is evaluated on the same goals) over the seeds both methods finished; the interval "
                    "is over episodes, so seed-to-seed spread is not in it (the per-seed column shows it).", "",
                    guideline, ""]
+        order = paper_order_table(episodes, spec, name)
+        if order:
+            md += ["The paper's table, as an order: each pair of methods, the paper's difference of means (its seeds) "
+                   "beside ours on the best policies, paired by goal over all of this experiment's goals.", "",
+                   order, ""]
         for method in e["methods"]:
             pictures = plot_episodes(episodes, name, method, folder)
             if pictures:

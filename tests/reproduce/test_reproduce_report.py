@@ -2,6 +2,7 @@
 evaluator's eval.json summary): numbers, partial runs, zones, budget, figures."""
 
 import json
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -192,3 +193,24 @@ def test_a_run_not_started_counts_the_cpus_its_spec_asks_for(tmp_path):
     # once trained, the count its config.json records (the CPUs Tune gave its first invocation)
     fake_run(runs[0], 2, None)
     assert gather(runs[:1]).cpus.iloc[0] == 2
+
+
+def test_the_paper_order_table_pairs_every_method_the_paper_ranks(tmp_path):
+    from kaoffline.reproduce.report import best_episodes, paper_order_table
+
+    spec = parse_spec(SPEC.replace('methods = ["none", "ca1"]', 'methods = ["none", "ca1", "ca2"]'), "s.toml")
+    runs = {r.id: r for r in plan_runs(spec, tmp_path)}
+    near_far = lambda near, far: np.array([True] * near + [False] * (20 - near) + [True] * far + [False] * (20 - far))  # noqa: E731
+    fake_run(runs["slide/none-s0"], 8, near_far(18, 2))
+    fake_run(runs["slide/ca1-s0"], 8, near_far(17, 3))
+    finished = {"slide/none-s0", "slide/ca1-s0"}
+    table = paper_order_table(best_episodes(list(runs.values()), finished, "slide"), spec, "slide")
+    # the paper ranks ca1 (68.77) above none (61.37); ca2 has no paper number, so no row.
+    # Ours on all 40 goals: one discordant pair each way (goal 17 for none, goal 22 for ca1):
+    # +0 points, half width 1.959964 x sqrt(2) / 40 = 6.93
+    assert table.splitlines()[2:] == ["| ca1 > none | +7.40 | 1 | 40 | +0.0 [-6.9, +6.9] | +0.0 | not separated |"]
+    # ca1 losing 6 goals none wins and winning none: the paper's order reversed, -15 points
+    shutil.rmtree(runs["slide/ca1-s0"].dir)
+    fake_run(runs["slide/ca1-s0"], 8, near_far(12, 2))
+    row = paper_order_table(best_episodes(list(runs.values()), finished, "slide"), spec, "slide").splitlines()[2]
+    assert row.startswith("| ca1 > none | +7.40 | 1 | 40 | -15.0 [") and row.endswith("| reversed |")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -106,7 +107,7 @@ def test_episodes_frame_matches_the_parquet_columns(sample):
 
 
 def test_episodes_frame_types_and_the_card_counts(sample):
-    df, _ = sample
+    df, raw = sample
     types = df.dtypes.astype(str).to_dict()
     assert {types[c] for c in ("episode", "steps", "contact_steps", "credited_orig", "credited_final")} == {"int64"}
     assert {types[c] for c in ("first_success", "first_contact", "last_contact", "key_action_orig",
@@ -127,10 +128,17 @@ def test_episodes_frame_types_and_the_card_counts(sample):
         d = df[f"key_minus_last_contact_{v}"]
         assert eligible.sum() == acc["episodes"]
         assert (eligible & d.notna() & (d.abs() <= 1)).sum() == acc["within_tolerance"]
-    # the question the flat layout is for
-    rates = df.groupby("zone").success.mean()
-    assert rates.to_dict() == pytest.approx({z: np.mean([r.success for r in df.itertuples() if r.zone == z])
-                                             for z in set(df.zone)})
+    # the question the flat layout is for: episodes and successes per goal zone, counted here from
+    # the parquet columns (pyarrow) with the hand zone rule, never from the frame's own columns
+    hand: dict[str, tuple[int, int]] = {}
+    for ep in raw.values():
+        goal = ep["observation.desired_goal"][0]
+        zone = hand_zone(goal[0], goal[1])
+        n, s = hand.get(zone, (0, 0))
+        hand[zone] = (n + 1, s + int(ep["next.success"][-1]))
+    assert set(hand) == {"near", "far"}      # both zones occur: the split is not trivial
+    per_zone = df.groupby("zone").success.agg(["count", "sum"])
+    assert {z: (int(r["count"]), int(r["sum"])) for z, r in per_zone.iterrows()} == hand
 
 
 def hand_candidates(P: list[list[float]], success_i: list[bool]) -> dict[int, int]:
@@ -280,9 +288,9 @@ def test_steps_frame_on_the_hand_worked_table(tmp_path):
 
 def test_frames_refuse_bad_input(tmp_path):
     tiny_annotated(tmp_path / "d")
-    with pytest.raises(DataError, match="no such dataset folder"):
+    with pytest.raises(DataError, match=re.escape(f"{tmp_path / 'nothing'}: no such dataset folder")):
         kaoffline.episodes_frame(tmp_path / "nothing")
-    with pytest.raises(DataError, match="no episode 7"):
+    with pytest.raises(DataError, match=re.escape(f"{tmp_path / 'd'}: no episode 7 (the dataset holds episodes 0..2)")):
         kaoffline.steps_frame(tmp_path / "d", episodes=[0, 7])
     with pytest.raises(DataError, match="variant 'goal'"):
         kaoffline.steps_frame(tmp_path / "d", variant="goal")
@@ -333,11 +341,26 @@ def test_eval_frame_refuses_bad_input(tmp_path):
         kaoffline.eval_frame(d)
     np.savez(d / "episodes.npz", goal=np.array([[{"x": 1}]] * 3, dtype=object), success=np.zeros(3, bool),
              final_distance=np.zeros(3, np.float32))
-    with pytest.raises(DataError, match=r"episodes\.npz"):   # an object array would need unpickling
+    # an object array would need unpickling: refused, naming the file and the array
+    with pytest.raises(DataError, match=re.escape(f"{d / 'episodes.npz'}: array 'goal' is an object array (it would "
+                                                  "need unpickling), expected float with 2 dimension(s)")):
         kaoffline.eval_frame(d)
     np.savez(d / "episodes.npz", goal=np.zeros((3, 3), np.float32), success=np.zeros(3, bool))
     with pytest.raises(DataError, match="no array 'final_distance'"):
         kaoffline.eval_frame(d)
+
+
+def test_eval_frame_names_the_object_array(tmp_path):
+    d = tmp_path / "e"
+    d.mkdir()
+    (d / "eval.json").write_text((EVALS[0] / "eval.json").read_text())
+    np.savez(d / "episodes.npz", goal=np.array([[{"x": 1}]] * 3, dtype=object), success=np.zeros(3, bool),
+             final_distance=np.zeros(3, np.float32))
+    with pytest.raises(DataError) as e:
+        kaoffline.eval_frame(d)
+    msg = str(e.value)
+    assert msg.startswith(f"{d / 'episodes.npz'}: ")
+    assert "goal" in msg.removeprefix(f"{d / 'episodes.npz'}: "), msg      # the field, not just the file
 
 
 def test_frames_are_lazy_exports_without_torch():

@@ -331,10 +331,19 @@ def read_eval_episodes(folder: Path, n_episodes: int | None = None) -> dict[str,
     npz = Path(folder) / "episodes.npz"
     if not npz.is_file():
         raise DataError(f"{npz}: no such file (expected a `ka eval --out` folder with eval.json and episodes.npz)")
+    arrays, k = {}, None
     try:
         with np.load(npz, allow_pickle=False) as z:   # never unpickle what is read from disk
-            arrays = {k: z[k] for k in EVAL_ARRAYS if k in z.files}
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+            for k in EVAL_ARRAYS:
+                if k in z.files:
+                    arrays[k] = z[k]
+    except ValueError as e:
+        if k is not None and "allow_pickle" in str(e):
+            kind, ndim = EVAL_ARRAYS[k]
+            raise DataError(f"{npz}: array {k!r} is an object array (it would need unpickling), expected "
+                            f"{'float' if kind == 'f' else 'bool'} with {ndim} dimension(s)") from None
+        raise DataError(f"{npz}: not a readable .npz of plain arrays ({one_line(e)})") from None
+    except (OSError, EOFError, zipfile.BadZipFile) as e:
         raise DataError(f"{npz}: not a readable .npz of plain arrays ({one_line(e)})") from None
     for k, (kind, ndim) in EVAL_ARRAYS.items():
         if k not in arrays:

@@ -175,15 +175,22 @@ def _read_chunk(p: Path, replay: EpisodeReplay, n: int) -> dict[str, np.ndarray]
     shape and dtype, finite."""
     import zipfile
 
+    part, k = {}, None
     try:
         with np.load(p, allow_pickle=False) as z:
             missing = [k for k in CHUNK_FIELDS if k not in z.files]
             if missing:
                 raise CheckpointError(f"{p}: replay chunk has no array {missing[0]!r} (expected {', '.join(CHUNK_FIELDS)})")
-            part = {k: z[k] for k in CHUNK_FIELDS}
+            for k in CHUNK_FIELDS:
+                part[k] = z[k]
     except CheckpointError:
         raise
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+    except ValueError as e:
+        if k is not None and "allow_pickle" in str(e):
+            raise CheckpointError(f"{p}: replay array {k!r} is an object array (it would need unpickling), expected "
+                                  f"{replay.data[k].dtype}") from None
+        raise CheckpointError(f"{p}: replay chunk cannot be read (ValueError: {' '.join(str(e).split())[:100]})") from None
+    except (OSError, KeyError, EOFError, zipfile.BadZipFile) as e:
         raise CheckpointError(f"{p}: replay chunk cannot be read ({type(e).__name__}: {' '.join(str(e).split())[:100]})") from None
     for k, v in part.items():
         want = (n, *replay.data[k].shape[1:])

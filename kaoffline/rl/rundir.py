@@ -103,6 +103,8 @@ def restore_checkpoint(trainer: Trainer, folder: Path) -> None:
         replay = state["replay"]
         load_replay(trainer.run / "checkpoints" / "replay", trainer.replay, replay, replay["future_keys"])
         trainer.replay_chunks = [[int(a), int(b)] for a, b in replay["chunks"]]
+    except CheckpointError:
+        raise   # a replay chunk's own one line, naming its file
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{folder / 'trainer.json'}: not the trainer state this version writes "
                               f"({type(e).__name__}: {str(e)[:100]})") from None

@@ -35,7 +35,7 @@ def refused(capsys, tmp_path, argv, *words):
     (["--env", "FetchPush-v4", "--random-eps", "1.5"], ["--random-eps 1.5", "from 0 to 1"]),
     (["--env", "FetchPush-v4", "--noise-std", "-0.1"], ["--noise-std -0.1", "0 or more"]),
     (["--env", "FetchPush-v4", "--format", "zip"], ["--format zip", "lerobot, mcap, both"]),
-    (["--env", "FetchPush-v4", "--episodes", "0"], ["--episodes 0"]),
+    (["--env", "FetchPush-v4", "--episodes", "0"], ["--episodes 0: expected a positive number of episodes"]),
     (["--env", "FetchPush-v4", "--episodes", "many"], ["--episodes", "invalid int value: 'many'"]),
 ])
 def test_collect(capsys, tmp_path, extra, words):
@@ -63,9 +63,9 @@ def test_train_predictor(capsys, tmp_path, extra, words):
     (["--env", "FetchPush-v4", "--her", "past"], ["--her past", "future, final, none"]),
     (["--env", "FetchPush-v4", "--offset-length", "0"], ["--offset-length 0", "auto or a positive whole number"]),
     (["--env", "FetchPush-v4", "--offset-length", "some"], ["--offset-length", "'some': expected auto or a whole number"]),
-    (["--env", "FetchPush-v4", "--distribution-length", "0"], ["--distribution-length 0"]),
-    (["--env", "FetchPush-v4", "--min-nominations", "0"], ["--min-nominations 0"]),
-    (["--env", "FetchPush-v4", "--cycles", "0"], ["--cycles 0"]),
+    (["--env", "FetchPush-v4", "--distribution-length", "0"], ["--distribution-length 0: expected a positive whole number"]),
+    (["--env", "FetchPush-v4", "--min-nominations", "0"], ["--min-nominations 0: expected a positive whole number"]),
+    (["--env", "FetchPush-v4", "--cycles", "0"], ["--cycles 0: expected a positive whole number"]),
     (["--env", "FetchPush-v4", "--random-eps", "2"], ["--random-eps 2.0", "from 0 to 1"]),
     (["--env", "FetchPush-v4", "--precision", "fp8"], ["--precision fp8", "auto, fp32, bf16"]),
     (["--env", "FetchPush-v4", "--ca", "ca1", "--dataset", "d"], ["--ca ca1", "--predictor"]),
@@ -86,7 +86,7 @@ def test_train_policy_without_required_options(capsys, tmp_path):
     (["--strategy", "ca3"], ["--strategy ca3", "expected one of ca1, ca2, zone"]),
     (["--strategy", "ca1", "--distribution-length", "0"], ["--distribution-length 0", "positive whole number"]),
     (["--strategy", "ca2", "--offset-length", "-2"], ["--offset-length -2", "auto or a positive whole number"]),
-    (["--strategy", "ca2", "--min-nominations", "0"], ["--min-nominations 0"]),
+    (["--strategy", "ca2", "--min-nominations", "0"], ["--min-nominations 0: expected a positive whole number"]),
 ])
 def test_annotate(capsys, tmp_path, extra, words):
     # neither the dataset nor the predictor exists: the setting is refused first
@@ -96,8 +96,9 @@ def test_annotate(capsys, tmp_path, extra, words):
 
 @pytest.mark.parametrize("extra, words", [
     (["--env", "FetchPush-v4", "--zone", "far"], ["--zone far", "FetchPush-v4 has no goal zones"]),
-    (["--env", "FetchFly-v9"], ["--env FetchFly-v9"]),
-    (["--env", "FetchPush-v4", "--episodes", "0"], ["--episodes 0"]),
+    (["--env", "FetchFly-v9"], ["--env FetchFly-v9: unknown env id, expected one of FetchReach-v4, FetchPush-v4, "
+                                "FetchPickAndPlace-v4, FetchSlide-v4"]),
+    (["--env", "FetchPush-v4", "--episodes", "0"], ["--episodes 0: expected a positive whole number"]),
 ])
 def test_eval(capsys, tmp_path, extra, words):
     refused(capsys, tmp_path, ["eval", "--policy", tmp_path / "nopolicy", "--out", tmp_path / "out", *extra], *words)
@@ -106,6 +107,9 @@ def test_eval(capsys, tmp_path, extra, words):
 def test_an_input_error_after_the_checks_still_comes_before_any_bar(capsys, tmp_path):
     # a dataset that does not exist is found out while reading, before the first epoch: the bar
     # (drawn from the first update on) never started
-    refused(capsys, tmp_path, ["train", "predictor", "--dataset", tmp_path / "none", "--out", tmp_path / "out"], "none")
+    refused(capsys, tmp_path, ["train", "predictor", "--dataset", tmp_path / "none", "--out", tmp_path / "out"],
+            f"{tmp_path / 'none' / 'meta' / 'info.json'}: not found (expected a LeRobot v3.0 dataset folder)")
     refused(capsys, tmp_path, ["eval", "--policy", tmp_path / "nopolicy", "--env", "FetchPush-v4", "--episodes", "3",
-                               "--out", tmp_path / "out"], "nopolicy")
+                               "--out", tmp_path / "out"],
+            f"{tmp_path / 'nopolicy'}: no policy.safetensors here or under checkpoints/best "
+            "(expected a `ka train policy` run directory or checkpoint)")

@@ -77,10 +77,14 @@ def test_untracked_contact_changes_nothing_but_the_flag():
 
 
 def test_bad_env_requests():
-    with pytest.raises(EnvError, match="unknown env id"):
+    # the whole message: the id asked for, what was expected, the ids there are
+    known = "FetchReach-v4, FetchPush-v4, FetchPickAndPlace-v4, FetchSlide-v4"
+    with pytest.raises(EnvError, match=f"^--env FetchFoo-v4: unknown env id, expected one of {known}$"):
         make_env("FetchFoo-v4")
-    with pytest.raises(EnvError, match="no|none"):
+    with pytest.raises(EnvError, match=r"^--zone far: FetchPush-v4 has no goal zones \(only FetchSlide-v4\)$"):
         make_env("FetchPush-v4", zone="far")
+    with pytest.raises(EnvError, match="^--zone middle: expected one of all, near, far$"):
+        make_env("FetchSlide-v4", zone="middle")
     with pytest.raises(EnvError, match="render_mode 'human'"):
         FetchEnv("FetchPush-v4", render_mode="human")
     with pytest.raises(EnvError, match="max_episode_steps 0"):

@@ -154,6 +154,19 @@ def test_a_damaged_checkpoint_is_one_line(tmp_path, damage):
     assert "\n" not in str(e.value) and str(last) in str(e.value)
 
 
+def test_an_object_array_in_a_replay_chunk_is_named_and_never_unpickled(tmp_path):
+    run = tmp_path / "run"
+    train_policy(tiny(run))
+    chunk = sorted((run / "checkpoints/replay").glob("*.npz"))[0]
+    with np.load(chunk) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["g"] = np.array([{"exec": "x"}] * len(arrays["g"]), dtype=object)
+    np.savez(chunk, **arrays)
+    with pytest.raises(CheckpointError) as e:
+        train_policy(tiny(run, epochs=2))
+    assert str(e.value) == f"{chunk}: replay array 'g' is an object array (it would need unpickling), expected float32"
+
+
 def test_annotated_dataset_must_match_the_runs_credit_settings(tmp_path):
     ka("collect", "--env", "FetchReach-v4", "--policy", "random", "--episodes", "4", "--out", tmp_path / "d", "--seed", "1")
     ka("train", "predictor", "--dataset", tmp_path / "d", "--out", tmp_path / "p", "--epochs", "1", "--no-progress")

@@ -22,7 +22,8 @@ REACH_X_BY_Y = np.array([1.3786, 1.4025, 1.4181, 1.4256, 1.4263, 1.4251, 1.4167,
 
 
 def reach_x(y) -> np.ndarray:
-    """The arm's horizontal reach (m, world x) at world y: the near/far boundary."""
+    """The arm's horizontal reach (m, world x) at world y: the near/far boundary, linear between
+    the measured y; beyond the table's first and last y, the reach measured there."""
     return np.interp(np.asarray(y, dtype=np.float64), REACH_Y, REACH_X_BY_Y)
 
 

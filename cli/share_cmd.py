@@ -32,11 +32,14 @@ def add_parsers(sub) -> None:
 def run(args) -> int:
     if args.command == "card":
         from kaoffline.data.card import write_card
+        from kaoffline.data.schema import DataError
         from kaoffline.evaluate.info import kind_of
 
-        if kind_of(args.dataset) != "dataset":
-            from kaoffline.data.schema import DataError
-
+        try:
+            kind = kind_of(args.dataset)
+        except DataError:   # its line lists what `ka info` reads; ka card reads datasets only
+            kind = None
+        if kind != "dataset":
             raise DataError(f"{args.dataset}: not a kaoffline LeRobot dataset (ka card writes dataset cards)")
         print(write_card(args.dataset, args.repo_id))
     elif args.command == "push":

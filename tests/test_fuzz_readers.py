@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import io
 import json
 import re
@@ -325,6 +326,68 @@ def foreign_mcap(path: Path) -> None:
         w.finish()
 
 
+# -- what a refusal must name ----------------------------------------------------------------------
+# `ka info` tells an input's kind by the files it holds; without one of these, the folder is no kind it
+# knows, and the line names the folder (kaoffline/evaluate/info.py: kind_of)
+KIND_FILES = ("ann/meta/info.json", "pred/config.json", "pred/model.safetensors", "ev/eval.json")
+NOT_A_KIND = "not a kaoffline dataset, MCAP recording, run directory, predictor or eval output"
+
+
+def command_name(argv: list[str]) -> str:
+    return " ".join(argv[:2] if argv[0] == "train" else argv[:1])   # `ka train policy`, `ka annotate`, ...
+
+
+def _standalone(token: str, line: str) -> bool:
+    """`token` appears in `line` as a path of its own, not as the tail of a longer path."""
+    return re.search(rf"(?<![\w/.-]){re.escape(token)}(?![\w/-])", line) is not None
+
+
+def _changed_json_values(damaged: Path, undamaged: Path) -> list:
+    """The values of the damaged JSON file that differ from the undamaged file's at the same place."""
+    try:
+        new, old = json.loads(damaged.read_text()), json.loads(undamaged.read_text())
+    except (OSError, ValueError):
+        return []
+    before = dict(json_nodes(old))
+    return [v for path, v in json_nodes(new) if not isinstance(v, (dict, list)) and before.get(path, object()) != v]
+
+
+def names_the_damage(d: Damage, argv: list[str], line: str, root: Path, src: Path) -> bool:
+    """The refusal's one line names the damaged file: its path; or, inside the line naming its input
+    (`ann/...`), its path within that input (`meta/info.json`, or `info.json`: a data file refused for
+    not matching the info.json that describes it); or for a deletion, a folder it was in below the
+    input's own (`ann/data` for ann/data/chunk-000/file-000.parquet). Two refusals name another
+    file, each checked here to what the damage made:
+    - `ka info` on an input without a file its kind is told by: the input folder, as no known kind;
+    - a check of one input against another: the train run refuses a predictor whose model.safetensors
+      is not the one the dataset was annotated by, naming the damaged file's sha256; annotate refuses
+      a dataset whose provenance (meta/kaoffline.json) names another env than the predictor's, naming
+      the dataset and the damaged value."""
+    top, _, inner = d.file.partition("/")
+    if _standalone(d.file, line):
+        return True
+    parts = inner.split("/") if inner else []
+    first = line.split(": error: ", 1)[1].split(":")[0].split("/")[0]   # the input the line starts with
+    if first == top or f" {top}/" in line:
+        if any(_standalone("/".join(parts[i:]), line) for i in range(len(parts))):
+            return True
+    if d.kind == "delete":
+        # a folder it was in, below the input's own (the readers look for data/chunk-*/file-*.parquet)
+        whole = d.file.split("/")
+        if any(_standalone("/".join(whole[:i]), line) for i in range(2, len(whole))):
+            return True
+        if argv[0] == "info" and d.file in KIND_FILES:
+            return line == f"ka info: error: {top}: {NOT_A_KIND}"
+        return False
+    if d.file == "pred/model.safetensors" and argv[0] == "train":
+        sha = hashlib.sha256((root / d.file).read_bytes()).hexdigest()
+        return "annotation.predictor.sha256" in line and f"--predictor has {json.dumps(sha)}" in line
+    if d.file == "ann/meta/kaoffline.json" and argv[0] == "annotate" and "was collected in" in line:
+        values = _changed_json_values(root / d.file, src / d.file)
+        return f" {top} was collected in " in line and any(repr(v) in line for v in values if isinstance(v, str))
+    return False
+
+
 # -- the inputs -------------------------------------------------------------------------------------
 class Inputs(NamedTuple):
     src: Path     # the undamaged inputs
@@ -400,7 +463,8 @@ def check(inputs, capfd, d: Damage) -> list[str]:
             if rc == 2:
                 lines = [line for line in err.splitlines() if line.strip()]
                 assert len(lines) == 1, f"{what}: {len(lines)} lines on stderr:\n{err}"
-                assert lines[0].startswith(f"ka {argv[0]}"), f"{what}: {lines[0]}"
+                assert lines[0].startswith(f"ka {command_name(argv)}: error: "), f"{what}: {lines[0]}"
+                assert names_the_damage(d, argv, lines[0], root, src), f"{what}: the line does not name {d.file}: {lines[0]}"
                 assert left == [], f"{what}: exit 2 left {left}"
                 continue
             assert rc == 0, f"{what}: exit {rc}\n{err}"

@@ -158,7 +158,7 @@ class McapSink(Sink):
 def open_sinks(out: Path, fmt: str, meta: dict, obs_dim: int, repo_id: str) -> list[Sink]:
     features = dataset_features(meta, obs_dim)
     # MCAP recordings are for viewing and carry the transitions only: the state at reset would add
-    # 76 JSON numbers to every message, and kaoffline's MCAP reader takes extra fields as float32
+    # 76 JSON numbers to every message (a LeRobot dataset converted to MCAP keeps it, as float64)
     mcap_features = {k: v for k, v in features.items() if k != SIM_STATE_KEY}
     sinks: list[Sink] = []
     if fmt in ("lerobot", "both"):

@@ -1,9 +1,13 @@
 import shutil
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from conftest import ka, load_lerobot
 from kaoffline.data import read_frames
+
+EVAL = Path(__file__).parents[2] / "datasets/sample-evals/push-ca1-final-s0"
 
 
 def collect(out, n, policy="scripted", seed=0):
@@ -69,10 +73,30 @@ def test_info_on_datasets_runs_and_other_things(tmp_path):
     r = ka("info", tmp_path / "d")
     assert "episodes: 2" in r.stdout
     (tmp_path / "junk").mkdir()
-    r = ka("info", tmp_path / "junk", check=False)
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "not a kaoffline" in r.stderr
-    r = ka("card", tmp_path / "junk", check=False)
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    # the folder, then what it is not: the kinds of input `ka info` reads
+    assert _one_line_exit_2("info", tmp_path / "junk") == (f"ka info: error: {tmp_path / 'junk'}: not a kaoffline dataset, "
+                                                          "MCAP recording, run directory, predictor or eval output")
+    # `ka card` writes dataset cards only: an eval output is refused as no dataset, and no card is written
+    ev = tmp_path / "ev"
+    shutil.copytree(EVAL, ev)
+    before = sorted(p.name for p in ev.iterdir())
+    assert _one_line_exit_2("card", ev) == (f"ka card: error: {ev}: not a kaoffline LeRobot dataset "
+                                            "(ka card writes dataset cards)")
+    assert sorted(p.name for p in ev.iterdir()) == before
+
+
+def _one_line_exit_2(*argv) -> str:
+    r = ka(*argv, check=False)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    return lines[0]
+
+
+def test_card_on_a_folder_of_no_kind_says_it_wants_a_dataset(tmp_path):
+    (tmp_path / "junk").mkdir()
+    assert _one_line_exit_2("card", tmp_path / "junk") == (f"ka card: error: {tmp_path / 'junk'}: not a kaoffline "
+                                                           "LeRobot dataset (ka card writes dataset cards)")
+    assert not list((tmp_path / "junk").iterdir())   # no card written
 
 
 def test_accuracy_phrases_from_a_hand_written_summary():

@@ -135,7 +135,8 @@ def _assert_same_stats(ours: dict, theirs: dict, key: str) -> None:
     LeRobot takes std as sqrt(E[x^2] - E[x]^2) in float32 (we: two passes in float64), so the two
     variances agree to float32 rounding of E[x^2]; its quantiles come from 5000-bin histograms (we:
     numpy's exact linear quantile), which differ by up to a gap between neighbouring samples, so
-    only their presence and shape are compared."""
+    only their presence and shape are compared here (per episode, test_lerobot_writer.py holds
+    them to numpy's and, within that gap, to LeRobot's)."""
     assert theirs.keys() == ours.keys(), key
     o, t = ({s: np.asarray(v, np.float64) for s, v in d.items()} for d in (ours, theirs))
     for s in o:

@@ -192,7 +192,8 @@ def test_episode_index_fields(ds, change, words):
 
 def test_data_rows_that_info_json_does_not_count(ds):
     edit_json(ds / "meta/info.json", lambda i: i.update(total_frames=799))
-    raises(lambda: read_frames(ds), "total_frames is 799")
+    msg = raises(lambda: read_frames(ds), ds / "meta/episodes", "dataset_to_index 800", "meta/info.json total_frames is 799")
+    assert msg.startswith(f"{ds / 'meta/episodes'}: "), msg
 
 
 def test_frame_index_out_of_place(ds):
@@ -303,33 +304,68 @@ def test_a_predictor_loads_bit_for_bit(predictor):
         assert torch.equal(v, saved[k]), k
 
 
-def _policy(folder: Path, obs=25, goal=3, hidden=8, action=4) -> None:
+def _policy(folder: Path, obs=25, goal=3, hidden=8, action=4, norm=None, weight_scale=1.0, max_u=1.0) -> None:
+    """A policy checkpoint of random weights; `norm` the normaliser (o_mean, o_std, g_mean, g_std), else 0 and 1."""
     rng = np.random.default_rng(0)
     folder.mkdir(parents=True)
     sizes = [obs + goal, hidden, hidden, action]
     t = {}
     for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
-        t[f"actor.{i}.weight"] = rng.standard_normal((b, a)).astype(np.float32)
-        t[f"actor.{i}.bias"] = rng.standard_normal(b).astype(np.float32)
-    t.update(o_mean=np.zeros(obs), o_std=np.ones(obs), g_mean=np.zeros(goal), g_std=np.ones(goal))
+        t[f"actor.{i}.weight"] = (weight_scale * rng.standard_normal((b, a))).astype(np.float32)
+        t[f"actor.{i}.bias"] = (weight_scale * rng.standard_normal(b)).astype(np.float32)
+    t.update(norm or dict(o_mean=np.zeros(obs), o_std=np.ones(obs), g_mean=np.zeros(goal), g_std=np.ones(goal)))
     _safetensors(folder / "policy.safetensors", t)
     (folder / "config.json").write_text(json.dumps({"env_id": "FetchPush-v4", "obs_dim": obs, "goal_dim": goal,
-                                                    "action_dim": action, "hidden": hidden, "layers": 2, "max_u": 1.0}))
+                                                    "action_dim": action, "hidden": hidden, "layers": 2, "max_u": max_u}))
 
 
 def test_a_policy_reads_and_its_damage_is_one_line(tmp_path):
+    """The forward pass, hand-written in the reference order (baselines' DDPG+HER, DESIGN.md): raw inputs
+    clipped to +-clip_obs (200 by default), standardised by the normaliser, clipped to +-clip_norm (5),
+    ReLU hidden layers, then max_u * tanh."""
     from safetensors.numpy import load_file
 
     from kaoffline.policies.trained import read_policy
 
+    rng = np.random.default_rng(1)
+    o_mean, o_std = rng.normal(0, 3, 25), rng.uniform(0.5, 2.0, 25)
+    g_mean, g_std = rng.normal(0, 3, 3), rng.uniform(0.5, 2.0, 3)
+    o_mean[0], o_std[0] = 199.0, 2.0     # 300 -> 200 (clip_obs) -> (200 - 199) / 2 = 0.5, inside +-5
+    o_mean[1], o_std[1] = -198.5, 1.5    # -300 -> -200 -> (-200 + 198.5) / 1.5 = -1
     ck = tmp_path / "ck"
-    _policy(ck)
+    _policy(ck, norm=dict(o_mean=o_mean, o_std=o_std, g_mean=g_mean, g_std=g_std), weight_scale=0.3, max_u=2.0)
     pi = read_policy(ck, "FetchPush-v4")
     t = load_file(str(ck / "policy.safetensors"))
-    x = np.concatenate([np.full(25, 0.1), np.full(3, 0.2)]).astype(np.float32)
-    h = np.maximum(np.maximum(x @ t["actor.0.weight"].T + t["actor.0.bias"], 0) @ t["actor.1.weight"].T + t["actor.1.bias"], 0)
-    np.testing.assert_allclose(pi.actions(x[None, :25], x[None, 25:])[0], np.tanh(h @ t["actor.2.weight"].T + t["actor.2.bias"]),
-                               rtol=1e-6)
+    o = (o_mean + o_std * rng.uniform(-3, 3, 25))[None]
+    g = (g_mean + g_std * rng.uniform(-3, 3, 3))[None]
+    o[0, 0], o[0, 1] = 300.0, -300.0
+    o[0, 2] = o_mean[2] + 7.5 * o_std[2]    # normalised 7.5 -> 5
+    o[0, 3] = o_mean[3] - 6.0 * o_std[3]    # normalised -6 -> -5
+    g[0, 1] = g_mean[1] + 9.0 * g_std[1]    # a goal too: 9 -> 5
+    o, g = o.astype(np.float32), g.astype(np.float32)
+
+    def forward(o, g, clip_obs=200.0, clip_norm=5.0):
+        zo = np.minimum(np.maximum((np.minimum(np.maximum(o.astype(np.float64), -clip_obs), clip_obs) - o_mean) / o_std,
+                                   -clip_norm), clip_norm)
+        zg = np.minimum(np.maximum((np.minimum(np.maximum(g.astype(np.float64), -clip_obs), clip_obs) - g_mean) / g_std,
+                                   -clip_norm), clip_norm)
+        x = np.concatenate([zo, zg], axis=-1)
+        for i in range(2):
+            x = np.maximum(x @ t[f"actor.{i}.weight"].T.astype(np.float64) + t[f"actor.{i}.bias"], 0.0)
+        return 2.0 * np.tanh(x @ t["actor.2.weight"].T.astype(np.float64) + t["actor.2.bias"])
+
+    expected = forward(o, g)
+    # the hand-worked normalised inputs the test relies on
+    z = np.clip((np.clip(o[0, :4].astype(np.float64), -200, 200) - o_mean[:4]) / o_std[:4], -5, 5)
+    np.testing.assert_allclose(z, [0.5, -1.0, 5.0, -5.0], rtol=0, atol=1e-5)
+    got = pi.actions(o, g)
+    assert got.shape == (1, 4) and got.dtype == np.float32
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-6)
+    # each step of the path shows in the output, so the comparison above tells them apart
+    assert np.abs(got).max() > 1.0 and np.abs(got).max() < 2.0   # scaled by max_u = 2, not saturated
+    for skipped in (forward(o, g, clip_obs=np.inf), forward(o, g, clip_norm=np.inf), expected / 2.0):
+        assert np.abs(skipped - expected).max() > 1e-3, skipped
+
     t["actor.1.weight"] = t["actor.1.weight"][:, :7]
     _safetensors(ck / "policy.safetensors", t)
     raises(lambda: read_policy(ck), ck / "policy.safetensors", "'actor.1.weight'", "(8, 7)", "expected (8, 8)")
@@ -353,13 +389,17 @@ def test_a_damaged_trainer_state(tmp_path):
     save_state(tmp_path, {"epoch": 3, "w": np.arange(4.0)})
     state = load_state(tmp_path)
     assert state["epoch"] == 3 and state["w"].tolist() == [0.0, 1.0, 2.0, 3.0]
+    hint = "start the run again in another --out"   # what the user is to do: the state cannot be resumed
     (tmp_path / "trainer.json").write_text('{"dict": 5}')
-    msg = raises(lambda: load_state(tmp_path), tmp_path / "trainer.json", "not a trainer state tree")
-    (tmp_path / "trainer.json").write_text("{")
-    msg = raises(lambda: load_state(tmp_path), tmp_path / "trainer.json", "not valid JSON", "another --out")
-    with pytest.raises(CheckpointError):
+    with pytest.raises(CheckpointError) as e:   # the trainer's own error class, a DataError (one line, exit 2)
         load_state(tmp_path)
-    assert msg
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"{tmp_path / 'trainer.json'}: not a trainer state tree ("), msg
+    assert msg.endswith(f"); {hint}"), msg
+    (tmp_path / "trainer.json").write_text("{")
+    msg = raises(lambda: load_state(tmp_path), tmp_path / "trainer.json", "not valid JSON", "line 1 column 2", hint)
+    assert msg.startswith(f"{tmp_path / 'trainer.json'}: not valid JSON"), msg
+    assert issubclass(CheckpointError, DataError)
 
 
 def test_a_replay_chunk_of_the_wrong_shape(tmp_path):
@@ -425,7 +465,9 @@ def test_eval_outputs(tmp_path):
     raises(lambda: read_eval_summary(d), d / "eval.json", "no field 'ci95'")
     shutil.copy(EVAL / "eval.json", d / "eval.json")
     edit_json(d / "eval.json", lambda e: e["zones"]["near"].update(n_episodes="218"))
-    raises(lambda: read_eval_summary(d), "'zones.near.n_episodes'", "expected an integer")
+    msg = raises(lambda: read_eval_summary(d), d / "eval.json", "'zones.near.n_episodes'", 'a string ("218")',
+                 "expected an integer")
+    assert msg.startswith(f"{d / 'eval.json'}: "), msg
     truncate(d / "episodes.npz", 200)
     raises(lambda: read_eval_episodes(d), d / "episodes.npz", "not a readable .npz")
 

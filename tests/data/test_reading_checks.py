@@ -320,7 +320,7 @@ def _policy(folder: Path, obs=25, goal=3, hidden=8, action=4, norm=None, weight_
 
 
 def test_a_policy_reads_and_its_damage_is_one_line(tmp_path):
-    """The forward pass, hand-written in the reference order (baselines' DDPG+HER, DESIGN.md): raw inputs
+    """The forward pass, hand-written in the reference order (openai/baselines' DDPG+HER normalizer and actor): raw inputs
     clipped to +-clip_obs (200 by default), standardised by the normaliser, clipped to +-clip_norm (5),
     ReLU hidden layers, then max_u * tanh."""
     from safetensors.numpy import load_file

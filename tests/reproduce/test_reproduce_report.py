@@ -39,6 +39,11 @@ paper = { none = [61.37, 1.29], ca1 = [68.77, 1.34] }
 GOALS = np.array([[1.2, 0.75, 0.42]] * 20 + [[1.6, 0.75, 0.42]] * 20)
 
 
+def near_far(near: int, far: int) -> np.ndarray:
+    """Success on GOALS: the first `near` of the 20 near goals and the first `far` of the 20 far ones."""
+    return np.array([True] * near + [False] * (20 - near) + [True] * far + [False] * (20 - far))
+
+
 def fake_run(run, epochs_done: int, success: np.ndarray | None, wall_per_epoch: float = 2.0) -> None:
     """A run directory as the trainer and the evaluator leave it."""
     from pathlib import Path
@@ -63,7 +68,6 @@ def fake_run(run, epochs_done: int, success: np.ndarray | None, wall_per_epoch: 
 def test_report_of_finished_and_partial_runs(tmp_path):
     spec = parse_spec(SPEC, "s.toml")
     runs = {r.id: r for r in plan_runs(spec, tmp_path)}
-    near_far = lambda near, far: np.array([True] * near + [False] * (20 - near) + [True] * far + [False] * (20 - far))  # noqa: E731
     fake_run(runs["slide/none-s0"], 8, near_far(16, 4))        # 50% (near 80%, far 20%)
     fake_run(runs["slide/none-s1"], 8, near_far(12, 8))        # 50%
     fake_run(runs["slide/ca1-s0"], 8, near_far(20, 10))        # 75%
@@ -113,7 +117,6 @@ def test_the_guideline_table_says_holds_reversed_not_separated_and_waiting(tmp_p
 
     spec = parse_spec(SPEC.replace('methods = ["none", "ca1"]', 'methods = ["none", "ca1", "ca2", "zone"]'), "s.toml")
     runs = {r.id: r for r in plan_runs(spec, tmp_path)}
-    near_far = lambda near, far: np.array([True] * near + [False] * (20 - near) + [True] * far + [False] * (20 - far))  # noqa: E731
     fake_run(runs["slide/none-s0"], 8, near_far(18, 2))
     fake_run(runs["slide/ca1-s0"], 8, near_far(17, 3))
     fake_run(runs["slide/ca2-s0"], 8, near_far(8, 16))
@@ -200,7 +203,6 @@ def test_the_paper_order_table_pairs_every_method_the_paper_ranks(tmp_path):
 
     spec = parse_spec(SPEC.replace('methods = ["none", "ca1"]', 'methods = ["none", "ca1", "ca2"]'), "s.toml")
     runs = {r.id: r for r in plan_runs(spec, tmp_path)}
-    near_far = lambda near, far: np.array([True] * near + [False] * (20 - near) + [True] * far + [False] * (20 - far))  # noqa: E731
     fake_run(runs["slide/none-s0"], 8, near_far(18, 2))
     fake_run(runs["slide/ca1-s0"], 8, near_far(17, 3))
     finished = {"slide/none-s0", "slide/ca1-s0"}

@@ -163,9 +163,9 @@ def best_episodes(runs: list[Run], finished: set[str], experiment: str) -> dict[
 
 
 def _paired(episodes: dict[tuple[str, int], tuple], experiment: str, win: str, lose: str,
-            keep=lambda goals: np.ones(len(goals), bool)):
+            keep=None):
     """The paired success difference win - lose over the seeds both finished, on the goals `keep`
-    selects: (seeds, episodes, (d, lo, hi) in points or None, per-seed differences in points)."""
+    selects (all when None): (seeds, episodes, (d, lo, hi) in points or None, per-seed differences in points)."""
     from kaoffline.evaluate.core import paired_difference
 
     seeds = sorted(s for (m, s) in episodes if m == win and (lose, s) in episodes)
@@ -174,7 +174,7 @@ def _paired(episodes: dict[tuple[str, int], tuple], experiment: str, win: str, l
         (goals, sa, _), (goals_b, sb, _) = episodes[win, s], episodes[lose, s]
         if not np.array_equal(goals, goals_b):
             raise ValueError(f"{experiment} {win}-s{s} and {lose}-s{s}: evaluated on different goals, so not paired")
-        k = keep(goals)
+        k = keep(goals) if keep else np.ones(len(goals), bool)
         a.append(sa[k])
         b.append(sb[k])
         per_seed.append(100 * paired_difference(sa[k], sb[k])[0])
@@ -205,7 +205,7 @@ def guideline_table(episodes: dict[tuple[str, int], tuple], spec: dict, experime
             continue
         if (not zoned and zone == "far") or (zoned and e["zone"] != "all" and zone not in ("all", e["zone"])):
             continue   # no goals of that zone here: far-zone FetchSlide tests the far claims only
-        keep = (lambda goals: goal_zone(goals) == zone) if zoned and zone != "all" else (lambda goals: np.ones(len(goals), bool))
+        keep = (lambda goals: goal_zone(goals) == zone) if zoned and zone != "all" else None
         seeds, n, diff, per_seed = _paired(episodes, experiment, win, lose, keep)
         label = zone if zoned else "all (EDAR, as near)"
         if diff is None:

@@ -233,7 +233,7 @@ def read_frames(root: Path, columns: list[str] | None = None) -> dict[str, np.nd
     root = Path(root)
     info = read_info(root)
     features = info["features"]
-    n_episodes, n_frames = info["total_episodes"], info["total_frames"]
+    n_episodes = info["total_episodes"]
     if columns is not None:
         missing = [c for c in columns if c not in features]
         if missing:

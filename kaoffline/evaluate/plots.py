@@ -12,7 +12,8 @@ from kaoffline.plotting import pyplot as _plt
 
 
 def draw_boundary(ax) -> None:
-    ys = np.linspace(REACH_Y.min() - 0.1, REACH_Y.max() + 0.1, 50)
+    # through the measured points themselves: a resampled line would cut the kinks of the table
+    ys = np.concatenate([[REACH_Y[0] - 0.1], REACH_Y, [REACH_Y[-1] + 0.1]])
     ax.plot(reach_x(ys), ys, "k--", lw=1, label="arm's reach (near | far)")
 
 

@@ -2,7 +2,6 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from conftest import ka, load_lerobot
 from kaoffline.data import read_frames

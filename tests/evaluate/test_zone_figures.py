@@ -11,11 +11,9 @@ from kaoffline.plotting import pyplot
 # three hand goals; the reach at y = 0.75 is x = 1.4263 (the measured reach table)
 GOALS = np.array([[1.30, 0.60, 0.42], [1.45, 0.75, 0.42], [1.40, 0.90, 0.42]])
 SUCCESS = np.array([True, False, True])
-# draw_boundary samples y at linspace(0.3, 1.2, 50): y = 0.75 falls between samples 24 and 25,
-# y24 = 0.3 + 24 x 0.9/49 = 0.740816 on the (0.70, 1.4256)-(0.75, 1.4263) piece: x = 1.426171;
-# y25 = 0.759184 on the (0.75, 1.4263)-(0.80, 1.4251) piece: x = 1.426080; the chord between them
-# crosses y = 0.75 (their midpoint) at x = 1.426126, 0.17 mm inside the measured kink at 1.4263
-BOUNDARY_AT_075 = 1.4261255
+# the reach table (y, x): the boundary is drawn through these points, 0.1 beyond each end
+REACH = [(0.40, 1.3786), (0.50, 1.4025), (0.60, 1.4181), (0.70, 1.4256), (0.75, 1.4263),
+         (0.80, 1.4251), (0.90, 1.4167), (1.00, 1.4002), (1.10, 1.3752)]
 
 
 @pytest.fixture(autouse=True)
@@ -36,11 +34,11 @@ def _boundary(ax):
 
 def _check_boundary(ax):
     x, y = _boundary(ax)
-    assert (y[0], y[-1]) == pytest.approx((0.30, 1.20))
     # beyond the table's 0.40..1.10 the line holds the end measurements
-    assert (x[0], x[-1]) == pytest.approx((1.3786, 1.3752), abs=1e-12)
-    assert np.interp(0.75, y, x) == pytest.approx(BOUNDARY_AT_075, abs=1e-6)
-    assert np.interp(0.75, y, x) == pytest.approx(1.4263, abs=2e-4)
+    ends = [(0.30, 1.3786)], [(1.20, 1.3752)]
+    np.testing.assert_allclose(np.c_[y, x], ends[0] + REACH + ends[1], atol=1e-12)
+    # the kink at y = 0.75 is on the line, not cut by a chord
+    assert np.interp(0.75, y, x) == pytest.approx(1.4263, abs=1e-12)
 
 
 def test_dot_map_draws_the_masked_goals_and_the_reach():

@@ -41,15 +41,25 @@ def curve_window(epochs: int) -> int:
 
 
 def _cpus(run: Run) -> int:
-    """The CPUs the run was given: the rollout processes its config.json records (the driver sets
-    them to the trial's CPUs; config.json is written by the first invocation, so a run continued
-    with another `trial_cpus` keeps its first count), else what the spec asks for (`trial_cpus`,
-    else one per worker; the driver caps it at the cores)."""
+    """The CPUs the run was given at its start: the rollout processes its config.json records (the
+    driver sets them to the trial's CPUs; config.json is written by the first invocation), else what
+    the spec asks for (`trial_cpus`, else one per worker; the driver caps it at the cores)."""
     import json
 
     path = Path(run.dir) / "config.json"
     procs = json.loads(path.read_text()).get("rollout_procs", 0) if path.exists() else 0
     return procs or run.trial_cpus or run.workers
+
+
+def cpu_seconds(progress: list[dict], first_cpus: int) -> tuple[float, int, bool]:
+    """CPU-seconds of training: each epoch's wall time x the rollout processes it ran with
+    (progress.csv's `rollout_procs`); the CPUs of its last epoch; whether every epoch recorded its
+    own (a progress.csv from before the column gives every epoch `first_cpus`)."""
+    wall = np.array([0.0] + [row["wall_time_s"] for row in progress])
+    procs = np.array([row.get("rollout_procs", np.nan) for row in progress], dtype=np.float64)
+    recorded = bool(np.isfinite(procs).all())
+    procs = np.where(np.isfinite(procs), procs, first_cpus)
+    return float(np.diff(wall) @ procs), int(procs[-1]) if len(procs) else first_cpus, recorded
 
 
 def gather(runs: list[Run]) -> pd.DataFrame:
@@ -64,7 +74,8 @@ def gather(runs: list[Run]) -> pd.DataFrame:
                "last_success": 100 * last["success_rate"] if last and state.finished else np.nan,
                "eval_episodes": best["n_episodes"] if best else np.nan,
                "last_test_success": 100 * progress[-1]["test_success_rate"] if progress else np.nan,
-               "wall_time_s": progress[-1]["wall_time_s"] if progress else 0.0, "cpus": _cpus(r)}
+               "wall_time_s": progress[-1]["wall_time_s"] if progress else 0.0}
+        cpu_s, row["cpus"], row["cpus_per_epoch"] = cpu_seconds(progress, _cpus(r))
         for zone in ("near", "far"):
             z = (best or {}).get("zones", {}).get(zone) or {}
             n, rate = z.get("n_episodes", 0), z.get("success_rate")
@@ -72,7 +83,7 @@ def gather(runs: list[Run]) -> pd.DataFrame:
             row[f"{zone}_success"] = 100 * rate if ok else np.nan
             row[f"{zone}_episodes"] = n if ok else 0
             row[f"{zone}_successes"] = int(round(rate * n)) if ok else 0
-        row["cpu_hours"] = row["wall_time_s"] * row["cpus"] / 3600
+        row["cpu_hours"] = cpu_s / 3600
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -249,9 +260,14 @@ def budget_section(runs: pd.DataFrame, spec: dict) -> str:
              f"{r.wall_time_s / r.epochs_done:.1f}" if r.epochs_done else "-", r.cpus, f"{r.cpu_hours:.2f}"]
             for r in runs.itertuples()]
     text = [md_table(["run", "epochs", "training wall time", "s / epoch", "CPUs", "CPU-hours"], rows), ""]
-    text.append(f"Total so far: {runs.cpu_hours.sum():.2f} CPU-hours of training over {int((runs.epochs_done > 0).sum())} "
-                "runs (the evaluations and predictor builds come on top; CPU-hours = wall time x the CPUs Tune gave the run's "
-                "first invocation: a run continued with fewer CPUs is overcounted).")
+    started = runs[runs.epochs_done > 0]
+    text.append(f"Total so far: {runs.cpu_hours.sum():.2f} CPU-hours of training over {len(started)} runs (the evaluations "
+                "and predictor builds come on top; CPU-hours = each epoch's wall time x the CPUs it ran with, the last "
+                "epoch's in the CPUs column).")
+    old = started[~started.cpus_per_epoch.astype(bool)]
+    if len(old):
+        text.append(f"{len(old)} of the runs ({', '.join(old.run)}) trained before progress.csv recorded each epoch's "
+                    "CPUs: theirs are the CPUs of the first invocation, an overcount for a run continued with fewer.")
     est = []
     for name, e in spec["experiments"].items():
         mine = runs[(runs.experiment == name) & (runs.epochs_done > 0)]
@@ -259,7 +275,7 @@ def budget_section(runs: pd.DataFrame, spec: dict) -> str:
             continue
         per_epoch = float((mine.wall_time_s / mine.epochs_done).mean())
         # each run's own CPUs times its own speed: a run given more CPUs is faster, not dearer by their ratio
-        cpu_per_epoch = float((mine.wall_time_s / mine.epochs_done * mine.cpus).mean())
+        cpu_per_epoch = float((mine.cpu_hours * 3600 / mine.epochs_done).mean())
         n_runs = len(e["methods"]) * len(e["seeds"])
         lo, hi = int(mine.cpus.min()), int(mine.cpus.max())
         est.append([name, f"{per_epoch:.1f}", n_runs, str(lo) if lo == hi else f"{lo}-{hi}",

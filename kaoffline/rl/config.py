@@ -16,7 +16,7 @@ from kaoffline.settings import check_fields, setting
 CA_STRATEGIES = STRATEGY_NAMES
 MODES = ("online", "offline")
 PROGRESS_COLUMNS = ("epoch", "test_success_rate", "train_success_rate", "mean_q", "actor_loss", "critic_loss",
-                    "env_steps", "wall_time_s", "episodes_stored", "credited_share")
+                    "env_steps", "wall_time_s", "episodes_stored", "credited_share", "rollout_procs")
 # a change in any of these makes a run directory a different run: refuse to continue it
 RESUME_KEYS = ("env_id", "zone", "ca", "her", "mode", "workers", "seed", "datasets", "predictor", "cycles",
                "episodes_per_worker", "batches", "batch_size", "replay_k", "precision", "test_episodes", "buffer_size",

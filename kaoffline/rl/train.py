@@ -52,7 +52,7 @@ class Trainer:
         # the rollouts run in other processes (or between the updates): the updates may have the cores
         torch.set_num_threads(cfg.learner_threads)
         n_envs = cfg.workers * max(cfg.episodes_per_worker, cfg.test_episodes)
-        procs = cfg.rollout_processes()
+        self.procs = procs = cfg.rollout_processes()
         self.envs = [make_env(cfg.env_id, zone=cfg.zone) for _ in range(n_envs if procs == 1 else 1)]
         for env in self.envs:   # contact ground truth is for recorded datasets; training never reads it
             env.track_contact = bool(cfg.record)
@@ -179,7 +179,9 @@ class Trainer:
                "train_success_rate": float(np.mean(train_success)) if train_success else float("nan"),
                "mean_q": float(np.mean(self.agent.q_values(o, g))), "actor_loss": float(loss[:, 1].mean()),
                "critic_loss": float(loss[:, 0].mean()), "env_steps": self.env_steps, "wall_time_s": round(self.wall, 2),
-               "episodes_stored": self.replay.stored, "credited_share": float(np.mean(credited)) if credited else 0.0}
+               "episodes_stored": self.replay.stored, "credited_share": float(np.mean(credited)) if credited else 0.0,
+               # per epoch, not per run: a resumed run may have other processes (the CPU-hours are their sum)
+               "rollout_procs": self.procs}
         self.history.append(row)
         self._recorded = recorded
         return row

@@ -6,6 +6,7 @@ import shutil
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from kaoffline.data.lerobot_io import write_json_atomic
 from kaoffline.evaluate.core import success_summary
@@ -44,8 +45,10 @@ def near_far(near: int, far: int) -> np.ndarray:
     return np.array([True] * near + [False] * (20 - near) + [True] * far + [False] * (20 - far))
 
 
-def fake_run(run, epochs_done: int, success: np.ndarray | None, wall_per_epoch: float = 2.0) -> None:
-    """A run directory as the trainer and the evaluator leave it."""
+def fake_run(run, epochs_done: int, success: np.ndarray | None, wall_per_epoch: float = 2.0,
+             procs: list[int] | None = None) -> None:
+    """A run directory as the trainer and the evaluator leave it (`procs`: each epoch's rollout
+    processes, as progress.csv records them; None: a progress.csv from before that column)."""
     from pathlib import Path
 
     d = Path(run.dir)
@@ -53,7 +56,8 @@ def fake_run(run, epochs_done: int, success: np.ndarray | None, wall_per_epoch: 
     write_json_atomic(d / "config.json", {**run.train, "rollout_procs": 2})
     write_progress(d, [{"epoch": e, "test_success_rate": e / 10, "train_success_rate": 0.0, "mean_q": -e / 2, "actor_loss": 0.0,
                         "critic_loss": 0.0, "env_steps": 100 * e, "wall_time_s": wall_per_epoch * e, "episodes_stored": e,
-                        "credited_share": 0.0} for e in range(1, epochs_done + 1)])
+                        "credited_share": 0.0, **({"rollout_procs": procs[e - 1]} if procs else {})}
+                       for e in range(1, epochs_done + 1)])
     if success is None:
         return
     for which, s in (("best", success), ("last", success[::-1] & False)):
@@ -150,12 +154,36 @@ def test_the_plan_weighs_each_run_by_its_own_cpus():
     spec = parse_spec(SPEC, "s.toml")   # slide: 2 methods x 2 seeds, 8 epochs
     spec["experiments"]["slide"]["epochs"] = 200
     runs = pd.DataFrame([{"run": "slide/none-s0", "experiment": "slide", "epochs": 200, "epochs_done": 100,
-                          "wall_time_s": 36000.0, "cpus": 2, "cpu_hours": 20.0},
+                          "wall_time_s": 36000.0, "cpus": 2, "cpu_hours": 20.0, "cpus_per_epoch": True},
                          {"run": "slide/ca1-s0", "experiment": "slide", "epochs": 200, "epochs_done": 50,
-                          "wall_time_s": 9000.0, "cpus": 1, "cpu_hours": 2.5}])
+                          "wall_time_s": 9000.0, "cpus": 1, "cpu_hours": 2.5, "cpus_per_epoch": True}])
     # s / epoch 360 and 180: mean 270, 15.0 h a run; CPU-s / epoch 720 and 180: mean 450,
     # x 200 epochs x 4 runs / 3600 = 100.0 CPU-hours (not 270 x 2 CPUs x 800 / 3600 = 120)
     assert "| slide | 270.0 | 4 | 1-2 | 100.0 | 15.0 |" in budget_section(runs, spec)
+
+
+def test_cpu_hours_sum_each_epochs_wall_time_times_its_cpus(tmp_path):
+    from kaoffline.reproduce.report import budget_section, cpu_seconds, gather
+
+    # cumulative wall 10, 20, 30, 45 s on 2, 2, 1, 1 CPUs: 10 x 2 + 10 x 2 + 10 x 1 + 15 x 1 = 65
+    rows = [{"wall_time_s": w, "rollout_procs": p} for w, p in ((10, 2), (20, 2), (30, 1), (45, 1))]
+    assert cpu_seconds(rows, first_cpus=4) == (65.0, 1, True)
+    # a progress.csv from before the column: every epoch on the first invocation's CPUs, 45 x 4
+    assert cpu_seconds([{"wall_time_s": w} for w in (10, 20, 30, 45)], first_cpus=4) == (180.0, 4, False)
+    assert cpu_seconds([], first_cpus=3) == (0.0, 3, True)
+
+    spec = parse_spec(SPEC, "s.toml")
+    runs = {r.id: r for r in plan_runs(spec, tmp_path)}
+    fake_run(runs["slide/none-s0"], 4, None, wall_per_epoch=10.0, procs=[2, 2, 1, 1])   # 10 x (2 + 2 + 1 + 1) = 60
+    fake_run(runs["slide/ca1-s0"], 4, None, wall_per_epoch=10.0)                        # config.json's 2: 80
+    table = gather([runs["slide/none-s0"], runs["slide/ca1-s0"]]).set_index("run")
+    assert table.loc["slide/none-s0", "cpu_hours"] == pytest.approx(60 / 3600)
+    assert table.loc["slide/none-s0", "cpus"] == 1 and table.loc["slide/ca1-s0", "cpus"] == 2
+    assert table.loc["slide/ca1-s0", "cpu_hours"] == pytest.approx(80 / 3600)
+    text = budget_section(table.reset_index(), spec)
+    assert "1 of the runs (slide/ca1-s0) trained before progress.csv recorded each epoch's CPUs" in text
+    # planning: CPU-s / epoch 15 and 20, mean 17.5 x 8 epochs x 4 runs / 3600 = 0.16 CPU-hours
+    assert "| slide | 10.0 | 4 | 1-2 | 0.2 | 0.0 |" in text
 
 
 def test_moving_average_matches_its_definition():

@@ -196,3 +196,18 @@ def test_resume_repairs_progress_and_keeps_the_runs_thread_count(tmp_path):
     assert json.loads((run / "config.json").read_text())["learner_threads"] == 2
     with pytest.raises(Exception, match="learner_threads"):
         train_policy(tiny(run, epochs=3, learner_threads=1))
+
+
+def test_each_epoch_records_the_rollout_processes_it_ran_with(tmp_path):
+    from kaoffline.reproduce.report import cpu_seconds
+    from kaoffline.reproduce.runs import progress_rows
+
+    run = tmp_path / "run"
+    train_policy(tiny(run, workers=2, rollout_procs=1))
+    summary = train_policy(tiny(run, workers=2, epochs=2, rollout_procs=2))   # continued on 2 processes
+    assert summary["resumed_from_epoch"] == 1
+    rows = progress_rows(run)
+    assert [r["rollout_procs"] for r in rows] == [1.0, 2.0]
+    # epoch 1 on one CPU, epoch 2 on two
+    wall1, wall2 = rows[0]["wall_time_s"], rows[1]["wall_time_s"]
+    assert cpu_seconds(rows, first_cpus=1) == (pytest.approx(wall1 + 2 * (wall2 - wall1)), 2, True)

@@ -33,6 +33,28 @@ def one_line(text: object, limit: int = 160) -> str:
     return s if len(s) <= limit else s[:limit - 3] + "..."
 
 
+def read_plain_npz(path: Path, names, expected, error: type[DataError] = DataError,
+                   what: str = "array") -> dict[str, np.ndarray]:
+    """The arrays `names` an .npz holds (a missing one is left out), never unpickled: an object
+    array is `error` naming the file, the array and `expected(name)`; a file numpy cannot read,
+    `error` naming the file."""
+    import zipfile
+
+    out, k = {}, None
+    try:
+        with np.load(path, allow_pickle=False) as z:   # never unpickle what is read from disk
+            for k in names:
+                if k in z.files:
+                    out[k] = z[k]
+    except ValueError as e:
+        if k is not None and "allow_pickle" in str(e):
+            raise error(f"{path}: {what} {k!r} is an object array (it would need unpickling), expected {expected(k)}") from None
+        raise error(f"{path}: not a readable .npz of plain arrays ({one_line(e)})") from None
+    except (OSError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        raise error(f"{path}: not a readable .npz of plain arrays ({type(e).__name__}: {one_line(e)})") from None
+    return out
+
+
 def _json_name(value) -> str:
     return _JSON_NAMES.get(type(value), type(value).__name__)
 
@@ -326,25 +348,14 @@ def read_eval_summary(folder: Path) -> dict:
 def read_eval_episodes(folder: Path, n_episodes: int | None = None) -> dict[str, np.ndarray]:
     """episodes.npz of a `ka eval --out` folder (never unpickled): goal (n, 3), success (n,),
     final_distance (n,), finite; n = eval.json's n_episodes when given."""
-    import zipfile
-
     npz = Path(folder) / "episodes.npz"
     if not npz.is_file():
         raise DataError(f"{npz}: no such file (expected a `ka eval --out` folder with eval.json and episodes.npz)")
-    arrays, k = {}, None
-    try:
-        with np.load(npz, allow_pickle=False) as z:   # never unpickle what is read from disk
-            for k in EVAL_ARRAYS:
-                if k in z.files:
-                    arrays[k] = z[k]
-    except ValueError as e:
-        if k is not None and "allow_pickle" in str(e):
-            kind, ndim = EVAL_ARRAYS[k]
-            raise DataError(f"{npz}: array {k!r} is an object array (it would need unpickling), expected "
-                            f"{'float' if kind == 'f' else 'bool'} with {ndim} dimension(s)") from None
-        raise DataError(f"{npz}: not a readable .npz of plain arrays ({one_line(e)})") from None
-    except (OSError, EOFError, zipfile.BadZipFile) as e:
-        raise DataError(f"{npz}: not a readable .npz of plain arrays ({one_line(e)})") from None
+    def expected(k: str) -> str:
+        kind, ndim = EVAL_ARRAYS[k]
+        return f"{'float' if kind == 'f' else 'bool'} with {ndim} dimension(s)"
+
+    arrays = read_plain_npz(npz, EVAL_ARRAYS, expected)
     for k, (kind, ndim) in EVAL_ARRAYS.items():
         if k not in arrays:
             raise DataError(f"{npz}: no array {k!r} (expected goal (n, 3), success (n,), final_distance (n,))")

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from kaoffline.data.schema import DataError
+from kaoffline.data.validate import read_plain_npz
 from kaoffline.rl.replay import UNKNOWN_KEY, EpisodeReplay
 
 STATE_ARRAYS, STATE_TREE = "trainer.safetensors", "trainer.json"
@@ -173,25 +174,10 @@ def load_replay(folder: Path, replay: EpisodeReplay, counters: dict, future_keys
 def _read_chunk(p: Path, replay: EpisodeReplay, n: int) -> dict[str, np.ndarray]:
     """One replay chunk: `n` episodes of every CHUNK_FIELDS array, each of the buffer's episode
     shape and dtype, finite."""
-    import zipfile
-
-    part, k = {}, None
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            missing = [k for k in CHUNK_FIELDS if k not in z.files]
-            if missing:
-                raise CheckpointError(f"{p}: replay chunk has no array {missing[0]!r} (expected {', '.join(CHUNK_FIELDS)})")
-            for k in CHUNK_FIELDS:
-                part[k] = z[k]
-    except CheckpointError:
-        raise
-    except ValueError as e:
-        if k is not None and "allow_pickle" in str(e):
-            raise CheckpointError(f"{p}: replay array {k!r} is an object array (it would need unpickling), expected "
-                                  f"{replay.data[k].dtype}") from None
-        raise CheckpointError(f"{p}: replay chunk cannot be read (ValueError: {' '.join(str(e).split())[:100]})") from None
-    except (OSError, KeyError, EOFError, zipfile.BadZipFile) as e:
-        raise CheckpointError(f"{p}: replay chunk cannot be read ({type(e).__name__}: {' '.join(str(e).split())[:100]})") from None
+    part = read_plain_npz(p, CHUNK_FIELDS, lambda k: str(replay.data[k].dtype), CheckpointError, "replay array")
+    missing = [k for k in CHUNK_FIELDS if k not in part]
+    if missing:
+        raise CheckpointError(f"{p}: replay chunk has no array {missing[0]!r} (expected {', '.join(CHUNK_FIELDS)})")
     for k, v in part.items():
         want = (n, *replay.data[k].shape[1:])
         if v.shape != want or v.dtype != replay.data[k].dtype:

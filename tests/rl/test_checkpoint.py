@@ -139,19 +139,25 @@ def test_a_pickled_checkpoint_is_never_loaded(tmp_path):
     assert not marker.exists()
 
 
-@pytest.mark.parametrize("damage", ["arrays", "tree"])
+@pytest.mark.parametrize("damage", ["arrays", "tree", "chunk"])
 def test_a_damaged_checkpoint_is_one_line(tmp_path, damage):
     run = tmp_path / "run"
     train_policy(tiny(run))
     last = run / "checkpoints/last"
+    named = last
     if damage == "arrays":
         p = last / "trainer.safetensors"
         p.write_bytes(p.read_bytes()[:100])
-    else:
+    elif damage == "tree":
         (last / "trainer.json").write_text(json.dumps({"dict": [["agent", {"exec": "os.system('x')"}]]}))
+    else:   # a replay chunk cut short: the file is named, not the checkpoint that lists it
+        named = sorted((run / "checkpoints/replay").glob("*.npz"))[0]
+        named.write_bytes(named.read_bytes()[:100])
     with pytest.raises(CheckpointError) as e:
         train_policy(tiny(run, epochs=2))
-    assert "\n" not in str(e.value) and str(last) in str(e.value)
+    assert "\n" not in str(e.value) and str(named) in str(e.value)
+    if damage == "chunk":
+        assert str(e.value).startswith(f"{named}: not a readable .npz of plain arrays (")
 
 
 def test_an_object_array_in_a_replay_chunk_is_named_and_never_unpickled(tmp_path):

@@ -125,18 +125,17 @@ def test_lerobots_dataset_tools_accept_the_dataset(made, kind, tmp_path):
     theirs = json.loads((tmp_path / "restat/meta/stats.json").read_text())
     assert theirs.keys() == ours.keys()
     for key in [k for k in ours if k not in DEFAULT_FEATURES]:
-        _assert_same_stats(ours[key], theirs[key], key)
+        _assert_same_stats(ours[key], theirs[key], key, ea)
     _assert_holds(tmp_path / "restat", ea)
 
 
-def _assert_same_stats(ours: dict, theirs: dict, key: str) -> None:
+def _assert_same_stats(ours: dict, theirs: dict, key: str, episodes: list[dict]) -> None:
     """Our stats of a feature vs LeRobot's `compute_episode_stats` + `aggregate_stats` of the same data.
 
     LeRobot takes std as sqrt(E[x^2] - E[x]^2) in float32 (we: two passes in float64), so the two
-    variances agree to float32 rounding of E[x^2]; its quantiles come from 5000-bin histograms (we:
-    numpy's exact linear quantile), which differ by up to a gap between neighbouring samples, so
-    only their presence and shape are compared here (per episode, test_lerobot_writer.py holds
-    them to numpy's and, within that gap, to LeRobot's)."""
+    variances agree to float32 rounding of E[x^2]. Both aggregate quantiles as the count-weighted
+    mean of the episodes'; ours are held to numpy's exact linear quantile of each episode, LeRobot's
+    (from 5000-bin histograms) to within the widest gap between neighbouring values of an episode."""
     assert theirs.keys() == ours.keys(), key
     o, t = ({s: np.asarray(v, np.float64) for s, v in d.items()} for d in (ours, theirs))
     for s in o:
@@ -147,6 +146,14 @@ def _assert_same_stats(ours: dict, theirs: dict, key: str) -> None:
     np.testing.assert_allclose(o["mean"], t["mean"], rtol=0, atol=1e-6 * scale.max(), err_msg=f"{key} mean")
     mean_sq = o["std"] ** 2 + o["mean"] ** 2
     assert (np.abs(o["std"] ** 2 - t["std"] ** 2) <= 1e-6 * mean_sq + 1e-12).all(), f"{key} std {o['std']} {t['std']}"
+
+    values = [np.asarray(e[key], np.float64).reshape(len(e[key]), -1) for e in episodes]
+    counts = np.array([len(v) for v in values], np.float64)
+    gap = max(float(np.diff(np.sort(v, axis=0), axis=0).max(initial=0.0)) for v in values)
+    for name in (s for s in o if s[0] == "q" and s[1:].isdigit()):
+        exact = sum(n * np.quantile(v, int(name[1:]) / 100, axis=0) for n, v in zip(counts, values)) / counts.sum()
+        np.testing.assert_allclose(o[name].reshape(-1), exact, rtol=1e-6, atol=1e-9, err_msg=f"{key} {name}")
+        assert (np.abs(t[name].reshape(-1) - exact) <= gap + 1e-6).all(), f"{key} {name}: LeRobot's {t[name]}, numpy's {exact}"
 
 
 def _lerobot_written(root, info: dict) -> None:

@@ -266,8 +266,9 @@ def budget_section(runs: pd.DataFrame, spec: dict) -> str:
                 "epoch's in the CPUs column).")
     old = started[~started.cpus_per_epoch.astype(bool)]
     if len(old):
-        text.append(f"{len(old)} of the runs ({', '.join(old.run)}) trained before progress.csv recorded each epoch's "
-                    "CPUs: theirs are the CPUs of the first invocation, an overcount for a run continued with fewer.")
+        which = "All of these runs" if len(old) == len(started) else f"{len(old)} of the runs ({', '.join(old.run)})"
+        text.append(f"{which} trained before progress.csv recorded each epoch's CPUs: theirs are the CPUs of the "
+                    "first invocation, an overcount for a run continued with fewer.")
     est = []
     for name, e in spec["experiments"].items():
         mine = runs[(runs.experiment == name) & (runs.epochs_done > 0)]

@@ -182,6 +182,9 @@ def test_cpu_hours_sum_each_epochs_wall_time_times_its_cpus(tmp_path):
     assert table.loc["slide/ca1-s0", "cpu_hours"] == pytest.approx(80 / 3600)
     text = budget_section(table.reset_index(), spec)
     assert "1 of the runs (slide/ca1-s0) trained before progress.csv recorded each epoch's CPUs" in text
+    only_old = budget_section(table.reset_index().iloc[1:], spec)
+    assert "All of these runs trained before progress.csv recorded each epoch's CPUs" in only_old
+    assert "trained before" not in budget_section(table.reset_index().iloc[:1], spec)
     # planning: CPU-s / epoch 15 and 20, mean 17.5 x 8 epochs x 4 runs / 3600 = 0.16 CPU-hours
     assert "| slide | 10.0 | 4 | 1-2 | 0.2 | 0.0 |" in text
 

@@ -75,7 +75,7 @@ def gather(runs: list[Run]) -> pd.DataFrame:
                "eval_episodes": best["n_episodes"] if best else np.nan,
                "last_test_success": 100 * progress[-1]["test_success_rate"] if progress else np.nan,
                "wall_time_s": progress[-1]["wall_time_s"] if progress else 0.0}
-        cpu_s, row["cpus"], row["cpus_per_epoch"] = cpu_seconds(progress, _cpus(r))
+        cpu_s, row["cpus"], row["cpus_recorded"] = cpu_seconds(progress, _cpus(r))
         for zone in ("near", "far"):
             z = (best or {}).get("zones", {}).get(zone) or {}
             n, rate = z.get("n_episodes", 0), z.get("success_rate")
@@ -264,7 +264,7 @@ def budget_section(runs: pd.DataFrame, spec: dict) -> str:
     text.append(f"Total so far: {runs.cpu_hours.sum():.2f} CPU-hours of training over {len(started)} runs (the evaluations "
                 "and predictor builds come on top; CPU-hours = each epoch's wall time x the CPUs it ran with, the last "
                 "epoch's in the CPUs column).")
-    old = started[~started.cpus_per_epoch.astype(bool)]
+    old = started[~started.cpus_recorded.astype(bool)]
     if len(old):
         which = "All of these runs" if len(old) == len(started) else f"{len(old)} of the runs ({', '.join(old.run)})"
         text.append(f"{which} trained before progress.csv recorded each epoch's CPUs: theirs are the CPUs of the "

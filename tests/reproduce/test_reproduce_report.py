@@ -154,9 +154,9 @@ def test_the_plan_weighs_each_run_by_its_own_cpus():
     spec = parse_spec(SPEC, "s.toml")   # slide: 2 methods x 2 seeds, 8 epochs
     spec["experiments"]["slide"]["epochs"] = 200
     runs = pd.DataFrame([{"run": "slide/none-s0", "experiment": "slide", "epochs": 200, "epochs_done": 100,
-                          "wall_time_s": 36000.0, "cpus": 2, "cpu_hours": 20.0, "cpus_per_epoch": True},
+                          "wall_time_s": 36000.0, "cpus": 2, "cpu_hours": 20.0, "cpus_recorded": True},
                          {"run": "slide/ca1-s0", "experiment": "slide", "epochs": 200, "epochs_done": 50,
-                          "wall_time_s": 9000.0, "cpus": 1, "cpu_hours": 2.5, "cpus_per_epoch": True}])
+                          "wall_time_s": 9000.0, "cpus": 1, "cpu_hours": 2.5, "cpus_recorded": True}])
     # s / epoch 360 and 180: mean 270, 15.0 h a run; CPU-s / epoch 720 and 180: mean 450,
     # x 200 epochs x 4 runs / 3600 = 100.0 CPU-hours (not 270 x 2 CPUs x 800 / 3600 = 120)
     assert "| slide | 270.0 | 4 | 1-2 | 100.0 | 15.0 |" in budget_section(runs, spec)

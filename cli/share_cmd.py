@@ -23,7 +23,7 @@ def add_parsers(sub) -> None:
     r = sub.add_parser("report", help="write a markdown report of runs, evaluations and an annotated dataset",
                        description=__doc__)
     r.add_argument("--run", action="append", default=[], help="NAME=RUN_DIR (repeatable)")
-    r.add_argument("--eval", action="append", default=[], help="NAME=EVAL_DIR (repeatable)")
+    r.add_argument("--eval", action="append", default=[], help="NAME=EVAL_DIR (repeatable; evaluations of the same goals are also compared paired by goal)")
     r.add_argument("--dataset", help="an annotated dataset: one predicted-reward heatmap")
     r.add_argument("--budget", default="", help="the budget, stated in the report")
     r.add_argument("--out", required=True, help="folder of report.md and its pictures")

@@ -22,6 +22,9 @@ def _progress(run: Path) -> list[dict]:
 
 def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], dataset: str | None = None,
                  budget: str = "") -> Path:
+    # every evaluation read (and refused, if bad) before anything is written
+    summaries = {name: read_eval_summary(Path(path)) for name, path in evals.items()}
+    paired = paired_lines(evals) if len(evals) > 1 else []
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs_p = {k: Path(v) for k, v in runs.items()}
@@ -67,15 +70,46 @@ def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], d
     if evals:
         lines += ["## Evaluation of the best policies", "", "| run | episodes | success | 95% CI |", "| --- | --- | --- | --- |"]
         for name, path in evals.items():
-            e = read_eval_summary(Path(path))
+            e = summaries[name]
             lines.append(f"| {name} | {e['n_episodes']} | {e['success_rate']:.1%} | {e['ci95'][0]:.1%} - {e['ci95'][1]:.1%} |")
             shutil.copy(Path(path) / "dot_maps.png", out / f"dot_maps_{name}.png")
         lines.append("")
+        if paired:
+            lines += paired + [""]
         lines += [f"![dot maps {name}](dot_maps_{name}.png)" for name in evals]
         lines.append("")
     report = out / "report.md"
     report.write_text("\n".join(lines))
     return report
+
+
+def paired_lines(evals: dict[str, str]) -> list[str]:
+    """Each pair of evaluations, paired by goal where both ran the same goals (`ka eval` with the
+    same env, zone and seed): the success difference and its 95% interval (`paired_difference`)."""
+    import numpy as np
+
+    from kaoffline.data.validate import read_eval_episodes
+    from kaoffline.evaluate.core import paired_difference
+
+    episodes = {name: read_eval_episodes(Path(path), read_eval_summary(Path(path))["n_episodes"])
+                for name, path in evals.items()}
+    lines = ["Paired by goal (episode i of each evaluation had the same goal; only the pairs where one "
+             "succeeded and the other failed tell them apart):", "",
+             "| pair | paired episodes | only the first / only the second succeeded | difference, points [95% interval] | verdict |",
+             "| --- | --- | --- | --- | --- |"]
+    names = list(episodes)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            ea, eb = episodes[a], episodes[b]
+            if ea["goal"].shape != eb["goal"].shape or not np.array_equal(ea["goal"], eb["goal"]):
+                lines.append(f"| {a} - {b} | - | - | - | not paired: evaluated on different goals |")
+                continue
+            sa, sb = ea["success"], eb["success"]
+            d, lo, hi = (100 * v for v in paired_difference(sa, sb))
+            verdict = f"{a} ahead" if lo > 0 else f"{b} ahead" if hi < 0 else "not separated"
+            lines.append(f"| {a} - {b} | {len(sa)} | {int((sa & ~sb).sum())} / {int((sb & ~sa).sum())} | "
+                         f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}] | {verdict} |")
+    return lines
 
 
 def parse_named(values: list[str], flag: str) -> dict[str, str]:
@@ -90,4 +124,4 @@ def parse_named(values: list[str], flag: str) -> dict[str, str]:
     return out
 
 
-__all__ = ["parse_named", "write_report"]
+__all__ = ["paired_lines", "parse_named", "write_report"]

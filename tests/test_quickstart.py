@@ -19,5 +19,8 @@ def test_quickstart_runs_the_whole_pipeline(tmp_path):
     assert "| none (ca=none, her=final) | 1 |" in report and "| ca1 (ca=ca1, her=final) | 1 |" in report
     # the committed full-budget policy is evaluated beside them
     assert "| ca1-200ep | 10 |" in report
+    # all three on the same 10 goals (`--seed 0`): compared paired by goal
+    for pair in ("none - ca1", "none - ca1-200ep", "ca1 - ca1-200ep"):
+        assert f"| {pair} | 10 | " in report, pair
     for png in ("curves.png", "dot_maps_none.png", "dot_maps_ca1.png", "dot_maps_ca1-200ep.png"):
         assert (tmp_path / "qs/report" / png).stat().st_size > 1000

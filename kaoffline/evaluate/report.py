@@ -24,7 +24,7 @@ def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], d
                  budget: str = "") -> Path:
     # every evaluation read (and refused, if bad) before anything is written
     summaries = {name: read_eval_summary(Path(path)) for name, path in evals.items()}
-    paired = paired_lines(evals) if len(evals) > 1 else []
+    paired = paired_lines(evals, summaries) if len(evals) > 1 else []
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs_p = {k: Path(v) for k, v in runs.items()}
@@ -83,15 +83,16 @@ def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], d
     return report
 
 
-def paired_lines(evals: dict[str, str]) -> list[str]:
+def paired_lines(evals: dict[str, str], summaries: dict[str, dict]) -> list[str]:
     """Each pair of evaluations, paired by goal where both ran the same goals (`ka eval` with the
-    same env, zone and seed): the success difference and its 95% interval (`paired_difference`)."""
+    same env, zone and seed): the success difference and its 95% interval (`paired_difference`);
+    `summaries`: each one's eval.json, already read."""
     import numpy as np
 
     from kaoffline.data.validate import read_eval_episodes
     from kaoffline.evaluate.core import paired_difference
 
-    episodes = {name: read_eval_episodes(Path(path), read_eval_summary(Path(path))["n_episodes"])
+    episodes = {name: read_eval_episodes(Path(path), summaries[name]["n_episodes"])
                 for name, path in evals.items()}
     lines = ["Paired by goal (episode i of each evaluation had the same goal; only the pairs where one "
              "succeeded and the other failed tell them apart):", "",

@@ -114,4 +114,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    from kaoffline.cpu import describe
+
+    print(f"CPU: {describe()}", flush=True)   # a figure without its CPU is not comparable
     main()

@@ -177,4 +177,7 @@ def main() -> None:
         print(f"--workers 2, rollouts in 2 processes vs 1: {one / two:.2f}x faster (wall s: the rollout processes' CPU is not this process's)")
 
 if __name__ == "__main__":
+    from kaoffline.cpu import describe
+
+    print(f"CPU: {describe()}", flush=True)   # a figure without its CPU is not comparable
     main()

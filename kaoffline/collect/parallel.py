@@ -4,10 +4,9 @@
     episodes = pool.rollout(policy_tensors, policy_config, seed=0, first_index=0, n=8)
 
 Each process holds its own envs and steps them in lockstep with one actor forward per step, as
-`rollout_episodes` does in one process. Episodes are seeded by their index alone, and every process
-gets at least two of them (numpy's matrix product of one row differs in the last bit from the
-same row among several), so the episodes are the same bytes whatever the number of processes
-(`tests/collect`).
+`rollout_episodes` does in one process. Episodes are seeded by their index alone, and the actor's
+forward pass computes each row on its own (`TrainedPolicy.actions`), so the episodes are the same
+bytes whatever the number of processes (`tests/collect`) on a given CPU.
 """
 
 from __future__ import annotations

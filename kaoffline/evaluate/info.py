@@ -66,6 +66,7 @@ def _run(path: Path) -> str:
              f"  env {cfg.get('env_id')} zone {cfg.get('zone')}  ca {cfg.get('ca')}  her {cfg.get('her')}  mode {cfg.get('mode')}  "
              f"workers {cfg.get('workers')}  seed {cfg.get('seed')}  precision {cfg.get('precision')}",
              f"  datasets: {', '.join(map(str, cfg.get('datasets') or [])) or 'none'}  predictor: {cfg.get('predictor') or 'none'}"]
+    lines += _cpus(path / "cpus.json", cfg.get("precision"))
     rows = _progress(path / "progress.csv") if (path / "progress.csv").exists() else []
     if rows:
         best = max(rows, key=lambda r: r["test_success_rate"])
@@ -78,6 +79,24 @@ def _run(path: Path) -> str:
         if (path / "checkpoints" / name).is_dir():
             lines.append(f"  checkpoint {name}: {path / 'checkpoints' / name}")
     return "\n".join(lines)
+
+
+def _cpus(where: Path, precision) -> list[str]:
+    """The CPUs the run trained on (`cpus.json`, kaoffline.rl.train.record_cpu), or this machine's
+    for a run that predates the file."""
+    from kaoffline.cpu import describe
+    from kaoffline.data.validate import field, read_json
+
+    if not where.exists():
+        return [f"  cpu: not recorded (a run older than cpus.json); here: {describe(precision)}"]
+    lines = []
+    for i, e in enumerate(read_json(where, list)):
+        e = field({f"[{i}]": e}, f"[{i}]", dict, where)
+        flags = field(e, "flags", dict, where)
+        arith = f"precision {precision}" + (f" ({field(e, 'kernels', str, where)})" if precision == "bf16" else "")
+        lines.append(f"  cpu from epoch {field(e, 'from_epoch', int, where)}: {field(e, 'cpu', str, where)}; "
+                     + ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in flags.items()) + f"; {arith}")
+    return lines
 
 
 PROGRESS_COLUMNS = ("epoch", "env_steps", "wall_time_s", "test_success_rate", "mean_q")

@@ -46,10 +46,13 @@ class TrainedPolicy:
         """Deterministic actions (n, 4) for observations (n, d) and goals (n, 3)."""
         x = np.concatenate([normalise(o, self.o_mean, self.o_std, self.clip_obs, self.clip_norm),
                             normalise(g, self.g_mean, self.g_std, self.clip_obs, self.clip_norm)], axis=-1)
-        x = x.astype(np.float32)
+        # one (1, k) @ (k, m) product per row: BLAS picks its kernel, and so the order of the sums,
+        # by the number of rows, so a batched product would round a row differently beside other
+        # rows; row by row, an episode's actions do not depend on how many envs share the call
+        x = x.astype(np.float32)[:, None, :]
         for w, b in zip(self.weights[:-1], self.biases[:-1]):
             x = np.maximum(x @ w + b, 0.0)
-        return (self.max_u * np.tanh(x @ self.weights[-1] + self.biases[-1])).astype(np.float32)
+        return (self.max_u * np.tanh(x @ self.weights[-1] + self.biases[-1]))[:, 0].astype(np.float32)
 
     def explore(self, u: np.ndarray, rngs: list[np.random.Generator]) -> np.ndarray:
         """The reference exploration: pi + N(0, noise_std) clipped, or with probability random_eps a

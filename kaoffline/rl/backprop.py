@@ -5,16 +5,24 @@ bookkeeping plus autocast's per-call weight casts cost as much as the arithmetic
 critic runs once on 2B rows — (o, g, u) for its own loss and (o, g, pi(o, g)) for the actor's —
 and bf16 weights are cast once per update (the targets once per polyak step).
 
-Precision `bf16` runs the hidden layers' products in bf16 on the CPU's AMX/AVX512-BF16 units
-(fp32 accumulation). The output layers (Q and the actor's pre-tanh), the TD target, the losses,
-the weights and Adam stay fp32. `fp32` is the same computation in fp32; `tests/rl` checks its
-gradients equal autograd's.
+Precision `bf16` runs the hidden layers' products in bf16 with fp32 accumulation, each result
+rounded to bf16. The output layers (Q and the actor's pre-tanh), the TD target, the losses, the
+weights and Adam stay fp32. Two paths, one arithmetic:
+- native: bf16 tensors on the CPU's AMX / AVX512-BF16 units (oneDNN);
+- software, on CPUs without them: fp32 tensors holding bf16 values, each product's result rounded
+  to bf16. A product of two bf16 values is exact in fp32, so the two paths differ only in the
+  order of the fp32 sums (`tests/rl/test_backprop.py` bounds it).
+`fp32` is the same computation in fp32; `tests/rl` checks its gradients equal autograd's.
 """
 
 from __future__ import annotations
 
+from functools import cache
+
 import torch
 from torch import nn
+
+from kaoffline.cpu import native_bf16
 
 _threshold_backward = torch.ops.aten.threshold_backward
 
@@ -31,30 +39,71 @@ def _relu_grad(d: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
 _linear_relu = torch.ops.mkldnn._linear_pointwise
 
 
-class MLPWeights:
-    """The weights of one `nn.Sequential` MLP in the compute dtype (bf16 copies, or the fp32
-    parameters themselves), plus the fp32 output layer. `refresh()` recasts after the parameters
-    change."""
+@cache
+def _onednn_bf16() -> bool:
+    """oneDNN creates its bf16 inner product here (the probe the flags can only predict)."""
+    x = torch.ones(2, 2, dtype=torch.bfloat16)
+    try:
+        _linear_relu(x, x, x[0], "relu", [], "")
+    except RuntimeError:
+        return False
+    return True
 
-    def __init__(self, net: nn.Sequential, dtype: torch.dtype):
+
+def bf16_kernels() -> str:
+    """How bf16 multiplies in this process: 'native' (the CPU's bf16 units) or 'software'."""
+    return "native" if native_bf16() and _onednn_bf16() else "software"
+
+
+def round_bf16(t: torch.Tensor) -> torch.Tensor:
+    """fp32 values rounded to the nearest bf16 (ties to even), kept in fp32: the software path's
+    rounding of each product's result, as the native path's bf16 output rounds it."""
+    return t.to(torch.bfloat16).float()
+
+
+def _exact(t: torch.Tensor) -> torch.Tensor:
+    return t
+
+
+class MLPWeights:
+    """The weights of one `nn.Sequential` MLP in the compute arithmetic, plus the fp32 output layer:
+    fp32 (the parameters themselves), bf16 copies (native), or fp32 copies holding bf16 values
+    (software; `kernels` chooses, default `bf16_kernels()`). `refresh()` recasts after the
+    parameters change."""
+
+    def __init__(self, net: nn.Sequential, dtype: torch.dtype, kernels: str | None = None):
         lins = [m for m in net if isinstance(m, nn.Linear)]
         self.params = [(lin.weight, lin.bias) for lin in lins]
         self._fp32 = [t.detach() for lin in lins for t in (lin.weight, lin.bias)]
-        self._low = self._fp32 if dtype == torch.float32 else [torch.empty_like(t, dtype=dtype) for t in self._fp32]
-        self.dtype = dtype
+        self.kernels = "fp32" if dtype == torch.float32 else (kernels or bf16_kernels())
+        if self.kernels not in ("fp32", "native", "software"):
+            raise ValueError(f"kernels {self.kernels!r}: expected native or software")
+        self.software = self.kernels == "software"
+        # the dtype of the hidden layers' tensors; `_round` makes an fp32 result a bf16 value
+        self.dtype = torch.bfloat16 if self.kernels == "native" else torch.float32
+        self._round = round_bf16 if self.software else _exact
+        self._bf16 = [] if self.kernels == "fp32" else [torch.empty_like(t, dtype=torch.bfloat16) for t in self._fp32]
+        self._low = self._fp32 if self.kernels == "fp32" else self._bf16 if not self.software else \
+            [torch.empty_like(t) for t in self._fp32]
         self.refresh()
 
     def refresh(self) -> None:
-        if self._low is not self._fp32:
-            torch._foreach_copy_(self._low, self._fp32)   # one call for all the casts
+        if self._bf16:
+            torch._foreach_copy_(self._bf16, self._fp32)   # one call for all the casts (round to nearest even)
+        if self.software:
+            torch._foreach_copy_(self._low, self._bf16)    # bf16 -> fp32 is exact
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """(output layer's pre-activation, fp32; [input, h1, .., hL, hL in fp32]: each layer's input,
         the last also in fp32 for the fp32 output layer)."""
-        hs = [x.to(self.dtype)]
+        r = self._round
+        hs = [r(x.to(self.dtype))]
         for layer in range(len(self.params) - 1):
             W, b = self._low[2 * layer], self._low[2 * layer + 1]
-            hs.append(_linear_relu(hs[-1], W, b, "relu", [], "") if self.dtype == torch.bfloat16 else torch.addmm(b, hs[-1], W.t()).relu_())
+            if self.kernels == "native":
+                hs.append(_linear_relu(hs[-1], W, b, "relu", [], ""))
+            else:   # relu and the rounding commute (both keep the sign): relu first, as oneDNN does
+                hs.append(r(torch.addmm(b, hs[-1], W.t()).relu_()))
         hs.append(hs[-1].float())
         return torch.addmm(self._fp32[-1], hs[-1], self._fp32[-2].t()), hs
 
@@ -63,17 +112,18 @@ class MLPWeights:
         """Backpropagate d(loss)/d(output) (fp32) through the layers. Weight gradients, from `rows`
         only, are written to the parameters' `.grad`. Returns d(loss)/d(input)[input_rows, input_cols]
         in fp32 (None when `input_cols` is None)."""
+        r = self._round
         last = len(self.params) - 1
         grads = [d_out[rows].t() @ hs[-1][rows], d_out[rows].sum(0)]
         W = self._low[2 * last]
-        d = d_out.to(self.dtype)
+        d = r(d_out.to(self.dtype))
         # a one-unit output (Q): an outer product, which MKL's matmul does ~10x slower than a multiply
-        d = _relu_grad(d * W if W.shape[0] == 1 else d @ W, hs[last])
+        d = _relu_grad(r(d * W if W.shape[0] == 1 else d @ W), hs[last])
         for layer in range(last - 1, -1, -1):
-            grads += [d[rows].t() @ hs[layer][rows], d[rows].sum(0)]
+            grads += [r(d[rows].t() @ hs[layer][rows]), r(d[rows].sum(0))]
             if layer == 0:
                 break
-            d = _relu_grad(d @ self._low[2 * layer], hs[layer])
+            d = _relu_grad(r(d @ self._low[2 * layer]), hs[layer])
         params = [p for layer in reversed(self.params) for p in layer]
         for p in params:
             if p.grad is None:
@@ -81,7 +131,7 @@ class MLPWeights:
         torch._foreach_copy_([p.grad for p in params], grads)   # bf16 -> fp32 in one call
         if input_cols is None:
             return None
-        return (d[input_rows] @ self._low[0][:, input_cols]).float()
+        return r(d[input_rows] @ self._low[0][:, input_cols]).float()
 
 
 def ddpg_losses_and_grads(actor: MLPWeights, critic: MLPWeights, actor_target: MLPWeights, critic_target: MLPWeights,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, fields
 
+from kaoffline.cpu import native_bf16
 from kaoffline.credit import STRATEGY_NAMES, CreditConfig, strategy
 from kaoffline.data.schema import DataError
 from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
@@ -43,20 +44,9 @@ def resume_mismatch(saved: dict, now: dict, keys=RESUME_KEYS) -> str | None:
 PRECISIONS = ("auto", "fp32", "bf16")
 
 
-def native_bf16() -> bool:
-    """Whether this CPU multiplies bf16 in hardware (AMX or AVX512-BF16, from /proc/cpuinfo):
-    there `--precision bf16` is ~1.6x faster; elsewhere oneDNN emulates it, slower than fp32."""
-    from pathlib import Path
-
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    return " amx_bf16" in flags or " avx512_bf16" in flags
-
-
 def resolve_precision(precision: str) -> str:
-    """`auto` -> what runs here: bf16 where the CPU multiplies bf16 natively, else fp32."""
+    """`auto` -> what runs fastest here: bf16 where the CPU multiplies bf16 natively, else fp32
+    (`bf16` itself means the same arithmetic on every CPU: natively or in software)."""
     return ("bf16" if native_bf16() else "fp32") if precision == "auto" else precision
 
 
@@ -98,8 +88,9 @@ class PolicyTrainConfig:
     noise_eps: float = setting(0.2, "exploration: Gaussian action noise (x max action)", min=0)
     random_eps: float = setting(0.3, "exploration: probability of a uniform random action", min=0, max=1)
     precision: str = setting("auto", "bf16: the hidden layers' matrix products in bf16 (output layers, losses and Adam "
-                                     "in fp32), ~1.6x faster on CPUs with AMX or AVX512-BF16; auto: bf16 on those, "
-                                     "else fp32", choices=PRECISIONS)
+                                     "in fp32), on the CPU's AMX / AVX512-BF16 units or, without them, the same "
+                                     "arithmetic in software (slower than fp32); auto: bf16 where native, else fp32",
+                             choices=PRECISIONS)
     rollout_procs: int = setting(0, "processes stepping the rollouts (0: one per worker, up to the cores; "
                                     "1: this process)", min=0)
     learner_threads: int = setting(0, "threads of the updates (the rollouts are idle meanwhile; 0: as many as "

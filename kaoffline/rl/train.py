@@ -235,6 +235,22 @@ def _train(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle) -> dict
         return _train_locked(trainer, cfg, on_epoch, on_cycle, loaded)
 
 
+RUN_CPUS = "cpus.json"
+
+
+def record_cpu(run: Path, from_epoch: int, kernels: str) -> None:
+    """Append this machine to the run's `cpus.json` (one entry per CPU the run trained on, from the
+    epoch it took over): the same seed gives the same bytes on one CPU model, not across them."""
+    from kaoffline.cpu import cpu_flags, cpu_model
+    from kaoffline.data.validate import read_json
+
+    path = run / RUN_CPUS
+    entries = read_json(path, list) if path.exists() else []
+    here = {"cpu": cpu_model(), "flags": cpu_flags(), "kernels": kernels}
+    if not entries or {k: entries[-1].get(k) for k in here} != here:
+        write_json_atomic(path, [*entries, {"from_epoch": from_epoch, **here}])
+
+
 def _check_new_run_dir(run: Path) -> None:
     if run.exists() and any(p.name not in ("checkpoints",) for p in run.iterdir()) and not (run / "config.json").exists():
         raise TrainError(f"{run}: exists and is not a `ka train policy` run directory; choose another --out")
@@ -265,6 +281,7 @@ def _train_locked(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle, 
         # no checkpoint to continue: whatever an attempt killed before its first one left is not this run's
         shutil.rmtree(run / "checkpoints", ignore_errors=True)
         write_json_atomic(run / "config.json", asdict(cfg))
+    record_cpu(run, trainer.epoch + 1, trainer.agent.weights.actor.kernels)
     while trainer.epoch < cfg.epochs:
         row = trainer.run_epoch(on_cycle)
         trainer.save()

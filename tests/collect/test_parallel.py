@@ -34,3 +34,18 @@ def test_rollouts_in_processes_are_the_same_training_run(tmp_path):
     for p, q in zip(a.agent.actor.parameters(), b.agent.actor.parameters()):
         assert (p == q).all()
     assert {k: row_a[k] for k in ("test_success_rate", "mean_q", "env_steps")} == {k: row_b[k] for k in ("test_success_rate", "mean_q", "env_steps")}
+
+
+def test_rollouts_are_the_same_with_onednn_and_mkl_on_their_avx2_code(tmp_path):
+    """The same check in a process whose oneDNN and MKL are held to AVX2 (on an AMX Xeon: the code
+    an AVX2-only CPU runs; read when the libraries load, so a fresh process)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"}
+    test = f"{__file__}::test_rollouts_in_processes_are_the_same_training_run"
+    done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", test, "--basetemp",
+                           str(tmp_path / "t")], env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "1 passed" in done.stdout

@@ -172,3 +172,18 @@ def test_resume_compares_paths_by_the_files_they_name(tmp_path, monkeypatch):
         check_resumable(run, tiny(run, ca="ca1", predictor="runs/q", datasets=["data/d"]), False)
     with pytest.raises(TrainError, match="datasets"):
         check_resumable(run, tiny(run, ca="ca1", predictor="runs/p", datasets=["data/d", "data/e"]), False)
+
+
+def test_bf16_trains_a_fetch_reach_epoch_without_native_bf16(tmp_path, monkeypatch):
+    """--precision bf16 in software (what a CPU without AMX / AVX512-BF16 runs): it trains, records
+    bf16, continues, and its weights are not the fp32 run's (the rounding is applied)."""
+    from kaoffline.cpu import BF16_ENV
+
+    monkeypatch.setenv(BF16_ENV, "software")
+    train_policy(tiny(tmp_path / "bf16", precision="bf16"))
+    train_policy(tiny(tmp_path / "fp32", precision="fp32"))
+    assert json.loads((tmp_path / "bf16/config.json").read_text())["precision"] == "bf16"
+    bf16, fp32 = (read_policy(tmp_path / f"{p}/checkpoints/last") for p in ("bf16", "fp32"))
+    assert all(np.isfinite(w).all() for w in bf16.weights)
+    assert not all(np.array_equal(a, b) for a, b in zip(bf16.weights, fp32.weights))
+    assert train_policy(tiny(tmp_path / "bf16", precision="bf16", epochs=2))["resumed_from_epoch"] == 1

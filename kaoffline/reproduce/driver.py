@@ -2,11 +2,12 @@
 
     summary = reproduce("experiments/paper.toml", "runs/paper", only=["slide"], seeds=[0])
 
-Order of work: check the spec, the selection and every run directory already in --out (nothing
-is written, Ray is not started); lock --out; record the spec (`--out/spec.json`); build the
-predictors the pending CA runs need (Ray tasks); run the pending runs as Tune trials; rebuild
-the report. Finished runs are skipped; an interrupted run continues from its last whole epoch
-because `train_policy` continues a run directory.
+Order of work: check the spec, the selection, every run directory already in --out and every
+record of the spec's `records` a run would use (nothing is written, Ray is not started); lock
+--out; record the spec (`--out/spec.json`); copy in the predictors the records hold, build the
+ones still missing (Ray tasks); run the pending runs as Tune trials; rebuild the report. Finished
+runs are skipped, those finished in a record too; an interrupted run continues from its last
+whole epoch because `train_policy` continues a run directory.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ from kaoffline.data.lerobot_io import write_json_atomic
 from kaoffline.data.schema import DataError
 from kaoffline.locks import writer_lock
 from kaoffline.reproduce.report import write_report
-from kaoffline.reproduce.runs import check_resumable, run_state
+from kaoffline.reproduce.predictors import check_recorded_predictor, copy_recorded_predictor
+from kaoffline.reproduce.runs import check_record, check_resumable, run_state
 from kaoffline.reproduce.spec import (
     SpecError,
     check_same_grid,
@@ -52,29 +54,48 @@ def reproduce(spec_path: str, out: str, only: list[str] | None = None, seeds: li
         raise SpecError(f"--max-failures {max_failures}: expected 0 or more")
     stored_file = out_path / "spec.json"
     stored = _read_stored(stored_file)
-    if report_only and stored is None:
+    records = spec.get("records")
+    has_records = bool(records) and (Path(records) / "runs").is_dir()
+    if report_only and stored is None and not has_records:
         raise SpecError(f"{stored_file}: missing: nothing has run in {out_path} yet, so there is nothing to report")
     if stored is not None:
         check_same_grid(stored, spec, str(stored_file), spec_path)
     # --report-only runs nothing: its targets are the ones last recorded, unless --epochs says otherwise
     asked = selected if (not report_only or epochs is not None) else {"experiments": {}}
-    recorded = recorded_grid(stored, spec, asked, epochs is not None)
-    report_spec = {"experiments": {n: recorded["experiments"][n] for n in spec["experiments"]}}
+    grid = recorded_grid(stored, spec, asked, epochs is not None)
+    report_spec = {**spec, "experiments": {n: grid["experiments"][n] for n in spec["experiments"]}}
     report_runs = plan_runs(report_spec, out_path)
+    for r in report_runs:   # the report reads the records: a record of another setting is refused, not shown
+        check_record(r)
     if report_only:
         report = write_report(report_spec, report_runs, out_path, spec_path)
         return {"report": str(report), "runs": [r.id for r in report_runs], "ran": [], "failed": [], "refused": []}
     runs = plan_runs(selected, out_path)
     for r in runs:
         check_resumable(r)
+        check_record(r)
+    # the predictors the pending CA runs need that --out lacks and the records hold (the ones the
+    # recorded runs were trained with): checked now, copied once --out is locked
+    copies = {}
+    for r in (r for r in runs if not run_state(r).finished):
+        if r.predictor_key and r.predictor_key not in copies:
+            e = selected["experiments"][r.experiment]
+            recipe = {"datasets": e["predictor"]["datasets"], "train": e["predictor"]["train"]}
+            copies[r.predictor_key] = check_recorded_predictor(records, r.predictor_key, e["env"], recipe, out_path)
     if address:
         probe_address(address)
 
     with writer_lock(out_path, "--out"):   # the first write: a second `ka reproduce` on this --out is refused
         out_path.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(stored_file, {"spec": spec_path, **recorded})
+        write_json_atomic(stored_file, {"spec": spec_path, **grid})
+        for key, source in copies.items():
+            if source is not None:
+                copy_recorded_predictor(source, out_path, key)
         states = {r.id: run_state(r) for r in runs}
         pending = [r for r in runs if not states[r.id].finished]
+        n_records = sum(s.source == "record" for s in states.values())
+        if n_records and pending:
+            print(f"ka reproduce: {n_records} runs are finished in the records of {records}: not trained again", flush=True)
         failed, refused = [], []
         if pending:
             failed, refused = _run_grid(runs, pending, states, selected, out_path, address, max_failures, progress)

@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -42,3 +43,41 @@ def build_predictor(recipe: dict, env: str, root: str, workers: int = 1) -> dict
         train_predictor(datasets, str(final), TrainConfig(horizon=t["horizon"], epochs=t["epochs"], batch_size=t["batch_size"],
                                                           lr=t["lr"], seed=t["seed"]))
     return {"out": str(final), "built": True, "seconds": time.perf_counter() - start}
+
+
+def check_recorded_predictor(records: str | None, key: str, env: str, recipe: dict, out: str | Path) -> Path | None:
+    """The predictor `key` as the spec's records hold it (`records/predictors/<key>`), to copy into
+    --out instead of building it again: the one the recorded runs were trained with (a rebuild on
+    another CPU may round differently). None when --out has it already or the records do not.
+    A recorded recipe.json other than the spec's recipe is refused with one line."""
+    from kaoffline.reproduce.spec import SpecError, predictor_root
+
+    if (predictor_root(out, key) / "predictor").is_dir() or not records:
+        return None
+    source = Path(records) / "predictors" / key
+    if not (source / "predictor").is_dir():
+        return None
+    try:
+        saved = json.loads((source / "recipe.json").read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise SpecError(f"{source / 'recipe.json'}: unreadable ({e}); expected the recipe the predictor was built from") from None
+    if saved != {"env": env, **recipe}:
+        raise SpecError(f"{source / 'recipe.json'}: a predictor of another recipe under the name {key} (the hash of "
+                        f"the spec's recipe for {env}); expected {json.dumps({'env': env, **recipe}, sort_keys=True)}")
+    return source
+
+
+def copy_recorded_predictor(source: Path, out: str | Path, key: str) -> None:
+    """`source` (recipe.json, predictor/) into --out/predictors/<key>, whole or not at all:
+    copied beside, then renamed (a `predictor/` folder is what marks it built)."""
+    import shutil
+
+    from kaoffline.reproduce.spec import predictor_root
+
+    root = predictor_root(out, key)
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = root / ".predictor.copy"
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(source / "predictor", tmp)
+    write_json_atomic(root / "recipe.json", json.loads((source / "recipe.json").read_text()))
+    tmp.rename(root / "predictor")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from ray import tune
 
-from kaoffline.reproduce.runs import RunState, progress_rows
+from kaoffline.reproduce.runs import RunState, progress_rows, results_dir
 from kaoffline.reproduce.spec import Run
 
 
@@ -23,7 +23,7 @@ class GridProgress(tune.Callback):
         self.runs, self.live, self.max_failures = runs, None, max_failures
         self.rows = {}
         for r in runs:
-            progress = progress_rows(r.dir)
+            progress = progress_rows(results_dir(r))   # a run finished in its record: the record's
             last = progress[-1] if progress else {}
             self.rows[r.id] = {"epoch": states[r.id].epochs_done, "epochs": r.epochs,
                                "success": last.get("test_success_rate", float("nan")),

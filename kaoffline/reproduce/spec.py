@@ -4,8 +4,10 @@
     runs = plan_runs(spec, out="runs/paper", only=["slide"], seeds=[0])
 
 A spec has `[defaults]` (keys every experiment takes unless it sets them), named predictor
-recipes `[predictors.NAME]` and `[experiments.NAME]`. Every key is checked before anything runs;
-a bad one is a `SpecError` naming the file, the table and the key.
+recipes `[predictors.NAME]` and `[experiments.NAME]`, and optionally `records`: a folder (relative
+to the spec) of exported results (`runs/<experiment>/<method>-s<seed>`, `predictors/<hash>`, as
+`scripts/grid.sh export` writes them), whose finished runs count as done. Every key is checked
+before anything runs; a bad one is a `SpecError` naming the file, the table and the key.
 """
 
 from __future__ import annotations
@@ -31,14 +33,15 @@ class SpecError(DataError):
 
 EXPERIMENT_KEYS = ("env", "zone", "workers", "her", "methods", "distribution_length", "offset_length",
                    "min_nominations", "epochs", "seeds", "eval_episodes")
-OPTIONAL_KEYS = {"predictor": None, "priority": 0, "paper": {}, "trial_cpus": None}
+# compare_with: another experiment whose runs the report sets beside this one's (same method and seed)
+OPTIONAL_KEYS = {"predictor": None, "priority": 0, "paper": {}, "trial_cpus": None, "compare_with": None}
 # the training settings a spec may change (tests use them for tiny runs); the rest are the paper's
 TRAINING_KEYS = ("cycles", "batches", "batch_size", "test_episodes", "episodes_per_worker", "precision", "learner_threads")
 DATASET_KEYS = {"policy": None, "episodes": None, "seed": None, "noise_std": 0.0, "random_eps": 0.0, "zone": "all"}
 PREDICTOR_TRAIN_KEYS = {"epochs": None, "lr": None, "seed": None, "batch_size": 128, "horizon": 50}
 # keys an experiment may change between invocations on one --out: they add, drop or extend runs
 # without changing any run that exists (epochs: a run continues to the new count)
-FREE_KEYS = ("methods", "seeds", "epochs", "priority", "paper", "trial_cpus")
+FREE_KEYS = ("methods", "seeds", "epochs", "priority", "paper", "trial_cpus", "compare_with")
 RESERVED_NAMES = ("predictors", "report", "ray")
 # the PolicyTrainConfig fields every run's spec decides
 RUN_FIELDS = ("env_id", "zone", "ca", "her", "workers", "seed", "datasets", "predictor", "distribution_length",
@@ -62,6 +65,7 @@ class Run:
     trial_cpus: int | None     # CPUs a trial asks for; None: min(workers, cores)
     predictor_key: str | None  # the predictor this run needs (`--out/predictors/<key>`), if any
     spec_keys: list[str]      # the PolicyTrainConfig fields the spec decides (the rest: the trainer's defaults)
+    record: str | None = None  # where its exported record would be (`records`/runs/...), if the spec names records
 
     @property
     def id(self) -> str:
@@ -237,6 +241,11 @@ def _check_experiment(path: str, name: str, exp: dict, recipes: dict) -> dict:
                                 f"{str(err).removeprefix('--')}") from None
         e["predictor"] = {"name": pname, "key": predictor_key(recipe, e["env"]), **copy.deepcopy(recipe)}
 
+    compare = exp.get("compare_with")
+    if compare is not None and (not isinstance(compare, str) or compare == name):
+        where.fail("compare_with", f"{compare!r}: expected the name of another experiment")
+    e["compare_with"] = compare
+
     paper = _table(where, "paper", exp.get("paper", {}))
     for m, v in paper.items():
         where.choice(f"paper.{m}", m, CA_STRATEGIES, "method")
@@ -253,7 +262,10 @@ def parse_spec(text: str, path: str) -> dict:
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"{path}: not valid TOML: {e}") from None
     top = _Where(path, "top level")
-    top.known_keys(raw, ("defaults", "predictors", "experiments"))
+    top.known_keys(raw, ("defaults", "predictors", "experiments", "records"))
+    records = raw.get("records")
+    if records is not None and (not isinstance(records, str) or not records):
+        top.fail("records", f"{records!r}: expected a folder, relative to the spec (e.g. \"../results/paper\")")
     defaults = _table(_Where(path, "defaults"), "", raw.get("defaults", {}))
     _Where(path, "defaults").known_keys(defaults, (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS))
     recipes = {name: _check_recipe(path, name, r)
@@ -265,7 +277,31 @@ def parse_spec(text: str, path: str) -> dict:
     for name, exp in experiments.items():
         exp = {**copy.deepcopy(defaults), **_table(_Where(path, name), "", exp)}
         resolved[name] = _check_experiment(path, name, exp, recipes)
-    return {"experiments": resolved}
+    for name, e in resolved.items():
+        _check_compare(path, name, e, resolved)
+    spec = {"experiments": resolved}
+    if records is not None:
+        spec["records"] = os.path.abspath(Path(path).parent / records)
+        if Path(spec["records"]).exists() and not Path(spec["records"]).is_dir():
+            top.fail("records", f"{spec['records']} is not a folder (expected the folder `scripts/grid.sh export` writes)")
+    return spec
+
+
+def _check_compare(path: str, name: str, e: dict, experiments: dict) -> None:
+    """compare_with names an experiment evaluated on the same goals, with a method in common:
+    the report pairs their runs goal by goal."""
+    other = e["compare_with"]
+    if other is None:
+        return
+    where = _Where(path, name)
+    if other not in experiments:
+        where.fail("compare_with", f"no experiment {other!r}, expected one of {', '.join(n for n in experiments if n != name)}")
+    for k in ("env", "zone", "eval_episodes"):
+        if experiments[other][k] != e[k]:
+            where.fail("compare_with", f"[{other}] has {k} {experiments[other][k]!r}, this one {e[k]!r}: expected the "
+                                       "same goals (env, zone, eval_episodes) to compare runs")
+    if not set(e["methods"]) & set(experiments[other]["methods"]):
+        where.fail("compare_with", f"no method in common with [{other}] ({', '.join(experiments[other]['methods'])})")
 
 
 def load_spec(path: str | Path) -> dict:
@@ -314,7 +350,7 @@ def select(spec: dict, path: str, only: list[str] | None, seeds: list[int] | Non
     for s in seeds or []:
         if not any(s in e["seeds"] for e in chosen.values()):
             raise SpecError(f"--seeds {s}: no selected experiment has seed {s} in {path}")
-    return {"experiments": chosen}
+    return {**spec, "experiments": chosen}
 
 
 def plan_runs(spec: dict, out: str | Path) -> list[Run]:
@@ -324,6 +360,7 @@ def plan_runs(spec: dict, out: str | Path) -> list[Run]:
     from kaoffline.rl.config import TrainError
 
     out = Path(os.path.abspath(out))
+    records = spec.get("records")
     runs = []
     for name, e in spec["experiments"].items():
         for method in e["methods"]:
@@ -344,7 +381,8 @@ def plan_runs(spec: dict, out: str | Path) -> list[Run]:
                 runs.append(Run(experiment=name, method=method, seed=seed, dir=str(run_dir), train=asdict(cfg),
                                 env=e["env"], zone=e["zone"], workers=e["workers"], epochs=e["epochs"],
                                 eval_episodes=e["eval_episodes"], trial_cpus=e.get("trial_cpus"), predictor_key=key,
-                                spec_keys=decided))
+                                spec_keys=decided,
+                                record=str(Path(records) / "runs" / name / f"{method}-s{seed}") if records else None))
     order = {name: i for i, name in enumerate(spec["experiments"])}
     return sorted(runs, key=lambda r: (spec["experiments"][r.experiment]["priority"], r.seed, order[r.experiment],
                                        spec["experiments"][r.experiment]["methods"].index(r.method)))
@@ -386,6 +424,10 @@ def check_same_grid(stored: dict, spec: dict, stored_path: str, spec_path: str) 
             continue
         a = {k: v for k, v in old.items() if k not in FREE_KEYS}
         b = {k: v for k, v in e.items() if k not in FREE_KEYS}
+        # pinning a precision left to `auto` before is allowed: each run already there is checked
+        # against its own config.json (which records what auto resolved to) before anything runs
+        if a.get("training", {}).get("precision", "auto") == "auto" and "precision" in b.get("training", {}):
+            a = {**a, "training": {**a.get("training", {}), "precision": b["training"]["precision"]}}
         d = _first_difference(a, b)
         if d:
             key, was, now = d

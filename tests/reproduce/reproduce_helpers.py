@@ -11,6 +11,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 # FetchReach, 2 methods x 2 seeds, 2 epochs of 2 cycles: a few seconds of training per run
@@ -129,3 +130,43 @@ def one_line_error(r: subprocess.CompletedProcess, *words: str) -> str:
     for w in words:
         assert w in lines[0], lines[0]
     return lines[0]
+
+
+# -- run directories and records written by hand (the trainer's and the evaluator's writers) ----
+# x of a goal decides its zone (the arm reaches x ~1.42 at y 0.75): 20 near, 20 far
+GOALS = np.array([[1.2, 0.75, 0.42]] * 20 + [[1.6, 0.75, 0.42]] * 20)
+
+
+def near_far(near: int, far: int) -> np.ndarray:
+    """Success on GOALS: the first `near` of the 20 near goals and the first `far` of the 20 far ones."""
+    return np.array([True] * near + [False] * (20 - near) + [True] * far + [False] * (20 - far))
+
+
+def fake_run(run, epochs_done: int, success: np.ndarray | None, wall_per_epoch: float = 2.0,
+             procs: list[int] | None = None, where: str | Path | None = None, episodes: bool = True,
+             config: dict | None = None) -> None:
+    """A run directory as the trainer and the evaluator leave it (`procs`: each epoch's rollout
+    processes, as progress.csv records them; None: a progress.csv from before that column).
+    `where`: another folder (a record); `episodes=False`: no episodes.npz nor evaluated.json (a
+    record exported before they were); `config`: settings that differ from the run's."""
+    from kaoffline.data.lerobot_io import write_json_atomic
+    from kaoffline.evaluate.core import success_summary
+    from kaoffline.rl.progress import write_progress
+
+    d = Path(where or run.dir)
+    d.mkdir(parents=True)
+    write_json_atomic(d / "config.json", {**run.train, "rollout_procs": 2, **(config or {})})
+    write_progress(d, [{"epoch": e, "test_success_rate": e / 10, "train_success_rate": 0.0, "mean_q": -e / 2, "actor_loss": 0.0,
+                        "critic_loss": 0.0, "env_steps": 100 * e, "wall_time_s": wall_per_epoch * e, "episodes_stored": e,
+                        "credited_share": 0.0, **({"rollout_procs": procs[e - 1]} if procs else {})}
+                       for e in range(1, epochs_done + 1)])
+    if success is None:
+        return
+    for which, s in (("best", success), ("last", success[::-1] & False)):
+        out = d / f"eval-{which}"
+        out.mkdir()
+        distance = np.where(s, 0.01, 0.3)
+        write_json_atomic(out / "eval.json", {"env_id": run.env, "zone": run.zone, **success_summary(s, GOALS, distance)})
+        if episodes:
+            np.savez(out / "episodes.npz", goal=GOALS, success=s, final_distance=distance)
+            write_json_atomic(out / "evaluated.json", {"epochs_trained": epochs_done, "checkpoint": which})

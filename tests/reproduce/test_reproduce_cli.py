@@ -129,3 +129,58 @@ def test_unreachable_address_is_one_line_within_seconds(tmp_path, ray_tmp):
     assert time.monotonic() - start < 20
     one_line_error(r, f"--address 127.0.0.1:{port}: no Ray cluster answers there")
     assert not (tmp_path / "out").exists()
+
+
+def _report_without_header(md: str) -> list[str]:
+    # the header names the spec file; the records paragraph (a line and a blank) says where the records are
+    return md.split("\n", 1)[1].replace(next((p for p in md.split("\n\n") if "read from the records in" in p), "@") + "\n\n", "")
+
+
+@pytest.mark.timeout(180)
+def test_an_exported_grid_is_not_trained_again_and_gives_the_same_report(grid, tmp_path):
+    """The grid exported as records, its folder gone: the same spec naming the records trains
+    nothing and rebuilds the same report; a record of another setting is refused with one line."""
+    from kaoffline.reproduce.export import export_grid
+
+    assert grid["result"].returncode == 0, grid["result"].stderr
+    records = tmp_path / "records"
+    export_grid(grid["out"], records)
+    exported = sorted(str(p.relative_to(records / "runs")) for p in (records / "runs").rglob("*") if p.is_file())
+    assert exported == sorted(f"reach/{run}/{f}" for run in ("none-s0", "ca1-s0", "none-s1", "ca1-s1")
+                              for f in ("config.json", "progress.csv", "eval-best/eval.json", "eval-best/episodes.npz",
+                                        "eval-best/evaluated.json", "eval-last/eval.json", "eval-last/episodes.npz",
+                                        "eval-last/evaluated.json"))
+    key = json.loads((grid["out"] / "reach" / "ca1-s0" / "config.json").read_text())["predictor"].split("/")[-2]
+    assert (records / "predictors" / key / "predictor").is_dir()
+    spec = write_spec(tmp_path, 'records = "records"\n' + TINY_SPEC)
+    # a new machine: the grid folder copied nowhere, only the records
+    out = tmp_path / "new-machine"
+    r = ka_reproduce(grid["ray_tmp"], spec, "--out", out, "--no-progress")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.startswith("nothing to do: all 4 selected runs are finished"), r.stdout
+    assert sorted(p.name for p in out.iterdir()) == ["report", "spec.json"], "something was trained or built"
+    before, after = grid["out"] / "report", out / "report"
+    assert _report_without_header((after / "report.md").read_text()) == _report_without_header((before / "report.md").read_text())
+    assert "4 of the finished runs are read from the records in" in (after / "report.md").read_text()
+    assert (after / "results.csv").read_bytes() == (before / "results.csv").read_bytes()
+    runs_before, runs_after = pd.read_csv(before / "runs.csv"), pd.read_csv(after / "runs.csv")
+    assert list(runs_before.source) == ["run"] * 4 and list(runs_after.source) == ["record"] * 4
+    pd.testing.assert_frame_equal(runs_before.drop(columns="source"), runs_after.drop(columns="source"))
+    # the figures are drawn from the same numbers: the same bytes
+    pictures = sorted(p.name for p in (before / "reach").iterdir())
+    assert "dot-maps-ca1.png" in pictures and sorted(p.name for p in (after / "reach").iterdir()) == pictures
+    for name in pictures:
+        assert (after / "reach" / name).read_bytes() == (before / "reach" / name).read_bytes(), name
+    # --report-only from the records alone, on a folder where nothing ran
+    r = ka_reproduce(grid["ray_tmp"], spec, "--out", tmp_path / "report-only", "--report-only")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "report-only" / "report" / "results.csv").read_bytes() == (before / "results.csv").read_bytes()
+
+    # a record of another setting: refused, naming its file and the setting, before anything is written
+    config = records / "runs" / "reach" / "ca1-s1" / "config.json"
+    config.write_text(json.dumps({**json.loads(config.read_text()), "batches": 3}))
+    for args in ((), ("--report-only",)):
+        r = ka_reproduce(grid["ray_tmp"], spec, "--out", tmp_path / "refused", *args)
+        one_line_error(r, str(config), "the record of reach/ca1-s1 was trained with batches=3, the spec asks for batches=2",
+                       "not mixed into this grid")
+        assert not (tmp_path / "refused").exists()

@@ -9,11 +9,10 @@ import pandas as pd
 import pytest
 
 from kaoffline.data.lerobot_io import write_json_atomic
-from kaoffline.evaluate.core import success_summary
 from kaoffline.reproduce.report import mean_std, moving_average, write_report
 from kaoffline.reproduce.runs import run_state
 from kaoffline.reproduce.spec import parse_spec, plan_runs
-from kaoffline.rl.progress import write_progress
+from reproduce_helpers import fake_run, near_far
 
 SPEC = """
 [predictors.p]
@@ -35,39 +34,6 @@ eval_episodes = 40
 predictor = "p"
 paper = { none = [61.37, 1.29], ca1 = [68.77, 1.34] }
 """
-
-# x of a goal decides its zone (the arm reaches x ~1.42 at y 0.75): 20 near, 20 far
-GOALS = np.array([[1.2, 0.75, 0.42]] * 20 + [[1.6, 0.75, 0.42]] * 20)
-
-
-def near_far(near: int, far: int) -> np.ndarray:
-    """Success on GOALS: the first `near` of the 20 near goals and the first `far` of the 20 far ones."""
-    return np.array([True] * near + [False] * (20 - near) + [True] * far + [False] * (20 - far))
-
-
-def fake_run(run, epochs_done: int, success: np.ndarray | None, wall_per_epoch: float = 2.0,
-             procs: list[int] | None = None) -> None:
-    """A run directory as the trainer and the evaluator leave it (`procs`: each epoch's rollout
-    processes, as progress.csv records them; None: a progress.csv from before that column)."""
-    from pathlib import Path
-
-    d = Path(run.dir)
-    d.mkdir(parents=True)
-    write_json_atomic(d / "config.json", {**run.train, "rollout_procs": 2})
-    write_progress(d, [{"epoch": e, "test_success_rate": e / 10, "train_success_rate": 0.0, "mean_q": -e / 2, "actor_loss": 0.0,
-                        "critic_loss": 0.0, "env_steps": 100 * e, "wall_time_s": wall_per_epoch * e, "episodes_stored": e,
-                        "credited_share": 0.0, **({"rollout_procs": procs[e - 1]} if procs else {})}
-                       for e in range(1, epochs_done + 1)])
-    if success is None:
-        return
-    for which, s in (("best", success), ("last", success[::-1] & False)):
-        out = d / f"eval-{which}"
-        out.mkdir()
-        distance = np.where(s, 0.01, 0.3)
-        np.savez(out / "episodes.npz", goal=GOALS, success=s, final_distance=distance)
-        write_json_atomic(out / "eval.json", success_summary(s, GOALS, distance))
-        write_json_atomic(out / "evaluated.json", {"epochs_trained": epochs_done, "checkpoint": which})
-
 
 def test_report_of_finished_and_partial_runs(tmp_path):
     spec = parse_spec(SPEC, "s.toml")
@@ -91,7 +57,7 @@ def test_report_of_finished_and_partial_runs(tmp_path):
     assert none.last_mean == 0.0
 
     md = (report / "report.md").read_text()
-    assert "| none | 61.37 +- 1.29 | 50.00 +- 0.00 (n=2) | 0.00 +- 0.00 | 8 epochs x 4 workers, 2 seeds, 40 eval episodes |" in md
+    assert "| none | 61.37 +- 1.29 | 50.00 +- 0.00 (n=2) | 0.00 +- 0.00 | 8 epochs x 4 workers, 2 seeds, 40 eval episodes, auto |" in md
     assert "| ca1 | 68.77 +- 1.34 | 75.00 (n=1) (s1: epoch 5/8) |" in md
     # per zone: near 80 and 60 -> 70 +- 14.1 (sample std: sqrt((10^2 + 10^2) / 1)); pooled 28 of 40
     assert "| none | 70.0 +- 14.1 (n=2); pooled 70.0 [" in md and "] of 40 | 30.0 +- 14.1 (n=2); pooled 30.0 [" in md
@@ -117,7 +83,7 @@ def test_report_of_finished_and_partial_runs(tmp_path):
 
 
 def test_the_guideline_table_says_holds_reversed_not_separated_and_waiting(tmp_path):
-    from kaoffline.reproduce.report import best_episodes, guideline_table
+    from kaoffline.reproduce.report import best_outcomes, guideline_table
 
     spec = parse_spec(SPEC.replace('methods = ["none", "ca1"]', 'methods = ["none", "ca1", "ca2", "zone"]'), "s.toml")
     runs = {r.id: r for r in plan_runs(spec, tmp_path)}
@@ -125,7 +91,7 @@ def test_the_guideline_table_says_holds_reversed_not_separated_and_waiting(tmp_p
     fake_run(runs["slide/ca1-s0"], 8, near_far(17, 3))
     fake_run(runs["slide/ca2-s0"], 8, near_far(8, 16))
     finished = {"slide/none-s0", "slide/ca1-s0", "slide/ca2-s0"}
-    rows = {line.split(" | ")[1]: line for line in guideline_table(best_episodes(list(runs.values()), finished, "slide"), spec, "slide").splitlines()[2:]}
+    rows = {line.split(" | ")[1]: line for line in guideline_table(best_outcomes(list(runs.values()), finished, "slide"), spec, "slide").splitlines()[2:]}
     # near, ca1 against ca2: 9 discordant pairs for ca1, none against it: +45 points
     assert rows["ca1 > ca2"].startswith("| near | ca1 > ca2 | 1 | 20 | +45.0 [") and rows["ca1 > ca2"].endswith("| holds |")
     # near, ca1 17 against none 18 (ca1's successes are a subset of none's): -5 [-14.6, +4.6]
@@ -136,11 +102,11 @@ def test_the_guideline_table_says_holds_reversed_not_separated_and_waiting(tmp_p
     # a claim the other way round reads "reversed": ca2's near success against ca1's
     fake_run(runs["slide/zone-s0"], 8, near_far(8, 3))
     finished.add("slide/zone-s0")
-    rows = {line.split(" | ")[1]: line for line in guideline_table(best_episodes(list(runs.values()), finished, "slide"), spec, "slide").splitlines()[2:]}
+    rows = {line.split(" | ")[1]: line for line in guideline_table(best_outcomes(list(runs.values()), finished, "slide"), spec, "slide").splitlines()[2:]}
     assert rows["zone > none"].endswith("| reversed |") and rows["zone > ca2"].endswith("| reversed |")
     # FetchPush has no zones: the near claims on all 40 goals, no far claims
     push = parse_spec(SPEC.replace('env = "FetchSlide-v4"', 'env = "FetchPush-v4"'), "s.toml")
-    table = guideline_table(best_episodes(list(plan_runs(push, tmp_path)), finished, "slide"), push, "slide")
+    table = guideline_table(best_outcomes(list(plan_runs(push, tmp_path)), finished, "slide"), push, "slide")
     assert "| all (EDAR, as near) | ca1 > none | 1 | 40 | +0.0 [" in table and "ca2 > ca1" not in table
     # far-zone FetchSlide has no near goals: its table holds the far claims only
     far = parse_spec(SPEC.replace('zone = "all"', 'zone = "far"').replace('methods = ["none", "ca1"]', 'methods = ["none", "ca1", "ca2"]'), "s.toml")
@@ -154,9 +120,9 @@ def test_the_plan_weighs_each_run_by_its_own_cpus():
     spec = parse_spec(SPEC, "s.toml")   # slide: 2 methods x 2 seeds, 8 epochs
     spec["experiments"]["slide"]["epochs"] = 200
     runs = pd.DataFrame([{"run": "slide/none-s0", "experiment": "slide", "epochs": 200, "epochs_done": 100,
-                          "wall_time_s": 36000.0, "cpus": 2, "cpu_hours": 20.0, "cpus_recorded": True},
+                          "wall_time_s": 36000.0, "cpus": 2, "cpu_hours": 20.0, "cpus_recorded": True, "precision": "bf16"},
                          {"run": "slide/ca1-s0", "experiment": "slide", "epochs": 200, "epochs_done": 50,
-                          "wall_time_s": 9000.0, "cpus": 1, "cpu_hours": 2.5, "cpus_recorded": True}])
+                          "wall_time_s": 9000.0, "cpus": 1, "cpu_hours": 2.5, "cpus_recorded": True, "precision": "bf16"}])
     # s / epoch 360 and 180: mean 270, 15.0 h a run; CPU-s / epoch 720 and 180: mean 450,
     # x 200 epochs x 4 runs / 3600 = 100.0 CPU-hours (not 270 x 2 CPUs x 800 / 3600 = 120)
     assert "| slide | 270.0 | 4 | 1-2 | 100.0 | 15.0 |" in budget_section(runs, spec)
@@ -230,14 +196,14 @@ def test_a_run_not_started_counts_the_cpus_its_spec_asks_for(tmp_path):
 
 
 def test_the_paper_order_table_pairs_every_method_the_paper_ranks(tmp_path):
-    from kaoffline.reproduce.report import best_episodes, paper_order_table
+    from kaoffline.reproduce.report import best_outcomes, paper_order_table
 
     spec = parse_spec(SPEC.replace('methods = ["none", "ca1"]', 'methods = ["none", "ca1", "ca2"]'), "s.toml")
     runs = {r.id: r for r in plan_runs(spec, tmp_path)}
     fake_run(runs["slide/none-s0"], 8, near_far(18, 2))
     fake_run(runs["slide/ca1-s0"], 8, near_far(17, 3))
     finished = {"slide/none-s0", "slide/ca1-s0"}
-    table = paper_order_table(best_episodes(list(runs.values()), finished, "slide"), spec, "slide")
+    table = paper_order_table(best_outcomes(list(runs.values()), finished, "slide"), spec, "slide")
     # the paper ranks ca1 (68.77) above none (61.37); ca2 has no paper number, so no row.
     # Ours on all 40 goals: one discordant pair each way (goal 17 for none, goal 22 for ca1):
     # +0 points, half width 1.959964 x sqrt(2) / 40 = 6.93
@@ -245,5 +211,5 @@ def test_the_paper_order_table_pairs_every_method_the_paper_ranks(tmp_path):
     # ca1 losing 6 goals none wins and winning none: the paper's order reversed, -15 points
     shutil.rmtree(runs["slide/ca1-s0"].dir)
     fake_run(runs["slide/ca1-s0"], 8, near_far(12, 2))
-    row = paper_order_table(best_episodes(list(runs.values()), finished, "slide"), spec, "slide").splitlines()[2]
+    row = paper_order_table(best_outcomes(list(runs.values()), finished, "slide"), spec, "slide").splitlines()[2]
     assert row.startswith("| ca1 > none | +7.40 | 1 | 40 | -15.0 [") and row.endswith("| reversed |")

@@ -26,8 +26,13 @@ def test_paper_grid_order_budget_and_shared_predictor(tmp_path):
     slide_s0 = [f"slide/{m}-s0" for m in ("none", "ca1", "ca2", "zone")] + [f"slide-far/{m}-s0" for m in ("none", "ca1", "ca2")]
     slide_s1 = [i.replace("-s0", "-s1") for i in slide_s0]
     push = [[f"push/{m}-s{s}" for m in ("none", "ca1", "ca2")] for s in (0, 1, 2)]
-    assert ids == push[0] + slide_s0 + push[1] + slide_s1 + push[2]
+    # the fp32 control after every queued seed (priority 1)
+    assert ids == push[0] + slide_s0 + push[1] + slide_s1 + push[2] + ["slide-fp32/ca1-s0"]
     by_id = {r.id: r for r in runs}
+    # one arithmetic for the tables: the precision seed 0 trained in, pinned; the control in fp32
+    assert {r.train["precision"] for r in runs if r.experiment != "slide-fp32"} == {"bf16"}
+    assert by_id["slide-fp32/ca1-s0"].train["precision"] == "fp32" and "precision" in by_id["slide-fp32/ca1-s0"].spec_keys
+    assert by_id["slide-fp32/ca1-s0"].predictor_key == by_id["slide/ca1-s0"].predictor_key
     # both Slide experiments share one predictor; Push has its own; `none` needs none
     assert by_id["slide/ca1-s0"].predictor_key == by_id["slide-far/ca2-s1"].predictor_key
     assert by_id["push/ca1-s0"].predictor_key not in (None, by_id["slide/ca1-s0"].predictor_key)
@@ -93,6 +98,10 @@ def _bad(text: str, tmp_path) -> str:
     ('[experiments.reach]', '[experiments.report]', "[experiments.report]: the name must be"),
     ('[defaults]', '[defaults]\nfoo = 1', "[defaults] foo: unknown key"),
     ('[defaults]', 'colour = 1\n[defaults]', "[top level] colour: unknown key, expected one of defaults, predictors, experiments"),
+    ('[defaults]', 'records = 3\n[defaults]', "[top level] records: 3: expected a folder, relative to the spec"),
+    ('predictor = "tiny"\n', 'predictor = "tiny"\ncompare_with = "reach"\n',
+     "[reach] compare_with: 'reach': expected the name of another experiment"),
+    ('predictor = "tiny"\n', 'predictor = "tiny"\ncompare_with = "slide"\n', "[reach] compare_with: no experiment 'slide'"),
 ])
 def test_bad_spec_is_one_line_naming_the_file_and_key(tmp_path, old, new, expected):
     assert old in TINY_SPEC

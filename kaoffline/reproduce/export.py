@@ -1,0 +1,124 @@
+"""A grid's results as records to commit: what a later `ka reproduce` on another machine reads
+instead of training again (the spec's `records`), and what its report is drawn from.
+
+    .venv/bin/python -m kaoffline.reproduce.export --out /path/to/grid --to results/paper
+
+    --to/report/                               --out/report, as it is (build it first: --report-only)
+    --to/runs/<experiment>/<method>-s<seed>/   config.json, progress.csv,
+                                               eval-{best,last}/{eval.json, episodes.npz, evaluated.json}
+    --to/predictors/<hash>/                    recipe.json, predictor/ (safetensors and JSON)
+
+No checkpoints (too large to commit; `scripts/export_policy.py` takes a policy into the zoo). A
+record the grid does not hold (a run finished on a machine that is gone) is kept; one the grid
+holds is replaced by the grid's. Each part is built beside and swapped in whole; anything else
+under --to (other studies' results) is left alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shutil
+import sys
+from pathlib import Path
+
+from kaoffline.data.schema import DataError
+
+RUN_FILES = ("config.json", "progress.csv")
+EVAL_FILES = ("eval.json", "episodes.npz", "evaluated.json")   # episodes.npz: the report's paired verdicts
+RUN_NAME = re.compile(r"^[a-z0-9]+-s[0-9]+$")
+
+
+class ExportError(DataError):
+    """The grid folder cannot be exported."""
+
+
+def grid_runs(out: Path) -> list[Path]:
+    """The run directories of --out that have trained an epoch, for the experiments its spec.json names."""
+    try:
+        experiments = json.loads((out / "spec.json").read_text())["experiments"]
+    except (OSError, json.JSONDecodeError, KeyError) as e:
+        raise ExportError(f"{out / 'spec.json'}: unreadable ({e}); expected the grid folder of a `ka reproduce`") from None
+    return [d for name in experiments if (out / name).is_dir()
+            for d in sorted((out / name).iterdir()) if RUN_NAME.match(d.name) and (d / "progress.csv").is_file()]
+
+
+def _copy_run(run: Path, dest: Path) -> None:
+    dest.mkdir(parents=True)
+    for f in RUN_FILES:
+        if (run / f).is_file():
+            shutil.copy2(run / f, dest / f)
+    for which in ("eval-best", "eval-last"):
+        if (run / which / "eval.json").is_file():
+            (dest / which).mkdir()
+            for f in EVAL_FILES:
+                if (run / which / f).is_file():
+                    shutil.copy2(run / which / f, dest / which / f)
+
+
+def _swap(tmp: Path, final: Path) -> None:
+    old = final.with_name(f".{final.name}.old")
+    shutil.rmtree(old, ignore_errors=True)
+    if final.exists():
+        final.rename(old)
+    tmp.rename(final)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def export_grid(out: str | Path, to: str | Path) -> dict:
+    out, to = Path(out), Path(to)
+    if not (out / "report" / "report.md").is_file():
+        raise ExportError(f"{out / 'report'}: no report; build it first (ka reproduce SPEC --out {out} --report-only)")
+    runs = grid_runs(out)   # read before anything is written
+    to.mkdir(parents=True, exist_ok=True)
+    tmp = {part: to / f".{part}.tmp" for part in ("report", "runs", "predictors")}
+    for t in tmp.values():
+        shutil.rmtree(t, ignore_errors=True)
+    shutil.copytree(out / "report", tmp["report"])
+    # the records there now, then the grid's runs over them
+    for part in ("runs", "predictors"):
+        if (to / part).is_dir():
+            shutil.copytree(to / part, tmp[part])
+        else:
+            tmp[part].mkdir()
+    kept = {f"{d.parent.name}/{d.name}" for d in tmp["runs"].glob("*/*") if d.is_dir()}
+    exported = []
+    for run in runs:
+        name = f"{run.parent.name}/{run.name}"
+        shutil.rmtree(tmp["runs"] / name, ignore_errors=True)
+        _copy_run(run, tmp["runs"] / name)
+        exported.append(name)
+        kept.discard(name)
+    predictors = []
+    for p in sorted((out / "predictors").glob("*/predictor")) if (out / "predictors").is_dir() else []:
+        dest = tmp["predictors"] / p.parent.name
+        shutil.rmtree(dest, ignore_errors=True)
+        dest.mkdir()
+        if (p.parent / "recipe.json").is_file():
+            shutil.copy2(p.parent / "recipe.json", dest / "recipe.json")
+        shutil.copytree(p, dest / "predictor")
+        predictors.append(p.parent.name)
+    for part, t in tmp.items():
+        _swap(t, to / part)
+    return {"runs": exported, "kept": sorted(kept), "predictors": predictors}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", required=True, help="the grid folder (`ka reproduce --out`)")
+    ap.add_argument("--to", required=True, help="the records folder to write (the spec's `records`, e.g. results/paper)")
+    args = ap.parse_args(argv)
+    try:
+        summary = export_grid(args.out, args.to)
+    except DataError as e:
+        print(f"export: error: {e}", file=sys.stderr)
+        return 2
+    print(f"exported to {args.to}: {len(summary['runs'])} runs of the grid"
+          + (f", {len(summary['kept'])} earlier records kept ({', '.join(summary['kept'])})" if summary["kept"] else "")
+          + f", {len(summary['predictors'])} predictors")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

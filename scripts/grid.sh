@@ -4,10 +4,12 @@
 #   bash scripts/grid.sh start    # start it, or continue it where it stopped (the same `ka reproduce`)
 #   bash scripts/grid.sh status   # is it running; the last lines of its log
 #   bash scripts/grid.sh stop     # kill -9 (what kill -9 loses: the epoch in flight of each run)
-#   bash scripts/grid.sh export   # the report of what has finished, and the runs' progress, into results/paper
+#   bash scripts/grid.sh export   # the report, the runs' records and new policies into results/paper and policies/
 #
 # GRID (default /work/grid/paper) lives outside the checkout: a new checkout of the repo drops
-# ignored folders like runs/, and the grid's checkpoints are far too large to commit.
+# ignored folders like runs/, and the grid's checkpoints are far too large to commit. What the
+# export commits is enough to go on elsewhere: experiments/paper.toml names results/paper as its
+# records, so on a new machine `start` trains only what no record finished (docs/reproduce.md).
 #
 # The grid runs from a frozen copy of the code, a git worktree of the commit it was first started
 # at (recorded in $GRID/code.commit), with its own venv: edits to this checkout never reach a
@@ -62,37 +64,18 @@ case "${1:-status}" in
     [ -f "$LOG" ] && tail -n 5 "$LOG"
     ;;
   export)
-    # the report only reads the run directories: this checkout's code draws it, so a new table in
-    # the report reaches runs the frozen code trained
+    # the report only reads the run directories (and the records): this checkout's code draws it,
+    # so a new table in the report reaches runs the frozen code trained
     frozen_code >/dev/null
     .venv/bin/ka reproduce "$SPEC" --out "$GRID" --report-only >/dev/null
-    dest=results/paper
-    rm -rf "$dest.tmp" && mkdir -p "$dest.tmp/runs"
-    cp -r "$GRID/report/." "$dest.tmp/report"
-    # the predictors are small and safe to load (safetensors): kept so a lost machine need not rebuild them
-    for p in "$GRID"/predictors/*/; do
-      mkdir -p "$dest.tmp/predictors/$(basename "$p")"
-      cp "$p/recipe.json" "$dest.tmp/predictors/$(basename "$p")/" 2>/dev/null || true
-      [ -d "$p/predictor" ] && cp -r "$p/predictor" "$dest.tmp/predictors/$(basename "$p")/"
+    # report, runs (config, progress, evaluations with their episodes), predictors; records of runs
+    # this grid does not hold (finished on an earlier machine) are kept
+    .venv/bin/python -m kaoffline.reproduce.export --out "$GRID" --to results/paper
+    # each finished run's best policy into the zoo, once: a change of machine loses no trained policy
+    .venv/bin/python -m kaoffline.reproduce.export --out "$GRID" --policies | while read -r run name; do
+      [ -e "policies/$name" ] || .venv/bin/python scripts/export_policy.py --run "$run" --out "policies/$name"
     done
-    for run in "$GRID"/*/*/; do
-      [ -f "$run/progress.csv" ] || continue
-      name="$(basename "$(dirname "$run")")/$(basename "$run")"
-      mkdir -p "$dest.tmp/runs/$name"
-      cp "$run/config.json" "$run/progress.csv" "$dest.tmp/runs/$name/"
-      for ev in eval-best eval-last; do
-        [ -f "$run/$ev/eval.json" ] && mkdir -p "$dest.tmp/runs/$name/$ev" && cp "$run/$ev/eval.json" "$dest.tmp/runs/$name/$ev/"
-      done
-    done
-    # only what the export makes is replaced: other results kept under $dest (key actions, ...) stay
-    mkdir -p "$dest"
-    for part in report runs predictors; do
-      rm -rf "$dest/$part.old"; [ -e "$dest/$part" ] && mv "$dest/$part" "$dest/$part.old"
-      if [ -e "$dest.tmp/$part" ]; then mv "$dest.tmp/$part" "$dest/$part"; fi
-      rm -rf "$dest/$part.old"
-    done
-    rm -rf "$dest.tmp"
-    echo "grid: exported to $dest"
+    echo "grid: exported to results/paper and policies/"
     ;;
   *)
     echo "usage: bash scripts/grid.sh start|status|stop|export" >&2; exit 2 ;;

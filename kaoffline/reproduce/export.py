@@ -8,8 +8,9 @@ instead of training again (the spec's `records`), and what its report is drawn f
                                                eval-{best,last}/{eval.json, episodes.npz, evaluated.json}
     --to/predictors/<hash>/                    recipe.json, predictor/ (safetensors and JSON)
 
-No checkpoints (too large to commit; `scripts/export_policy.py` takes a policy into the zoo). A
-record the grid does not hold (a run finished on a machine that is gone) is kept; one the grid
+No checkpoints (too large to commit): `--policies` lists each finished run's best checkpoint and
+its zoo name (`policies/<task>-<zone>-<method>-s<seed>-<precision>`) for `scripts/export_policy.py`
+(scripts/grid.sh export runs it for those not in the zoo yet). A record the grid does not hold (a run finished on a machine that is gone) is kept; one the grid
 holds is replaced by the grid's. Each part is built beside and swapped in whole; anything else
 under --to (other studies' results) is left alone.
 """
@@ -24,6 +25,7 @@ import sys
 from pathlib import Path
 
 from kaoffline.data.schema import DataError
+from kaoffline.reproduce.runs import progress_rows
 
 RUN_FILES = ("config.json", "progress.csv")
 EVAL_FILES = ("eval.json", "episodes.npz", "evaluated.json")   # episodes.npz: the report's paired verdicts
@@ -104,11 +106,48 @@ def export_grid(out: str | Path, to: str | Path) -> dict:
     return {"runs": exported, "kept": sorted(kept), "predictors": predictors}
 
 
+def policy_name(config: dict) -> str:
+    """The zoo name of a run's policy: task, zone, method, seed, precision (FetchSlide-v4, far,
+    ca2, seed 1, bf16 -> fetchslide-far-ca2-s1-bf16): unique in the paper's grid, the fp32 control included."""
+    task = config["env_id"].split("-")[0].lower()
+    return f"{task}-{config['zone']}-{config['ca']}-s{config['seed']}-{config['precision']}"
+
+
+def finished_policies(out: str | Path) -> list[tuple[Path, str]]:
+    """(run directory, zoo name) of every run of --out that has trained all its epochs and
+    evaluated its best checkpoint at that many (evaluated.json), with the checkpoint there."""
+    out = Path(out)
+    found = []
+    for run in grid_runs(out):
+        try:
+            config = json.loads((run / "config.json").read_text())
+            evaluated = json.loads((run / "eval-best" / "evaluated.json").read_text())["epochs_trained"]
+        except (OSError, json.JSONDecodeError, KeyError):
+            continue   # not evaluated yet
+        rows = progress_rows(run)
+        done = int(rows[-1]["epoch"]) if rows else 0
+        if done == config["epochs"] == evaluated and (run / "checkpoints" / "best" / "config.json").is_file():
+            found.append((run, policy_name(config)))
+    return found
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True, help="the grid folder (`ka reproduce --out`)")
-    ap.add_argument("--to", required=True, help="the records folder to write (the spec's `records`, e.g. results/paper)")
+    ap.add_argument("--to", help="the records folder to write (the spec's `records`, e.g. results/paper)")
+    ap.add_argument("--policies", action="store_true",
+                    help="write nothing; print `RUN_DIR NAME` for each finished run's best policy (its zoo name)")
     args = ap.parse_args(argv)
+    if args.policies:
+        try:
+            for run, name in finished_policies(args.out):
+                print(f"{run} {name}")
+        except DataError as e:
+            print(f"export: error: {e}", file=sys.stderr)
+            return 2
+        return 0
+    if not args.to:
+        ap.error("--to is required (or --policies)")
     try:
         summary = export_grid(args.out, args.to)
     except DataError as e:

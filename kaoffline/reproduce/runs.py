@@ -135,10 +135,12 @@ def record_mismatch(saved: dict, run: Run) -> tuple[str, object, object] | None:
     (key, the record's, the spec's). Every key, not only those the spec sets: no trainer checks a
     record (it is never continued), so the trainer's defaults are compared here. Settings the
     spec leaves to the machine (precision `auto`, learner_threads 0) take what that machine chose."""
-    from kaoffline.rl.config import RESUME_KEYS
+    from kaoffline.rl import config
 
-    for k in RESUME_KEYS:
-        have, want = saved.get(k), run.train.get(k)
+    # what a record made before a resume key existed ran with (its config.json lacks the key)
+    before = getattr(config, "RESUME_DEFAULTS", {})
+    for k in config.RESUME_KEYS:
+        have, want = saved.get(k, before.get(k)), run.train.get(k)
         if (k, want) in (("precision", "auto"), ("learner_threads", 0)):
             continue
         if k == "predictor":

@@ -1,8 +1,11 @@
 """`ka reproduce` end to end on a local Ray: a tiny FetchReach grid (2 methods x 2 seeds), real
 envs, real Tune trials; and the refusals that must come before Ray starts."""
 
+import hashlib
 import json
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -22,6 +25,8 @@ from reproduce_helpers import (
     wait_for,
     write_spec,
 )
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -175,6 +180,21 @@ def test_an_exported_grid_is_not_trained_again_and_gives_the_same_report(grid, t
     r = ka_reproduce(grid["ray_tmp"], spec, "--out", tmp_path / "report-only", "--report-only")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "report-only" / "report" / "results.csv").read_bytes() == (before / "results.csv").read_bytes()
+
+    # the zoo: every finished run's best policy by its name, exported by scripts/export_policy.py
+    from kaoffline.reproduce.export import finished_policies
+
+    found = finished_policies(grid["out"])
+    assert [(run.name, name) for run, name in found] == [
+        (f"{m}-s{s}", f"fetchreach-all-{m}-s{s}-fp32") for m in ("ca1", "none") for s in (0, 1)]
+    run, name = found[0]
+    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "export_policy.py"), "--run", str(run),
+                           "--out", str(tmp_path / "policies" / name)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    provenance = json.loads((tmp_path / "policies" / name / "provenance.json").read_text())
+    weights = (run / "checkpoints" / "best" / "policy.safetensors").read_bytes()
+    assert provenance["sha256"] == hashlib.sha256(weights).hexdigest() and provenance["train_config"]["precision"] == "fp32"
+    assert provenance["evaluation"]["n_episodes"] == 10
 
     # a record of another setting: refused, naming its file and the setting, before anything is written
     config = records / "runs" / "reach" / "ca1-s1" / "config.json"

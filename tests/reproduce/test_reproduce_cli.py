@@ -141,7 +141,7 @@ def _report_without_header(md: str) -> list[str]:
     return md.split("\n", 1)[1].replace(next((p for p in md.split("\n\n") if "read from the records in" in p), "@") + "\n\n", "")
 
 
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(300)
 def test_an_exported_grid_is_not_trained_again_and_gives_the_same_report(grid, tmp_path):
     """The grid exported as records, its folder gone: the same spec naming the records trains
     nothing and rebuilds the same report; a record of another setting is refused with one line."""
@@ -204,3 +204,16 @@ def test_an_exported_grid_is_not_trained_again_and_gives_the_same_report(grid, t
         one_line_error(r, str(config), "the record of reach/ca1-s1 was trained with batches=3, the spec asks for batches=2",
                        "not mixed into this grid")
         assert not (tmp_path / "refused").exists()
+
+    # without that record, only its run trains, crediting with the recorded predictor (copied in,
+    # not built again): the same bytes, so the same run and the same table as the first grid's
+    shutil.rmtree(config.parent)
+    again = tmp_path / "one-run"
+    r = ka_reproduce(grid["ray_tmp"], spec, "--out", again, "--no-progress")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "3 runs are finished in the records of" in r.stdout and "1 of 4 runs to do" in r.stdout, r.stdout
+    assert "building" not in r.stdout, r.stdout
+    assert sorted(p.name for p in (again / "reach").iterdir() if not p.name.startswith(".")) == ["ca1-s1"]
+    model = records / "predictors" / key / "predictor" / "model.safetensors"
+    assert (again / "predictors" / key / "predictor" / "model.safetensors").read_bytes() == model.read_bytes()
+    assert (again / "report" / "results.csv").read_bytes() == (before / "results.csv").read_bytes()

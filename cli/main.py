@@ -6,6 +6,7 @@
     ka annotate --dataset datasets/push --predictor runs/predictor --strategy ca1 --out datasets/push-ca1
     ka train policy --env FetchPush-v4 --out runs/push --dataset datasets/push-ca1 --predictor runs/predictor --ca ca1 --her final
     ka eval --policy runs/push --env FetchPush-v4 --episodes 1000 --out runs/push/eval
+    ka render datasets/push-ca1 --episodes 0,5 --out renders/push   # videos, the key action marked
     ka reproduce experiments/paper.toml --out runs/paper   # the paper's grid on Ray Tune, resumable
 
 Every command exits non-zero with one line naming what was wrong on bad input.
@@ -19,11 +20,12 @@ import os
 import sys
 import warnings
 
-from kaoffline.cli import annotate_cmd, collect_cmd, convert_cmd, eval_cmd, reproduce_cmd, share_cmd, train_cmd
+from kaoffline.cli import annotate_cmd, collect_cmd, convert_cmd, eval_cmd, render_cmd, reproduce_cmd, share_cmd, train_cmd
 from kaoffline.settings import HelpFormatter
 
 COMMANDS = {"collect": collect_cmd, "convert": convert_cmd, "train": train_cmd, "annotate": annotate_cmd, "eval": eval_cmd,
-            "card": share_cmd, "push": share_cmd, "info": share_cmd, "report": share_cmd, "reproduce": reproduce_cmd}
+            "card": share_cmd, "push": share_cmd, "info": share_cmd, "report": share_cmd, "reproduce": reproduce_cmd,
+            "render": render_cmd}
 
 
 def quiet_third_party(command: str | None) -> None:

@@ -8,7 +8,7 @@ pull in torch.
 import importlib
 
 _WHERE = {
-    "DDPG": "ddpg", "DDPGConfig": "ddpg", "target_q": "ddpg",
+    "DDPG": "ddpg", "DDPGConfig": "ddpg", "target_q": "losses",
     "relabel_probability": "her", "sample_her_transitions": "her",
     "lookup_rewards": "minibatch_credit", "predicted_rewards": "minibatch_credit", "variant_rewards": "minibatch_credit",
     "Normalizer": "normalizer", "EpisodeReplay": "replay", "contract_to_rows": "replay",

@@ -136,10 +136,13 @@ class MLPWeights:
 
 def ddpg_losses_and_grads(actor: MLPWeights, critic: MLPWeights, actor_target: MLPWeights, critic_target: MLPWeights,
                           x: torch.Tensor, x2: torch.Tensor, u: torch.Tensor, r: torch.Tensor, *, gamma: float,
-                          clip_return: bool, max_u: float, action_l2: float, loss_scale: float = 1.0) -> tuple[float, float]:
+                          clip_return: bool, max_u: float, action_l2: float, loss_scale: float = 1.0,
+                          bc_alpha: float | None = None) -> tuple[float, float]:
     """Critic loss mean((y - Q(x, u))^2) with y = clip(r + gamma Q'(x2, pi'(x2))), actor loss
     -mean(Q(x, pi(x))) + action_l2 mean((pi / max_u)^2), both at the same parameters; their
-    gradients (times `loss_scale`) land in the parameters' `.grad`. Returns the two losses."""
+    gradients (times `loss_scale`) land in the parameters' `.grad`. Returns the two losses.
+    With `bc_alpha`, TD3+BC's actor loss: the Q term times lambda = alpha / mean|Q(x, pi(x))| (a
+    constant), plus mean((pi - u)^2) / max_u^2 (`kaoffline.rl.losses.actor_loss`)."""
     with torch.no_grad():
         B = x.shape[0]
         pre_pi2, _ = actor_target.forward(x2)
@@ -154,11 +157,16 @@ def ddpg_losses_and_grads(actor: MLPWeights, critic: MLPWeights, actor_target: M
         q, critic_hs = critic.forward(z)
         q_data, q_pi = q[:B, 0], q[B:, 0]
         critic_loss = torch.mean(torch.square(y - q_data))
-        actor_loss = -torch.mean(q_pi) + action_l2 * torch.mean(torch.square(pi_scaled))
+        lam = 1.0 if bc_alpha is None else bc_alpha / float(q_pi.abs().mean())
+        actor_loss = -lam * torch.mean(q_pi) + action_l2 * torch.mean(torch.square(pi_scaled))
 
-        d_q = torch.cat([(2.0 * loss_scale / B) * (q_data - y), torch.full((B,), -loss_scale / B)])[:, None]
+        d_q = torch.cat([(2.0 * loss_scale / B) * (q_data - y), torch.full((B,), -lam * loss_scale / B)])[:, None]
         n_x = x.shape[1]
         d_pi_scaled = critic.backward(d_q, critic_hs, rows=slice(0, B), input_cols=slice(n_x, None), input_rows=slice(B, None))
         d_pi_scaled = d_pi_scaled + (2.0 * loss_scale * action_l2 / pi_scaled.numel()) * pi_scaled
+        if bc_alpha is not None:
+            bc = pi_scaled - u / max_u
+            actor_loss = actor_loss + torch.mean(torch.square(bc))
+            d_pi_scaled = d_pi_scaled + (2.0 * loss_scale / bc.numel()) * bc
         actor.backward(d_pi_scaled * (1.0 - torch.square(pi_scaled)), actor_hs)
     return float(critic_loss), float(actor_loss)

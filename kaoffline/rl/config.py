@@ -11,6 +11,7 @@ from kaoffline.credit import STRATEGY_NAMES, CreditConfig, strategy
 from kaoffline.data.schema import DataError
 from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
 from kaoffline.rl.her import HER_STRATEGIES
+from kaoffline.rl.objectives import OBJECTIVE_NAMES, objective
 from kaoffline.settings import check_fields, setting
 
 # the registry's names (none, ca1, ca2, zone and any registered later), read when used
@@ -24,7 +25,10 @@ RESUME_KEYS = ("env_id", "zone", "ca", "her", "mode", "workers", "seed", "datase
                # the sums of a matrix product split over threads round differently: another count, other bits
                "learner_threads",
                # the replay keeps rewards and key actions worked out with these
-               "distribution_length", "offset_length", "min_nominations")
+               "distribution_length", "offset_length", "min_nominations",
+               "objective", "bc_alpha", "wgcsl_beta", "wgcsl_clip")
+# what a run that predates a resume key ran with (its config.json lacks the key)
+RESUME_DEFAULTS = {"objective": "ddpg", "bc_alpha": 2.5, "wgcsl_beta": 1.0, "wgcsl_clip": 10.0}
 
 
 def resume_value(key: str, value):
@@ -38,7 +42,7 @@ def resume_value(key: str, value):
 def resume_mismatch(saved: dict, now: dict, keys=RESUME_KEYS) -> str | None:
     """The first of `keys` whose setting differs between a run directory's config.json and this
     command (compared by resume_value), or None: the run can continue."""
-    return next((k for k in keys if resume_value(k, saved.get(k)) != resume_value(k, now.get(k))), None)
+    return next((k for k in keys if resume_value(k, saved.get(k, RESUME_DEFAULTS.get(k))) != resume_value(k, now.get(k))), None)
 
 
 PRECISIONS = ("auto", "fp32", "bf16")
@@ -95,11 +99,20 @@ class PolicyTrainConfig:
                                     "1: this process)", min=0)
     learner_threads: int = setting(0, "threads of the updates (the rollouts are idle meanwhile; 0: as many as "
                                       "rollout processes)", min=0)
+    objective: str = setting("ddpg", "the update of --mode offline (online runs are ddpg): "
+                                     + "; ".join(f"{o}: {objective(o).help}" for o in OBJECTIVE_NAMES),
+                             choices=lambda: tuple(OBJECTIVE_NAMES))
+    bc_alpha: float = setting(2.5, "td3bc: alpha of lambda = alpha / mean|Q| (TD3+BC's 2.5)", min=0)
+    wgcsl_beta: float = setting(1.0, "wgcsl: beta of the exponential advantage weight exp(beta A)", min=0)
+    wgcsl_clip: float = setting(10.0, "wgcsl: the advantage weight's clip (WGCSL's 10)", min=1)
     distribution_length: int = _credit_default("distribution_length")
     offset_length: int | None = _credit_default("offset_length")
     min_nominations: int = _credit_default("min_nominations")
 
     def resolved_precision(self) -> str:
+        """bf16 only for an objective with a bf16 path (the hand-written backprop); `auto` is fp32 for the others."""
+        if not objective(self.objective).bf16 and self.precision == "auto":
+            return "fp32"
         return resolve_precision(self.precision)
 
     def rollout_processes(self) -> int:
@@ -128,6 +141,16 @@ class PolicyTrainConfig:
             raise TrainError("--mode offline trains from datasets alone: give at least one --dataset")
         if credits and self.her == "none":
             raise TrainError(f"--ca {self.ca} needs HER goals: use --her future or --her final")
+        if self.objective != "ddpg" and self.mode != "offline":
+            raise TrainError(f"--objective {self.objective} chooses the update of offline training: add --mode offline "
+                             "(online training is DDPG+HER's Algorithm 1)")
+        obj = objective(self.objective)
+        if not obj.critic and credits:
+            raise TrainError(f"--objective {obj.name} trains no critic, and credit assignment enters through the "
+                             f"critic's rewards: use --ca none (or an objective with a critic)")
+        if not obj.bf16 and self.precision == "bf16":
+            raise TrainError(f"--precision bf16: --objective {obj.name} runs its losses through autograd in fp32; "
+                             "use --precision fp32 or auto")
         if strategy(self.ca).keys == "decisive" and (self.mode != "offline" or self.her != "final"):
             raise TrainError(f"--ca {self.ca} credits the decisive steps that `ka annotate --strategy {self.ca}` records: "
                              "train with --mode offline --her final on such a dataset (episodes collected during "

@@ -82,12 +82,6 @@ class Critic(nn.Module):
         return self.net(torch.cat([x, u / self.max_u], dim=-1))[..., 0]
 
 
-def target_q(reward: torch.Tensor, q_next: torch.Tensor, gamma: float, clip_return: bool = True) -> torch.Tensor:
-    """y = r + gamma * Q'(s', pi'(s')), clipped to [-1/(1-gamma), 0]; no done mask (time-limit truncation)."""
-    y = reward + gamma * q_next
-    return torch.clamp(y, -1.0 / (1.0 - gamma), 0.0) if clip_return else y
-
-
 class ComputeWeights(NamedTuple):
     """The four networks' weights in the compute dtype (`kaoffline.rl.backprop.MLPWeights`), in
     the order `ddpg_losses_and_grads` takes them."""
@@ -141,8 +135,9 @@ class DDPG:
         np.clip(x, -cfg.clip_norm, cfg.clip_norm, out=x)
         return torch.from_numpy(x)
 
-    def update(self, batch: dict[str, np.ndarray], loss_scale: float = 1.0) -> tuple[float, float]:
+    def update(self, batch: dict[str, np.ndarray], loss_scale: float = 1.0, bc_alpha: float | None = None) -> tuple[float, float]:
         """One optimisation step on a HER (+CA) minibatch; returns (critic loss, actor loss).
+        The losses are `kaoffline.rl.losses.critic_loss` and `actor_loss` (with `bc_alpha`: TD3+BC's).
 
         `loss_scale` = N sums the gradients of N worker batches of equal size concatenated in `batch`.
         """
@@ -154,7 +149,7 @@ class DDPG:
         self.weights.critic.refresh()
         with flushed_subnormals():
             losses = ddpg_losses_and_grads(*self.weights, x, x2, u, r, gamma=cfg.gamma, clip_return=cfg.clip_return,
-                                           max_u=cfg.max_u, action_l2=cfg.action_l2, loss_scale=loss_scale)
+                                           max_u=cfg.max_u, action_l2=cfg.action_l2, loss_scale=loss_scale, bc_alpha=bc_alpha)
             self.critic_opt.step()
             self.actor_opt.step()
         return losses

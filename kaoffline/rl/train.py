@@ -33,6 +33,7 @@ from kaoffline.policies.trained import TrainedPolicy
 from kaoffline.rl.datasets import load_replay_dataset
 from kaoffline.rl.ddpg import DDPG, DDPGConfig
 from kaoffline.rl.her import relabel_probability, sample_her_transitions
+from kaoffline.rl.objectives import objective
 from kaoffline.rl.minibatch_credit import lookup_rewards, predicted_rewards, variant_rewards
 from kaoffline.rl.config import PolicyTrainConfig, TrainError
 from kaoffline.rl.replay import EpisodeReplay, contract_to_rows
@@ -46,6 +47,7 @@ class Trainer:
     def __init__(self, cfg: PolicyTrainConfig):
         cfg.validate()
         cfg.precision = cfg.resolved_precision()   # config.json records what ran
+        self.objective = objective(cfg.objective)
         self.threads_auto = cfg.learner_threads == 0   # a continued run keeps the count it started with
         cfg.learner_threads = cfg.resolved_learner_threads()
         self.cfg, self.run = cfg, Path(cfg.out)
@@ -111,18 +113,26 @@ class Trainer:
         if self.credits and cfg.her == "final":
             need = {"strategy": cfg.ca, "distribution_length": cfg.distribution_length, "offset_length": cfg.offset_length,
                     "min_nominations": cfg.min_nominations, "predictor_sha256": self.predictor_sha256}
+        n_episodes, n_successes = 0, 0
         for path in self.cfg.datasets:
             episodes, rows, _ = load_replay_dataset(path, self.cfg.env_id, self.obs_dim, need_annotation=need)
+            n_episodes += len(rows["u"])
+            n_successes += int((self.reward_fn(rows["ag"][:, 1:], rows["g"]) == 0).any(axis=1).sum())
             for start in range(0, len(rows["u"]), 1000):   # normaliser updates in rollout-sized pieces
                 part = slice(start, start + 1000)
                 self.store({k: v[part] for k, v in episodes.items()}, {k: v[part] for k, v in rows.items()})
+        if cfg.mode == "offline" and self.credits and n_episodes and not n_successes:
+            # offline no other episodes come: the strategy has no success under the episodes' own goals to credit
+            raise TrainError(f"--ca {cfg.ca}: none of the {n_episodes} episodes of {', '.join(cfg.datasets)} reaches "
+                             "its goal, so there is no success to credit offline; add a dataset with successes, or use --ca none")
 
     # -- one minibatch --------------------------------------------------------------------------
     def sample(self) -> dict[str, np.ndarray]:
         cfg = self.cfg
         episodes = self.replay.episodes()
-        batch = sample_her_transitions(episodes, cfg.batch_size * cfg.workers, self.rng, self.reward_fn, cfg.her, self.relabel_p)
-        batch["r_her"] = batch["r"]
+        her, relabel_p = ("future", 1.0) if self.objective.relabel_all else (cfg.her, self.relabel_p)
+        batch = sample_her_transitions(episodes, cfg.batch_size * cfg.workers, self.rng, self.reward_fn, her, relabel_p)
+        batch["r_her"], batch["horizon"] = batch["r"], episodes["u"].shape[1]
         if self.credits:
             if cfg.her == "final":
                 batch["r"] = lookup_rewards(batch, episodes)
@@ -163,7 +173,7 @@ class Trainer:
             for _ in range(cfg.batches):
                 batch = self.sample()
                 credited.append(float(np.mean(batch["r"] != batch["r_her"])))
-                losses.append(self.agent.update(batch, loss_scale=cfg.workers))
+                losses.append(self.objective.update(self.agent, batch, cfg, loss_scale=cfg.workers))
             self.agent.update_targets()
             if on_cycle:
                 on_cycle(cycle + 1, np.mean(train_success) if train_success else float("nan"))

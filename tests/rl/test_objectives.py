@@ -1,0 +1,178 @@
+"""The offline objectives (kaoffline.rl.objectives): each against a hand-worked minibatch, the fast
+TD3+BC path against its autograd specification (kaoffline.rl.losses), a tiny learning test, and
+the refusals of `ka train policy --objective`."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import ka
+from kaoffline.rl import DDPG, DDPGConfig, PolicyTrainConfig, Trainer
+from kaoffline.rl.config import TrainError
+from kaoffline.rl.losses import actor_loss, critic_loss
+from kaoffline.rl.objectives import OBJECTIVE_NAMES, objective
+from kaoffline.rl.objectives.wgcsl import steps_to_goal
+
+GAMMA = 0.98
+
+
+def constant_agent(pi_scaled: float, q: float) -> DDPG:
+    """An agent whose actor outputs max_u * pi_scaled and whose critic (and targets) output q for
+    every input: zero output-layer weights, the output biases set."""
+    agent = DDPG(DDPGConfig(obs_dim=10, gamma=GAMMA), seed=0)
+    with torch.no_grad():
+        for actor in (agent.actor, agent.actor_target):
+            actor.net[-2].weight.zero_()
+            actor.net[-2].bias.fill_(math.atanh(pi_scaled))
+        for critic in (agent.critic, agent.critic_target):
+            critic.net[-1].weight.zero_()
+            critic.net[-1].bias.fill_(q)
+    for w in agent.weights:
+        w.refresh()
+    return agent
+
+
+def hand_batch() -> dict:
+    """Two rows: actions (1, 0, 0.5, -1) and (0.5, 0.5, 0.5, 0.5), rewards 0 and -1; the first row's
+    goal relabelled from ag[5] at t = 2 (dt 3), the second its episode's own goal at t = 40 (dt 10)."""
+    rng = np.random.default_rng(0)
+    return {"o": rng.standard_normal((2, 10)).astype(np.float32), "o2": rng.standard_normal((2, 10)).astype(np.float32),
+            "g": rng.standard_normal((2, 3)).astype(np.float32),
+            "u": np.array([[1, 0, 0.5, -1], [0.5, 0.5, 0.5, 0.5]], np.float32), "r": np.array([0, -1], np.float32),
+            "t": np.array([2, 40]), "goal_t": np.array([5, -1]), "horizon": 50}
+
+
+class Settings:
+    bc_alpha, wgcsl_beta, wgcsl_clip = 2.5, 1.0, 10.0
+
+
+# pi / max_u = 0.5 and Q = -2 everywhere. The critic's target y = r + 0.98 * (-2) = r - 1.96 (inside
+# [-50, 0]), so its loss is mean((r - 1.96 + 2)^2) = ((0.04)^2 + (-0.96)^2) / 2 = 0.4616. Squared
+# action errors (0.5 - u)^2 per row: (0.25, 0.25, 0, 2.25) -> mean 0.6875; row 2: 0.
+HAND = {
+    # -Q + action_l2 * 0.5^2 = 2 + 0.25
+    "ddpg": (0.4616, 2.25),
+    # lambda = 2.5 / |-2| = 1.25: -1.25 * (-2) + 0.25 + the BC term (0.6875 + 0) / 2 = 2.5 + 0.25 + 0.34375
+    "td3bc": (0.4616, 3.09375),
+    # no critic; (0.6875 + 0) / 2
+    "gcsl": (float("nan"), 0.34375),
+    # A = Q(s, a) - Q(s, pi) = 0, so the weight is 0.98^dt: (0.98^3 * 0.6875 + 0.98^10 * 0) / 2
+    "wgcsl": (0.4616, 0.98**3 * 0.6875 / 2),
+}
+
+
+@pytest.mark.parametrize("name", OBJECTIVE_NAMES)
+def test_each_objective_on_a_hand_worked_minibatch(name):
+    agent = constant_agent(0.5, -2.0)
+    critic, actor = objective(name).update(agent, hand_batch(), Settings, loss_scale=1.0)
+    want_critic, want_actor = HAND[name]
+    assert actor == pytest.approx(want_actor, rel=1e-5)
+    assert (math.isnan(critic) and math.isnan(want_critic)) or critic == pytest.approx(want_critic, rel=1e-5)
+
+
+def test_every_registered_objective_has_a_hand_worked_case():
+    assert set(HAND) == set(OBJECTIVE_NAMES)
+
+
+def test_steps_to_the_goal_of_each_row():
+    batch = {"t": np.array([0, 7, 49, 3]), "goal_t": np.array([1, 50, -1, -1])}
+    assert steps_to_goal(batch, 50).tolist() == [1, 43, 1, 47]
+
+
+def test_gcsl_leaves_the_critic_alone():
+    agent = constant_agent(0.5, -2.0)
+    before = [p.clone() for p in agent.critic.parameters()]
+    objective("gcsl").update(agent, hand_batch(), Settings, loss_scale=1.0)
+    assert all(torch.equal(a, b) for a, b in zip(before, agent.critic.parameters()))
+    assert not torch.equal(agent.actor.net[-2].bias, torch.full((4,), math.atanh(0.5)))   # the actor moved
+
+
+def test_fast_td3bc_gradients_equal_its_autograd_specification():
+    """The hand-written backprop with bc_alpha against kaoffline.rl.losses differentiated by autograd."""
+    agent = DDPG(DDPGConfig(obs_dim=10), seed=1)
+    rng = np.random.default_rng(3)
+    n = 64
+    batch = {"o": rng.standard_normal((n, 10)).astype(np.float32), "o2": rng.standard_normal((n, 10)).astype(np.float32),
+             "g": rng.standard_normal((n, 3)).astype(np.float32), "u": rng.uniform(-1, 1, (n, 4)).astype(np.float32),
+             "r": -(rng.random(n) < 0.5).astype(np.float32)}
+    x, x2 = agent.batch_inputs(batch)
+    u, r = torch.from_numpy(batch["u"]), torch.from_numpy(batch["r"])
+    ref_c, ref_a = critic_loss(agent, x, x2, u, r), actor_loss(agent, x, u, bc_alpha=2.5)
+    g_critic = torch.autograd.grad(ref_c, list(agent.critic.parameters()))
+    g_actor = torch.autograd.grad(ref_a, list(agent.actor.parameters()))
+    from kaoffline.rl.backprop import ddpg_losses_and_grads
+
+    cfg = agent.cfg
+    got = ddpg_losses_and_grads(*agent.weights, x, x2, u, r, gamma=cfg.gamma, clip_return=cfg.clip_return, max_u=cfg.max_u,
+                                action_l2=cfg.action_l2, bc_alpha=2.5)
+    assert got[0] == pytest.approx(ref_c.item(), rel=1e-5) and got[1] == pytest.approx(ref_a.item(), rel=1e-5)
+    for p, g in zip([*agent.critic.parameters(), *agent.actor.parameters()], [*g_critic, *g_actor]):
+        torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
+
+
+def reach_dataset(root, episodes=200):
+    from kaoffline.collect import CollectConfig, collect
+
+    collect(CollectConfig(env_id="FetchReach-v4", out=str(root), episodes=episodes, policy="random", seed=0), progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def random_reach(tmp_path_factory):
+    return reach_dataset(tmp_path_factory.mktemp("reach") / "random")
+
+
+@pytest.mark.parametrize("name", ["td3bc", "gcsl"])
+def test_offline_objectives_learn_fetch_reach_from_random_data(random_reach, tmp_path, name):
+    """200 random-policy FetchReach episodes (asserted: under 20% of them succeed): 2 epochs of
+    10 x 40 updates reach >= 70% of 20 deterministic test goals."""
+    from kaoffline.data import read_frames
+
+    frames = read_frames(random_reach)
+    assert np.asarray(frames["next.success"]).reshape(-1, 50)[:, -1].mean() < 0.2
+    cfg = PolicyTrainConfig(env_id="FetchReach-v4", out=str(tmp_path / name), mode="offline", objective=name,
+                            datasets=[str(random_reach)], her="future", epochs=2, cycles=10, test_episodes=20, seed=0)
+    t = Trainer(cfg)
+    try:
+        t.load_datasets()
+        rows = [t.run_epoch() for _ in range(cfg.epochs)]
+    finally:
+        t.close()
+    assert rows[-1]["test_success_rate"] >= 0.7, rows
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["ddpg", "wgcsl"])
+def test_slower_offline_objectives_learn_fetch_reach_from_random_data(random_reach, tmp_path, name):
+    test_offline_objectives_learn_fetch_reach_from_random_data(random_reach, tmp_path, name)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--objective", "cql"], ["--objective cql", "ddpg, td3bc, gcsl, wgcsl"]),
+    (["--objective", "td3bc"], ["--objective td3bc", "--mode offline"]),
+    (["--mode", "offline", "--objective", "gcsl", "--ca", "ca1", "--predictor", "p"], ["--objective gcsl", "--ca none"]),
+    (["--mode", "offline", "--objective", "wgcsl", "--precision", "bf16"], ["--precision bf16", "fp32"]),
+])
+def test_bad_objective_requests_get_one_line_and_write_nothing(tmp_path, args, words):
+    data = tmp_path / "data"
+    data.mkdir()
+    r = ka("train", "policy", "--env", "FetchReach-v4", "--dataset", data, "--out", tmp_path / "run", *args, check=False)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert all(w in r.stderr for w in words), r.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_credit_strategy_on_data_without_a_success_is_refused(tmp_path):
+    from conftest import tiny_dataset
+
+    tiny_dataset(tmp_path / "never")   # a FetchPush episode of random values: goal and achieved goals ~0.5 m apart
+    push_predictor = next(Path(__file__).resolve().parents[2].glob("results/paper/predictors/6e165d2fe22dd72a/predictor"))
+    cfg = PolicyTrainConfig(env_id="FetchPush-v4", out=str(tmp_path / "run"), mode="offline", ca="ca1", her="future",
+                            predictor=str(push_predictor), datasets=[str(tmp_path / "never")])
+    with pytest.raises(TrainError, match="none of the 1 episodes .* reaches its goal"):
+        t = Trainer(cfg)
+        t.load_datasets()
+    assert not (tmp_path / "run").exists()

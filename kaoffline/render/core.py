@@ -166,7 +166,7 @@ class Painter:
         self.font = _font(round(self.size / 30))
         self.line_h = round(self.font.size * 1.3)
         self._masks: dict[str, np.ndarray] = {}
-        self.border = max(2, round(BORDER * self.size / 480))
+        self.border = max(4, 2 * round(BORDER * self.size / 960))   # even: whole chroma blocks in yuv420p video
 
     def frame(self, picture: np.ndarray, t: int) -> np.ndarray:
         """The video frame of state t: `picture` (size, size, 3) uint8 above the strip."""

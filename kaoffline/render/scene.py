@@ -89,6 +89,7 @@ def close_render_env(env: FetchEnv) -> None:
 def replay_pictures(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray):
     """Restore `initial_state` and step `actions` (T, 4) as recorded (float32): yields
     (t, picture of state t, observation of state t) for t = 0..T."""
+    env.sim.mujoco_renderer.viewer.make_context_current()   # another env's context may have been made current since
     o = env.set_sim_state(initial_state)
     yield 0, env.render(), o
     for t, a in enumerate(np.asarray(actions, dtype=np.float32)):

@@ -212,7 +212,7 @@ def test_pinning_a_precision_left_to_auto_keeps_the_grid_but_changing_it_does_no
                         "out/spec.json", "b.toml")
 
 
-def test_the_export_keeps_records_the_grid_lacks_and_adds_the_episodes(tmp_path):
+def test_the_export_keeps_records_the_grid_lacks_and_adds_the_episodes(tmp_path, capsys):
     spec, runs = _plan(tmp_path)
     grid = tmp_path / "out"
     # the grid: seed 1 trained here; its report built
@@ -246,6 +246,13 @@ def test_the_export_keeps_records_the_grid_lacks_and_adds_the_episodes(tmp_path)
     assert (rec / "report" / "report.md").read_bytes() == (grid / "report" / "report.md").read_bytes()
     assert (rec / "predictors" / key / "predictor" / "model.safetensors").read_bytes() == b"w"
     assert not list(rec.glob(".*"))
+    # the zoo's list: finished and evaluated runs with a best checkpoint (ca1-s1 is at epoch 3 of 8)
+    from kaoffline.reproduce.export import main
+
+    (grid / "slide" / "none-s1" / "checkpoints" / "best").mkdir()
+    (grid / "slide" / "none-s1" / "checkpoints" / "best" / "config.json").write_text("{}")
+    assert main(["--out", str(grid), "--policies"]) == 0
+    assert capsys.readouterr().out == f"{grid / 'slide' / 'none-s1'} fetchslide-all-none-s1-bf16\n"
     # what it exported is read back as the grid's runs were: the finished one from its record
     shutil.rmtree(grid)
     assert run_state(runs["slide/none-s1"]).source == "record" and run_state(runs["slide/none-s1"]).finished

@@ -2,6 +2,10 @@
 
     from kaoffline.evaluate import evaluate_policy
     summary = evaluate_policy("runs/push", "FetchPush-v4", out="runs/push/eval", episodes=1000)
+
+`video=N` also writes the first N episodes, successes and failures, as episode-<i>.mp4 beside
+eval.json (`ka eval --video N`): replayed afterwards in a render env from each episode's state at
+reset, so the evaluation itself (its envs, episodes and numbers) is the same with or without.
 """
 
 from __future__ import annotations
@@ -24,19 +28,29 @@ EVAL_STREAM = 2_000_003  # seed offset: evaluation goals differ from training an
 
 
 def evaluate_policy(policy: str, env_id: str, out: str, episodes: int = 1000, zone: str = "all", seed: int = 0,
-                    record: str | None = None, batch: int = 25, progress=None) -> dict:
+                    record: str | None = None, batch: int = 25, progress=None, video: int = 0) -> dict:
+    if not (isinstance(video, int) and 0 <= video):
+        from kaoffline.data.schema import DataError
+
+        raise DataError(f"--video {video}: expected a number of episodes to record, 0 or more")
     pi = read_policy(policy, env_id)
     envs = [make_env(env_id, zone=zone) for _ in range(min(batch, episodes))]
     # the inputs are checked: lock --out (and --record) before anything is written (kaoffline.locks)
     with contextlib.ExitStack() as held:
+        if video:
+            from kaoffline.render import close_render_env, open_render_env
+
+            render_env = open_render_env(env_id, zone)   # no GL backend: refused here, before any episode
+            held.callback(close_render_env, render_env)
         held.enter_context(writer_lock(out, "--out"))
         if record:
             held.enter_context(writer_lock(record, "--record"))
-        return _evaluate(pi, policy, envs, env_id, Path(out), episodes, zone, seed, record, progress)
+        return _evaluate(pi, policy, envs, env_id, Path(out), episodes, zone, seed, record, progress,
+                         render_env if video else None, video)
 
 
 def _evaluate(pi, policy: str, envs: list, env_id: str, out_path: Path, episodes: int, zone: str, seed: int,
-              record: str | None, progress) -> dict:
+              record: str | None, progress, render_env=None, video: int = 0) -> dict:
     if out_path.exists() and (not out_path.is_dir() or (any(out_path.iterdir()) and not (out_path / "eval.json").exists())):
         # --out is replaced as a whole when the evaluation is done: never a folder of something else
         from kaoffline.data.schema import DataError
@@ -44,11 +58,13 @@ def _evaluate(pi, policy: str, envs: list, env_id: str, out_path: Path, episodes
         raise DataError(f"{out_path}: exists and is not a `ka eval` output (no eval.json); choose another --out")
     recorder = _recorder(record, env_id, zone, seed, envs[0], policy) if record else None   # may refuse: first
     done: list[dict] = []
+    filmed: list[dict] = []   # the first `video` episodes, whole (the state at reset and actions replay them)
     while len(done) < episodes:
         n = min(len(envs), episodes - len(done))
         eps = rollout_episodes(envs[:n], pi.act_batch, seed + EVAL_STREAM, len(done))
         if recorder is not None:
             recorder.append(eps)
+        filmed += eps[:max(0, video - len(filmed))]
         done += [{k: e[k] for k in ("next.success", "observation.desired_goal", "next.observation.achieved_goal")} for e in eps]
         if progress:
             progress(len(done), float(np.mean([e["next.success"][-1, 0] for e in done])))
@@ -56,15 +72,21 @@ def _evaluate(pi, policy: str, envs: list, env_id: str, out_path: Path, episodes
     summary = {"policy": str(policy_checkpoint(policy)), "env_id": env_id, "zone": zone, "seed": seed,
                **success_summary(success, goals, final_distance)}
     title = f"{env_id}"
+    videos: list[str] = []
 
     def write(folder: Path) -> None:
         save_dot_maps(goals, success, folder / "dot_maps.png", title)
         save_distance_histogram(final_distance, success, folder / "failure_distance.png", title)
         np.savez(folder / "episodes.npz", goal=goals, success=success, final_distance=final_distance)
         write_json_atomic(folder / "eval.json", summary)
+        if filmed:
+            from kaoffline.render import render_recorded
+
+            written = render_recorded(render_env, filmed, folder, int(envs[0].metadata["render_fps"]), f"{env_id} eval episode")
+            videos.extend(str(out_path / Path(f).name) for f in written)
 
     atomic_dir(out_path, write)   # a killed evaluation leaves no half folder; a finished one replaces the old
-    return {**summary, "out": str(out_path)}
+    return {**summary, "out": str(out_path), **({"videos": videos} if videos else {})}
 
 
 def _recorder(record: str, env_id: str, zone: str, seed: int, env, policy: str):

@@ -40,6 +40,7 @@ class EpisodeMarks:
     p: np.ndarray | None = None                # (T,) P(t) along `reward_index`; None: not annotated
     dp: np.ndarray | None = None               # (T,) dP(t)
     reward_index: int | None = None            # i*
+    note: str = "not annotated"                # why there is no P, when there is none
 
     @property
     def length(self) -> int:
@@ -110,6 +111,15 @@ def _font(px: int):
     return ImageFont.truetype(font_manager.findfont("DejaVu Sans"), max(8, px))
 
 
+def _write(image: np.ndarray, xy: tuple[int, int], text: str, font, colour=(0, 0, 0)) -> None:
+    """Text into an RGB array in place (Pillow: matplotlib's text layout costs ~20 ms a string)."""
+    from PIL import Image, ImageDraw
+
+    im = Image.fromarray(image)
+    ImageDraw.Draw(im).text(xy, text, fill=colour, font=font)
+    image[:] = np.asarray(im)
+
+
 def draw_strip(marks: EpisodeMarks, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     """The strip under the picture, drawn once per episode: (RGB (height, width, 3) uint8, the
     pixel column of each frame t = 0..T (T + 1,) int). P(t) a line on [0, 1], dP(t) bars around
@@ -126,27 +136,29 @@ def draw_strip(marks: EpisodeMarks, width: int, height: int) -> tuple[np.ndarray
     ax.set_xlim(-0.5, t_len + 0.5)
     ax.set_ylim(-1.05, 1.05)
     ax.axhline(0, color="0.6", lw=0.5)
-    fs = max(5.0, height / 14)
     ax.fill_between(t, -1.05, -0.85, where=marks.success, step="mid", color="tab:green", alpha=0.35, lw=0)
     if marks.p is not None:
         dp = np.nan_to_num(marks.dp)
         scale = 1 / max(float(np.abs(dp).max()), 1e-6)   # dP is small beside P: drawn to its own scale
-        ax.bar(t, dp * scale, width=0.8, color="tab:orange", alpha=0.85)
+        bar_pt = 0.8 * 0.96 * width / (t_len + 1) * 72 / dpi
+        ax.vlines(t, 0, dp * scale, lw=bar_pt, color="tab:orange", alpha=0.85)   # one collection: bar() is 50 patches
         ax.plot(t, 2 * marks.p - 1, color="tab:blue", lw=1.2)   # P on [0, 1] drawn over the axis' [-1, 1]
         title = f"P(t) blue, ΔP(t) orange (x{scale:.3g}) of reward {marks.reward_index}"
     else:
-        title = "no P / ΔP (not annotated)"
+        title = f"no P / ΔP ({marks.note})"
     for name, colour in MARKS.items():
         if name in marks.steps:
             ax.axvline(marks.steps[name], color=np.array(colour) / 255, lw=1.5, ls="--" if name == "decisive step" else "-")
-    ax.set_title(title + "; green band: success", fontsize=fs, loc="left", pad=1)
     ax.set_xticks([]), ax.set_yticks([])
     for s in ax.spines.values():
         s.set_linewidth(0.5)
-    fig.text(0.02, 0.04, "  ".join(f"{name} t={marks.steps[name]}" for name in MARKS if name in marks.steps) or
-             "no key action, decisive step or contact", fontsize=fs)
     fig.canvas.draw()
     image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    font = _font(round(height / 9))
+    x0 = round(0.02 * width)
+    _write(image, (x0, 1), title + "; green band: success", font)
+    legend = "  ".join(f"{name} t={marks.steps[name]}" for name in MARKS if name in marks.steps)
+    _write(image, (x0, round(0.83 * height)), legend or "no key action, decisive step or contact", font)
     xs = ax.transData.transform(np.column_stack([np.arange(t_len + 1), np.zeros(t_len + 1)]))[:, 0]
     return image, np.clip(np.round(xs).astype(int), 0, width - 1)
 

@@ -57,7 +57,7 @@ def video_name(episode: int, variant: str = "orig") -> str:
 def render_episode(env, painter: Painter, initial_state: np.ndarray, actions: np.ndarray, writers: list,
                    hold: int = 1, recorded: np.ndarray | None = None, progress=None) -> int:
     """Replay one episode in the render env `env`, composing each state's frame with `painter`
-    into every writer; a frame of a marked state goes in `hold` times. `recorded` (T, obs_dim):
+    into every writer; a frame of a marked state is shown for `hold` frame intervals. `recorded` (T, obs_dim):
     the recorded observations the replay must reproduce (RenderError at the first difference).
     Returns the states rendered."""
     n = 0
@@ -66,9 +66,8 @@ def render_episode(env, painter: Painter, initial_state: np.ndarray, actions: np
             raise RenderError(f"episode {painter.marks.episode}: the replay differs from the recording at step {t} "
                               "(another MuJoCo or gymnasium-robotics than recorded it? see meta/kaoffline.json 'packages')")
         frame = painter.frame(picture, t)
-        for _ in range(hold if painter.marks.at(t) else 1):
-            for w in writers:
-                w.add(frame)
+        for w in writers:
+            w.add(frame, hold if painter.marks.at(t) else 1)
         n += 1
         if progress:
             progress(t)
@@ -169,6 +168,7 @@ def render_recorded(env, episodes: list[dict[str, np.ndarray]], out: Path, fps: 
     files = []
     for k, e in enumerate(episodes):
         m: EpisodeMarks = episode_marks(e, first_index + k)
+        m.note = "no predictor"
         path = Path(out) / f"{video_name(m.episode)}.mp4"
         w = Mp4Writer(path, fps)
         try:

@@ -97,23 +97,21 @@ def test_flags_are_on_the_marked_frames_and_held(tmp_path):
     steps = r["marks"][EPISODE]
     assert steps == {"key action": 18, "decisive step": 16, "last contact": 17}
     assert sorted(os.listdir(out)) == ["episode-12.gif", "episode-12.mp4", "episode-9.gif", "episode-9.mp4"]
-    video = read_mp4(out / "episode-12.mp4")
-    assert len(video) == 51 + 3 * 2   # three marked states, each held for 3 frames
-    index = {}                        # state t -> its first frame in the video
-    k = 0
-    for t in range(51):
-        index[t] = k
-        k += 3 if t in steps.values() else 1
+    video, start = read_mp4(out / "episode-12.mp4", times=True)
+    assert len(video) == 51           # a frame per state: a held one is encoded once, shown 3 frame intervals
+    shown = np.diff(np.append(start, 51 / 25 + 3 * 2 / 25))
+    np.testing.assert_allclose(shown, [0.12 if t in steps.values() else 0.04 for t in range(51)], atol=1e-6)
     border = slice(128 - 3, 128)      # the picture's bottom border (4 px at this size; 3 clear of the chroma edge)
     for name, t in steps.items():
-        frames = [video[index[t] + i, border, 10:118].reshape(-1, 3).mean(axis=0) for i in range(3)]
-        for f in frames:
-            assert np.abs(f - MARKS[name]).max() < 40, (name, f)
-        for n in (index[t] - 1, index[t] + 3):
-            before = video[n, border, 10:118].reshape(-1, 3).mean(axis=0)
-            assert np.abs(before - MARKS[name]).max() > 60, (name, n)
+        colour = video[t, border, 10:118].reshape(-1, 3).mean(axis=0)
+        assert np.abs(colour - MARKS[name]).max() < 40, (name, colour)
+        for n in (t - 1, t + 1):
+            if n not in steps.values():
+                other = video[n, border, 10:118].reshape(-1, 3).mean(axis=0)
+                assert np.abs(other - MARKS[name]).max() > 60, (name, n)
+    assert steps["decisive step"] - 1 not in steps.values()   # one unflagged neighbour at least is checked
     gif = Image.open(out / "episode-12.gif")
-    assert gif.n_frames == 51        # a held state is one GIF frame shown 3 x 40 ms
+    assert gif.n_frames == 51
     gif.seek(17)
     assert gif.info["duration"] == 120
     gif.seek(19)
@@ -122,13 +120,17 @@ def test_flags_are_on_the_marked_frames_and_held(tmp_path):
     assert gif.info["duration"] == 120
     key = np.asarray(gif.convert("RGB"))[border, 10:118].reshape(-1, 3).mean(axis=0)
     assert np.abs(key - MARKS["key action"]).max() < 30
+    gif.seek(15)
+    before = np.asarray(gif.convert("RGB"))[border, 10:118].reshape(-1, 3).mean(axis=0)
+    assert np.abs(before - MARKS["decisive step"]).max() > 60
 
 
 def test_the_command_line(capsys, tmp_path):
     code = main(["render", str(SAMPLE), "--episodes", "9", "--size", "96", "--out", str(tmp_path / "v"), "--no-progress"])
     out = capsys.readouterr().out
     assert code == 0 and "episode 9: key action t=12, decisive step t=11, last contact t=12" in out
-    assert len(read_mp4(tmp_path / "v/episode-9.mp4")) == 51 + 2 * 11   # key and last contact share t = 12
+    video, start = read_mp4(tmp_path / "v/episode-9.mp4", times=True)
+    assert len(video) == 51 and np.diff(start)[11:13].round(2).tolist() == [0.48, 0.48]   # t = 11, 12 held 12 frames
     assert not [p for p in os.listdir(tmp_path / "v") if p.startswith(".")]   # no temporary left
 
 

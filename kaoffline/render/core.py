@@ -170,6 +170,7 @@ class Painter:
     marks: EpisodeMarks
     size: int
     header: str = ""
+    text: bool = True            # False: the flags' borders alone (a filmstrip titles its pictures itself)
     strip: np.ndarray = field(init=False)
     columns: np.ndarray = field(init=False)
 
@@ -196,7 +197,8 @@ class Painter:
             out[h - o - b:h - o, o:w - o] = c
             out[o:h - o, o:o + b] = c
             out[o:h - o, w - o - b:w - o] = c
-        self._text(out, t, names)
+        if self.text:
+            self._text(out, t, names)
         return out
 
     def _mask(self, text: str) -> np.ndarray:

@@ -81,52 +81,75 @@ def _columns(features: dict, variant: str) -> list[str]:
     return [c for c in wanted if c in features]
 
 
-def render_dataset(dataset: str | Path, out: str | Path, cfg: RenderConfig | None = None, progress=None) -> dict:
-    """Render `cfg.episodes` of `dataset` into the folder `out` (the module docstring).
-    `progress(done, total)` counts states rendered. Every input is checked, and every episode
-    replayed once without pictures, before the first file is written."""
+@dataclass
+class _Loaded:
+    """Episodes of a dataset checked for rendering: replay data, marks, the open render env."""
+
+    data: object        # kaoffline.envs.replay.ReplayData
+    rows: list[int]
+    marks: list[EpisodeMarks]
+    env: object
+    fps: int
+
+
+def _load(dataset: str | Path, wanted: list[int], variant: str, size: int, out: Path | None = None) -> _Loaded:
+    """Every check before any work: the dataset, its simulator state, the episodes asked for, the
+    GL backend (the render env is opened), and each episode's replay against its recording."""
     from kaoffline.data.episodes import episodes_array
     from kaoffline.data.reader import read_frames, read_info, read_provenance
     from kaoffline.envs.replay import check_replay, check_replayable, replay_data, replay_episode, replayable_env
-    from kaoffline.locks import writer_lock
 
-    cfg = cfg or RenderConfig()
-    cfg.validate()
-    wanted = cfg.episode_list()
-    root, out = Path(dataset), Path(out)
+    root = Path(dataset)
     info, meta = read_info(root), read_provenance(root)
     features = info["features"]
     if SIM_STATE_KEY not in features:
         check_replayable(root, features, meta, [], info.get("total_episodes"))   # the one-line error naming the collect
-    ep = episodes_array(read_frames(root, columns=_columns(features, cfg.variant)), str(root))
+    ep = episodes_array(read_frames(root, columns=_columns(features, variant)), str(root))
     index = ep["episode_index"][:, 0]
     row_of = {int(e): r for r, e in enumerate(index)}
     unknown = [e for e in wanted if e not in row_of]
     if unknown:
         raise RenderError(f"--episodes {','.join(map(str, unknown))}: not in {root} (its episodes: "
                           f"{_ranges(sorted(row_of))})")
-    if out.exists() and not out.is_dir():
+    if out is not None and out.exists() and not out.is_dir():
         raise RenderError(f"--out {out}: exists and is not a folder")
     if not isinstance(meta.get("env_id"), str):
         raise RenderError(f"{root / 'meta/kaoffline.json'}: no 'env_id' (expected the Fetch env that recorded it)")
-    env = open_render_env(meta["env_id"], meta.get("zone", "all"), cfg.size)   # no GL: refused here, one line
+    env = open_render_env(meta["env_id"], meta.get("zone", "all"), size)   # no GL: refused here, one line
     try:
         replayable_env(root, features, meta, len(index), env)
         data = replay_data(root, meta, ep)
         rows = [row_of[e] for e in wanted]
         for r in rows:   # the replays must reproduce the recording: refused before anything is written
             check_replay(data, r, replay_episode(data.env_id, data.zone, data.initial_states[r], data.actions[r], env))
-        threshold = float(meta.get("distance_threshold", 0.05))
-        r_s = float((meta.get("annotation") or {}).get("r_s", 0.0))
-        marks = [episode_marks({k: v[r] for k, v in ep.items()}, int(index[r]), cfg.variant, threshold, r_s) for r in rows]
-        fps = int(round(info.get("fps", 25)))
-        total = sum(m.length + 1 for m in marks)
+    except BaseException:
+        close_render_env(env)
+        raise
+    threshold = float(meta.get("distance_threshold", 0.05))
+    r_s = float((meta.get("annotation") or {}).get("r_s", 0.0))
+    marks = [episode_marks({k: v[r] for k, v in ep.items()}, int(index[r]), variant, threshold, r_s) for r in rows]
+    return _Loaded(data, rows, marks, env, int(round(info.get("fps", 25))))
+
+
+def render_dataset(dataset: str | Path, out: str | Path, cfg: RenderConfig | None = None, progress=None) -> dict:
+    """Render `cfg.episodes` of `dataset` into the folder `out` (the module docstring).
+    `progress(done, total)` counts states rendered. Every input is checked, and every episode
+    replayed once without pictures, before the first file is written."""
+    from kaoffline.locks import writer_lock
+
+    cfg = cfg or RenderConfig()
+    cfg.validate()
+    out = Path(out)
+    lo = _load(dataset, cfg.episode_list(), cfg.variant, cfg.size, out)
+    data, env = lo.data, lo.env
+    try:
+        total = sum(m.length + 1 for m in lo.marks)
         files, done, start = [], 0, time.perf_counter()
         with writer_lock(out, "--out"):
             out.mkdir(parents=True, exist_ok=True)
-            for r, m in zip(rows, marks):
+            for r, m in zip(lo.rows, lo.marks):
                 name = video_name(m.episode, cfg.variant)
-                writers = [Mp4Writer(out / f"{name}.mp4", fps)] + ([GifWriter(out / f"{name}.gif", fps)] if cfg.gif else [])
+                writers = [Mp4Writer(out / f"{name}.mp4", lo.fps)] + ([GifWriter(out / f"{name}.gif", lo.fps)] if cfg.gif else [])
                 painter = Painter(m, cfg.size, header=f"{data.env_id} episode {m.episode}  ")
                 try:
                     base = done
@@ -143,9 +166,31 @@ def render_dataset(dataset: str | Path, out: str | Path, cfg: RenderConfig | Non
         seconds = time.perf_counter() - start
     finally:
         close_render_env(env)
-    return {"out": str(out), "files": files, "episodes": [m.episode for m in marks], "states": done,
+    return {"out": str(out), "files": files, "episodes": [m.episode for m in lo.marks], "states": done,
             "seconds": seconds, "fps": done / seconds if seconds else 0.0,
-            "marks": {m.episode: dict(m.steps) for m in marks}}
+            "marks": {m.episode: dict(m.steps) for m in lo.marks}}
+
+
+def filmstrip(dataset: str | Path, episode: int, variant: str = "orig", size: int = 240, around: int = 1,
+              steps: list[int] | None = None) -> tuple[EpisodeMarks, list[tuple[int, np.ndarray]]]:
+    """The pictures of one episode at `steps` (default: each mark's step and `around` steps either
+    side), flagged by their borders as in `ka render` (no strip, no text): (its marks, [(t, RGB
+    (size, size, 3) uint8)])."""
+    cfg = RenderConfig(episodes=str(episode), variant=variant, size=size)
+    cfg.validate()
+    lo = _load(dataset, [episode], variant, size)
+    m, r = lo.marks[0], lo.rows[0]
+    if steps is None:
+        steps = sorted({min(max(t + d, 0), m.length) for t in m.steps.values() for d in range(-around, around + 1)})
+    painter = Painter(m, size, text=False)
+    out = []
+    try:
+        for t, picture, _ in replay_pictures(lo.env, lo.data.initial_states[r], lo.data.actions[r]):
+            if t in steps:
+                out.append((t, painter.frame(picture, t)[:size]))
+    finally:
+        close_render_env(lo.env)
+    return m, out
 
 
 def _ranges(values: list[int]) -> str:

@@ -173,3 +173,15 @@ def test_no_gl_backend_is_one_line(tmp_path):
     assert r.returncode == 2 and len(lines) == 1 and r.stdout == "", r.stderr
     assert "MUJOCO_GL=egl" in lines[0] and "libegl-mesa0" in lines[0] and "libosmesa6" in lines[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_the_filmstrip_flags_the_marked_pictures_only(recorded):
+    from kaoffline.render import filmstrip
+
+    marks, pictures = filmstrip(SAMPLE, EPISODE, size=96)
+    assert [t for t, _ in pictures] == [15, 16, 17, 18, 19]   # each mark and one step either side
+    b = slice(96 - 4, 96)
+    for t, picture in pictures:
+        edge = picture[b].reshape(-1, 3)
+        names = marks.at(t)
+        assert (edge == MARKS[names[0]]).all() if names else not any((edge == c).all() for c in MARKS.values()), t

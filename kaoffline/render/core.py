@@ -25,6 +25,7 @@ from kaoffline.envs import compute_reward
 # the marks, in drawing order (the first is drawn outermost): label, RGB
 MARKS = {"key action": (220, 30, 30), "decisive step": (20, 160, 60), "last contact": (150, 60, 200)}
 BORDER = 6            # px of each mark's border on a frame (at 480 px; scaled with the size)
+EDGE = 2              # px of black inside each border
 CURSOR = (20, 20, 20)
 
 
@@ -120,6 +121,16 @@ def _write(image: np.ndarray, xy: tuple[int, int], text: str, font, colour=(0, 0
     image[:] = np.asarray(im)
 
 
+def _fitting(font, width: int, *texts: str) -> str:
+    """The first of `texts` that fits `width` pixels (else the last, cut)."""
+    for text in texts:
+        if font.getlength(text) <= width:
+            return text
+    while text and font.getlength(text) > width:
+        text = text[:-1]
+    return text
+
+
 def draw_strip(marks: EpisodeMarks, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     """The strip under the picture, drawn once per episode: (RGB (height, width, 3) uint8, the
     pixel column of each frame t = 0..T (T + 1,) int). P(t) a line on [0, 1], dP(t) bars around
@@ -143,7 +154,7 @@ def draw_strip(marks: EpisodeMarks, width: int, height: int) -> tuple[np.ndarray
         bar_pt = 0.8 * 0.96 * width / (t_len + 1) * 72 / dpi
         ax.vlines(t, 0, dp * scale, lw=bar_pt, color="tab:orange", alpha=0.85)   # one collection: bar() is 50 patches
         ax.plot(t, 2 * marks.p - 1, color="tab:blue", lw=1.2)   # P on [0, 1] drawn over the axis' [-1, 1]
-        title = f"P(t) blue, ΔP(t) orange (x{scale:.3g}) of reward {marks.reward_index}"
+        title = f"P(t) blue, ΔP(t) x{scale:.2g} orange, of reward {marks.reward_index}"
     else:
         title = f"no P / ΔP ({marks.note})"
     for name, colour in MARKS.items():
@@ -156,9 +167,11 @@ def draw_strip(marks: EpisodeMarks, width: int, height: int) -> tuple[np.ndarray
     image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     font = _font(round(height / 9))
     x0 = round(0.02 * width)
-    _write(image, (x0, 1), title + "; green band: success", font)
+    _write(image, (x0, 1), _fitting(font, width - 2 * x0, title + "; green band: success", title), font)
     legend = "  ".join(f"{name} t={marks.steps[name]}" for name in MARKS if name in marks.steps)
-    _write(image, (x0, round(0.83 * height)), legend or "no key action, decisive step or contact", font)
+    _write(image, (x0, round(0.83 * height)),
+           _fitting(font, width - 2 * x0, legend or "no key action, decisive step or contact",
+                    "  ".join(f"{name.split()[0]} {marks.steps[name]}" for name in MARKS if name in marks.steps)), font)
     xs = ax.transData.transform(np.column_stack([np.arange(t_len + 1), np.zeros(t_len + 1)]))[:, 0]
     return image, np.clip(np.round(xs).astype(int), 0, width - 1)
 
@@ -191,12 +204,13 @@ class Painter:
         out[h:, max(0, x - 1):x + 1] = CURSOR
         names = self.marks.at(t)
         b = self.border
-        for k, name in enumerate(names):   # nested borders, one per mark of this step
-            o, c = k * b, MARKS[name]
-            out[o:o + b, o:w - o] = c
-            out[h - o - b:h - o, o:w - o] = c
-            out[o:h - o, o:o + b] = c
-            out[o:h - o, w - o - b:w - o] = c
+        for k, name in enumerate(names):   # nested borders, one per mark of this step, each edged in black
+            o = k * (b + EDGE)
+            for width, c in ((b + EDGE, (0, 0, 0)), (b, MARKS[name])):   # the edge keeps green off the green floor
+                out[o:o + width, o:w - o] = c
+                out[h - o - width:h - o, o:w - o] = c
+                out[o:h - o, o:o + width] = c
+                out[o:h - o, w - o - width:w - o] = c
         if self.text:
             self._text(out, t, names)
         return out
@@ -222,7 +236,7 @@ class Painter:
                  (f"goal ({m.variant}) x={g[0]:.2f} y={g[1]:.2f}: {outcome}", (255, 255, 255))]
         lines += [(f"{name.upper()} t={t}", tuple(min(255, c + 60) for c in MARKS[name])) for name in names]
         masks = [self._mask(text) for text, _ in lines]
-        x0 = y0 = self.border * (len(names) + 1)
+        x0 = y0 = (self.border + EDGE) * len(names) + self.border
         w = min(max(mk.shape[1] for mk in masks) + 8, out.shape[1] - 2 * x0)
         box = out[y0:y0 + self.line_h * len(lines) + 4, x0:x0 + w]
         box //= 2

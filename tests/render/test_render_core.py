@@ -82,7 +82,8 @@ def test_two_marks_on_one_step_are_nested_borders():
     painter = Painter(marks, 96)
     f = painter.frame(np.zeros((96, 96, 3), np.uint8), 4)
     b = painter.border
-    assert (f[95, 40] == MARKS["key action"]).all() and (f[95 - b, 40] == MARKS["decisive step"]).all()
+    assert (f[96 - b:96, 40] == MARKS["key action"]).all() and (f[96 - b - 2:96 - b, 40] == 0).all()
+    assert (f[96 - 2 * b - 2:96 - b - 2, 40] == MARKS["decisive step"]).all()
 
 
 def test_an_episode_without_annotation_is_drawn_without_p():

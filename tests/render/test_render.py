@@ -185,3 +185,29 @@ def test_the_filmstrip_flags_the_marked_pictures_only(recorded):
         edge = picture[b].reshape(-1, 3)
         names = marks.at(t)
         assert (edge == MARKS[names[0]]).all() if names else not any((edge == c).all() for c in MARKS.values()), t
+
+
+def test_a_recording_the_replay_does_not_reproduce_is_refused_before_writing(capsys, tmp_path):
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    copy = tmp_path / "ds"
+    shutil.copytree(SAMPLE, copy)
+    path = copy / "data/chunk-000/file-000.parquet"
+    table = pq.read_table(path)
+    state = np.array(table.column("observation.state").combine_chunks().flatten()).reshape(table.num_rows, -1)
+    state[EPISODE * 50 + 30, 3] += 1e-3   # the object's x at step 30, a millimetre off what the physics gives
+    column = pa.FixedSizeListArray.from_arrays(pa.array(state.ravel(), pa.float32()), state.shape[1])
+    pq.write_table(table.set_column(table.schema.get_field_index("observation.state"), "observation.state", column), path)
+    _refused(capsys, ["render", copy, "--episodes", f"0,{EPISODE}", "--out", tmp_path / "out"], tmp_path / "out",
+             f"episode {EPISODE} replays differently from step 30")
+
+
+def test_an_out_that_is_a_file(capsys, tmp_path):
+    (tmp_path / "out").write_text("x")
+    code = main(["render", str(SAMPLE), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.strip().splitlines() == [f"ka render: error: --out {tmp_path / 'out'}: exists and is not a folder"]
+    assert (tmp_path / "out").read_text() == "x"

@@ -75,6 +75,7 @@ case "${1:-status}" in
     .venv/bin/python -m kaoffline.reproduce.export --out "$GRID" --policies | while read -r run name; do
       [ -e "policies/$name" ] || .venv/bin/python scripts/export_policy.py --run "$run" --out "policies/$name"
     done
+    .venv/bin/python scripts/zoo_table.py   # policies/README.md, from every policy's provenance
     echo "grid: exported to results/paper and policies/"
     ;;
   *)

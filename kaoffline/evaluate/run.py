@@ -28,7 +28,8 @@ EVAL_STREAM = 2_000_003  # seed offset: evaluation goals differ from training an
 
 
 def evaluate_policy(policy: str, env_id: str, out: str, episodes: int = 1000, zone: str = "all", seed: int = 0,
-                    record: str | None = None, batch: int = 25, progress=None, video: int = 0) -> dict:
+                    record: str | None = None, batch: int = 25, progress=None, video: int = 0,
+                    video_size: int = 480) -> dict:
     if not (isinstance(video, int) and 0 <= video):
         from kaoffline.data.schema import DataError
 
@@ -40,7 +41,7 @@ def evaluate_policy(policy: str, env_id: str, out: str, episodes: int = 1000, zo
         if video:
             from kaoffline.render import close_render_env, open_render_env
 
-            render_env = open_render_env(env_id, zone)   # no GL backend: refused here, before any episode
+            render_env = open_render_env(env_id, zone, video_size)   # no GL backend: refused here, before any episode
             held.callback(close_render_env, render_env)
         held.enter_context(writer_lock(out, "--out"))
         if record:

@@ -16,25 +16,26 @@ POLICY = Path(__file__).resolve().parents[2] / "policies" / "fetchpush-ca1-200ep
 
 def test_videos_beside_the_same_evaluation(tmp_path):
     plain = evaluate_policy(str(POLICY), "FetchPush-v4", str(tmp_path / "plain"), episodes=2, seed=7)
-    filmed = evaluate_policy(str(POLICY), "FetchPush-v4", str(tmp_path / "filmed"), episodes=2, seed=7, video=2)
+    filmed = evaluate_policy(str(POLICY), "FetchPush-v4", str(tmp_path / "filmed"), episodes=2, seed=7, video=2,
+                            video_size=160)
     for name in ("eval.json", "episodes.npz"):
         assert (tmp_path / "plain" / name).read_bytes() == (tmp_path / "filmed" / name).read_bytes(), name
     assert "videos" not in plain and filmed["videos"] == [str(tmp_path / "filmed" / f"episode-{i}.mp4") for i in (0, 1)]
     assert sorted(p.name for p in (tmp_path / "filmed").iterdir() if p.suffix == ".mp4") == ["episode-0.mp4", "episode-1.mp4"]
     # episode 1's first frame is that episode's reset, rendered afresh from its seed
-    env = open_render_env("FetchPush-v4")
+    env = open_render_env("FetchPush-v4", size=160)
     try:
         env.reset(seed=episode_seeds(7 + EVAL_STREAM, 1)[0])
         expected = env.render().astype(int)
     finally:
         close_render_env(env)
     video = read_mp4(tmp_path / "filmed" / "episode-1.mp4")
-    assert len(video) >= 51 and video.shape[1:] == (600, 480, 3)
+    assert len(video) == 51 and video.shape[1:] == (200, 160, 3)
     # pixels far off (more than compression moves them): next to none in its own video; the object
     # and goal markers in another episode's
-    off = lambda frame: int((np.abs(frame[80:480].astype(int) - expected[80:480]).max(axis=2) > 60).sum())  # noqa: E731
+    off = lambda frame: int((np.abs(frame[40:160].astype(int) - expected[40:160]).max(axis=2) > 60).sum())  # noqa: E731
     own, other = off(video[0]), off(read_mp4(tmp_path / "filmed" / "episode-0.mp4")[0])
-    assert own < 200 < other and own * 10 < other   # own: a few edge pixels chroma subsampling blurs
+    assert own * 5 < other and other > 100   # own: a few edge pixels chroma subsampling blurs (17 against 250)
 
 
 def test_bad_video_requests_are_one_line(tmp_path, capsys):

@@ -44,7 +44,8 @@ def run(args) -> int:
     with LazyBar(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                  total=args.episodes, description="eval", info="", disable=args.no_progress) as bar:
         s = evaluate_policy(args.policy, args.env_id, args.out, args.episodes, args.zone, args.seed, args.record,
-                            progress=lambda n, rate: bar.update(completed=n, info=f"success {rate:.1%}"), video=args.video)
+                            progress=lambda n, rate: bar.update(completed=n, info=f"success {rate:.1%}"), video=args.video,
+                            video_progress=lambda k, n: bar.update(info=f"video {k}/{n} written"))
     lo, hi = s["ci95"]
     print(f"{s['env_id']} {s['n_episodes']} episodes: success {s['success_rate']:.1%} (95% CI {lo:.1%}-{hi:.1%})")
     for z, v in s["zones"].items():

@@ -29,7 +29,8 @@ EVAL_STREAM = 2_000_003  # seed offset: evaluation goals differ from training an
 
 def evaluate_policy(policy: str, env_id: str, out: str, episodes: int = 1000, zone: str = "all", seed: int = 0,
                     record: str | None = None, batch: int = 25, progress=None, video: int = 0,
-                    video_size: int = 480) -> dict:
+                    video_size: int = 480, video_progress=None) -> dict:
+    """`progress(episodes done, success rate so far)`; `video_progress(videos done, videos)`."""
     if not (isinstance(video, int) and 0 <= video):
         from kaoffline.data.schema import DataError
 
@@ -47,11 +48,11 @@ def evaluate_policy(policy: str, env_id: str, out: str, episodes: int = 1000, zo
         if record:
             held.enter_context(writer_lock(record, "--record"))
         return _evaluate(pi, policy, envs, env_id, Path(out), episodes, zone, seed, record, progress,
-                         render_env if video else None, video)
+                         render_env if video else None, video, video_progress)
 
 
 def _evaluate(pi, policy: str, envs: list, env_id: str, out_path: Path, episodes: int, zone: str, seed: int,
-              record: str | None, progress, render_env=None, video: int = 0) -> dict:
+              record: str | None, progress, render_env=None, video: int = 0, video_progress=None) -> dict:
     if out_path.exists() and (not out_path.is_dir() or (any(out_path.iterdir()) and not (out_path / "eval.json").exists())):
         # --out is replaced as a whole when the evaluation is done: never a folder of something else
         from kaoffline.data.schema import DataError
@@ -83,7 +84,8 @@ def _evaluate(pi, policy: str, envs: list, env_id: str, out_path: Path, episodes
         if filmed:
             from kaoffline.render import render_recorded
 
-            written = render_recorded(render_env, filmed, folder, int(envs[0].metadata["render_fps"]), f"{env_id} eval episode")
+            written = render_recorded(render_env, filmed, folder, int(envs[0].metadata["render_fps"]), f"{env_id} eval episode",
+                                      progress=video_progress)
             videos.extend(str(out_path / Path(f).name) for f in written)
 
     atomic_dir(out_path, write)   # a killed evaluation leaves no half folder; a finished one replaces the old

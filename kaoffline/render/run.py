@@ -206,11 +206,13 @@ def _ranges(values: list[int]) -> str:
 
 
 def render_recorded(env, episodes: list[dict[str, np.ndarray]], out: Path, fps: int, header: str, hold: int = 12,
-                    first_index: int = 0) -> list[str]:
+                    first_index: int = 0, progress=None) -> list[str]:
     """MP4s of episodes in the dataset contract (with SIM_STATE_KEY), e.g. `ka eval --video`'s,
     replayed in the render env `env` (from `open_render_env`); their goal, success and last
-    contact marked. Returns the files written."""
+    contact marked; `progress(done, total)` after each. Returns the files written."""
     files = []
+    if progress:
+        progress(0, len(episodes))
     for k, e in enumerate(episodes):
         m: EpisodeMarks = episode_marks(e, first_index + k)
         m.note = "no predictor"
@@ -224,4 +226,6 @@ def render_recorded(env, episodes: list[dict[str, np.ndarray]], out: Path, fps: 
             w.abort()
             raise
         files.append(str(path))
+        if progress:
+            progress(k + 1, len(episodes))
     return files

@@ -53,5 +53,6 @@ def run(args) -> int:
             print(f"  {z:4s}: {v['success_rate']:.1%} of {v['n_episodes']}")
     print(f"  {s['out']}/eval.json  {s['out']}/dot_maps.png  {s['out']}/failure_distance.png")
     if s.get("videos"):
-        print(f"  {len(s['videos'])} videos: {s['videos'][0]}" + (f" .. {Path(s['videos'][-1]).name}" if len(s["videos"]) > 1 else ""))
+        last = f" .. {Path(s['videos'][-1]).name}" if len(s["videos"]) > 1 else ""
+        print(f"  {len(s['videos'])} videos: {s['videos'][0]}{last}")
     return 0

@@ -149,7 +149,9 @@ def render_dataset(dataset: str | Path, out: str | Path, cfg: RenderConfig | Non
             out.mkdir(parents=True, exist_ok=True)
             for r, m in zip(lo.rows, lo.marks):
                 name = video_name(m.episode, cfg.variant)
-                writers = [Mp4Writer(out / f"{name}.mp4", lo.fps)] + ([GifWriter(out / f"{name}.gif", lo.fps)] if cfg.gif else [])
+                writers = [Mp4Writer(out / f"{name}.mp4", lo.fps)]
+                if cfg.gif:
+                    writers.append(GifWriter(out / f"{name}.gif", lo.fps))
                 painter = Painter(m, cfg.size, header=f"{data.env_id} episode {m.episode}  ")
                 try:
                     base = done

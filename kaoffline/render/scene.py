@@ -34,10 +34,11 @@ class RenderError(DataError):
 
 
 def gl_hint(error: BaseException | str) -> str:
+    """The one line for a machine where no GL backend opens: MUJOCO_GL, what failed, the packages."""
     backend = os.environ.get("MUJOCO_GL", "egl")
-    return (f"no OpenGL backend opens offscreen (MUJOCO_GL={backend}: {str(error).splitlines()[0] if str(error) else type(error).__name__}); "
-            "install EGL (apt install libegl1 libegl-mesa0, MUJOCO_GL=egl) or OSMesa (apt install libosmesa6, "
-            "MUJOCO_GL=osmesa)")
+    why = str(error).splitlines()[0] if str(error) else type(error).__name__
+    return (f"no OpenGL backend opens offscreen (MUJOCO_GL={backend}: {why}); install EGL (apt install libegl1 "
+            "libegl-mesa0, MUJOCO_GL=egl) or OSMesa (apt install libosmesa6, MUJOCO_GL=osmesa)")
 
 
 @contextlib.contextmanager

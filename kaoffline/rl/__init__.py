@@ -11,7 +11,7 @@ _WHERE = {
     "DDPG": "ddpg", "DDPGConfig": "ddpg", "target_q": "losses",
     "relabel_probability": "her", "sample_her_transitions": "her",
     "lookup_rewards": "minibatch_credit", "predicted_rewards": "minibatch_credit", "variant_rewards": "minibatch_credit",
-    "Normalizer": "normalizer", "EpisodeReplay": "replay", "contract_to_rows": "replay",
+    "Normalizer": "normalizer", "EpisodeBuffer": "buffer", "contract_to_rows": "buffer",
     "PolicyTrainConfig": "config", "TrainError": "config", "Trainer": "train", "train_policy": "train",
 }
 

@@ -26,7 +26,7 @@ def contract_to_rows(ep: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     }
 
 
-class EpisodeReplay:
+class EpisodeBuffer:
     def __init__(self, obs_dim: int, horizon: int = 50, capacity: int = 1_000_000, goal_dim: int = 3, action_dim: int = 4):
         self.horizon = horizon
         self.max_episodes = max(1, capacity // horizon)

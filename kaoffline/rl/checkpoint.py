@@ -23,7 +23,7 @@ import torch
 
 from kaoffline.data.schema import DataError
 from kaoffline.data.validate import read_plain_npz
-from kaoffline.rl.replay import UNKNOWN_KEY, EpisodeReplay
+from kaoffline.rl.buffer import UNKNOWN_KEY, EpisodeBuffer
 
 STATE_ARRAYS, STATE_TREE = "trainer.safetensors", "trainer.json"
 CHUNK_FIELDS = ("o", "ag", "g", "u", "r_orig", "r_final")   # fixed once stored; `future_keys` is saved whole
@@ -111,7 +111,7 @@ def _chunks(folder: Path) -> list[tuple[int, int, Path]]:
     return sorted(out)
 
 
-def save_replay_chunk(folder: Path, replay: EpisodeReplay, saved: int, committed: list[list[int]]) -> list[list[int]]:
+def save_replay_chunk(folder: Path, replay: EpisodeBuffer, saved: int, committed: list[list[int]]) -> list[list[int]]:
     """Write the episodes stored since serial `saved` as one chunk (atomic: written beside,
     renamed); return the (first, stop) of the chunks the next checkpoint commits: those of
     `committed` still holding a held episode, and the new one."""
@@ -139,7 +139,7 @@ def prune_replay_chunks(folder: Path, committed: list[list[int]]) -> None:
         p.unlink()
 
 
-def load_replay(folder: Path, replay: EpisodeReplay, counters: dict, future_keys: np.ndarray | None) -> None:
+def load_buffer_chunks(folder: Path, replay: EpisodeBuffer, counters: dict, future_keys: np.ndarray | None) -> None:
     """Fill `replay` with the committed episodes (the chunks `counters["chunks"]` names):
     serial s lives in row s % max_episodes."""
     size, stored = int(counters["size"]), int(counters["stored"])
@@ -171,7 +171,7 @@ def load_replay(folder: Path, replay: EpisodeReplay, counters: dict, future_keys
     replay.data["future_keys"][replay.rows(oldest, stored)] = future_keys if future_keys is not None else UNKNOWN_KEY
 
 
-def _read_chunk(p: Path, replay: EpisodeReplay, n: int) -> dict[str, np.ndarray]:
+def _read_chunk(p: Path, replay: EpisodeBuffer, n: int) -> dict[str, np.ndarray]:
     """One replay chunk: `n` episodes of every CHUNK_FIELDS array, each of the buffer's episode
     shape and dtype, finite."""
     part = read_plain_npz(p, CHUNK_FIELDS, lambda k: str(replay.data[k].dtype), CheckpointError, "replay array")

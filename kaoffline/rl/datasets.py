@@ -12,7 +12,7 @@ from kaoffline.credit import strategy as credit_strategy
 from kaoffline.data.convert import load_frames
 from kaoffline.data.lerobot_io import episodes_array
 from kaoffline.data.schema import DataError
-from kaoffline.rl.replay import contract_to_rows
+from kaoffline.rl.buffer import contract_to_rows
 
 REPLAY_FIELDS = ("observation.state", "observation.achieved_goal", "observation.desired_goal", "action",
                  "next.observation.state", "next.observation.achieved_goal", "next.reward", "episode_index")

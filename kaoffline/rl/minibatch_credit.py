@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from kaoffline.credit import CreditConfig, assign, converted_rewards, credit_episodes, detect_key_actions
-from kaoffline.rl.replay import UNKNOWN_KEY
+from kaoffline.rl.buffer import UNKNOWN_KEY
 
 
 def variant_rewards(episodes: dict[str, np.ndarray], predict_tables, cfg: CreditConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -17,7 +17,7 @@ import torch
 from kaoffline.data.atomic import atomic_dir
 from kaoffline.data.validate import read_json
 from kaoffline.policies.trained import POLICY_CONFIG, POLICY_WEIGHTS
-from kaoffline.rl.checkpoint import STATE_TREE, CheckpointError, load_replay, load_state, prune_replay_chunks, save_replay_chunk, save_state
+from kaoffline.rl.checkpoint import STATE_TREE, CheckpointError, load_buffer_chunks, load_state, prune_replay_chunks, save_replay_chunk, save_state
 from kaoffline.rl.config import PolicyTrainConfig, TrainError, resume_mismatch
 from kaoffline.rl.progress import plot_curves, write_progress
 
@@ -74,11 +74,9 @@ def save_checkpoint(trainer: Trainer) -> None:
     oldest = replay.stored - replay.size
     chunks = trainer.run / "checkpoints" / "replay"
     committed = save_replay_chunk(chunks, replay, trainer.replay_saved, trainer.replay_chunks)   # before `last` commits it
-    state = {"agent": trainer.agent.state_dict(), "epoch": trainer.epoch, "env_steps": trainer.env_steps,
-             "rollouts": trainer.rollouts, "best": trainer.best, "best_epoch": trainer.best_epoch, "wall": trainer.wall,
-             "rng": trainer.rng.bit_generator.state, "history": trainer.history,
-             "replay": {"size": replay.size, "stored": replay.stored, "chunks": committed,
-                        "future_keys": replay.data["future_keys"][replay.rows(oldest, replay.stored)]}}
+    state = trainer.state_dict()
+    state["replay"] = {"size": replay.size, "stored": replay.stored, "chunks": committed,
+                       "future_keys": replay.data["future_keys"][replay.rows(oldest, replay.stored)]}
 
     def write_last(folder: Path) -> None:
         save_state(folder, state)
@@ -95,13 +93,9 @@ def restore_checkpoint(trainer: Trainer, folder: Path) -> None:
     """Put `trainer` back where the checkpoint in `folder` left it, replay buffer included."""
     state = load_state(folder)
     try:
-        trainer.agent.load_state_dict(state["agent"])
-        trainer.epoch, trainer.env_steps, trainer.rollouts = state["epoch"], state["env_steps"], state["rollouts"]
-        trainer.best, trainer.best_epoch, trainer.wall = state["best"], state["best_epoch"], state["wall"]
-        trainer.rng.bit_generator.state = state["rng"]
-        trainer.history = state["history"]
+        trainer.load_state_dict(state)
         replay = state["replay"]
-        load_replay(trainer.run / "checkpoints" / "replay", trainer.replay, replay, replay["future_keys"])
+        load_buffer_chunks(trainer.run / "checkpoints" / "replay", trainer.replay, replay, replay["future_keys"])
         trainer.replay_chunks = [[int(a), int(b)] for a, b in replay["chunks"]]
     except CheckpointError:
         raise   # a replay chunk's own one line, naming its file

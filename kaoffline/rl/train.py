@@ -36,7 +36,7 @@ from kaoffline.rl.her import relabel_probability, sample_her_transitions
 from kaoffline.rl.objectives import objective
 from kaoffline.rl.minibatch_credit import lookup_rewards, predicted_rewards, variant_rewards
 from kaoffline.rl.config import PolicyTrainConfig, TrainError
-from kaoffline.rl.replay import EpisodeReplay, contract_to_rows
+from kaoffline.rl.buffer import EpisodeBuffer, contract_to_rows
 from kaoffline.rl.progress import write_progress
 from kaoffline.rl.rundir import check_resumable, last_checkpoint, restore_checkpoint, save_checkpoint
 
@@ -64,7 +64,7 @@ class Trainer:
         self.agent = DDPG(DDPGConfig(obs_dim=self.obs_dim, precision=cfg.precision), seed=cfg.seed)
         # one buffer_size buffer per worker, as the reference's one per MPI process: a 4-worker
         # 200-epoch Slide run (4e6 transitions) never overwrites (7,614 bytes an episode: 0.61 GB)
-        self.replay = EpisodeReplay(self.obs_dim, capacity=cfg.buffer_size * cfg.workers)
+        self.replay = EpisodeBuffer(self.obs_dim, capacity=cfg.buffer_size * cfg.workers)
         self.replay_saved, self.replay_chunks = 0, []   # episodes already in chunks on disk; the chunks committed
         self.credits = strategy(cfg.ca).credits   # False for `none`: HER's rewards, no predictor
         self.acfg = CreditConfig(strategy=cfg.ca, distribution_length=cfg.distribution_length,
@@ -197,6 +197,20 @@ class Trainer:
         return row
 
     # -- checkpoints (kaoffline.rl.rundir) --------------------------------------------------------
+    def state_dict(self) -> dict:
+        """The trainer's own state: the agent's, the counters, the best epoch, the sampler's RNG and
+        the history (the replay buffer is saved beside it, in chunks, by `kaoffline.rl.rundir`)."""
+        return {"agent": self.agent.state_dict(), "epoch": self.epoch, "env_steps": self.env_steps,
+                "rollouts": self.rollouts, "best": self.best, "best_epoch": self.best_epoch, "wall": self.wall,
+                "rng": self.rng.bit_generator.state, "history": self.history}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.agent.load_state_dict(state["agent"])
+        self.epoch, self.env_steps, self.rollouts = state["epoch"], state["env_steps"], state["rollouts"]
+        self.best, self.best_epoch, self.wall = state["best"], state["best_epoch"], state["wall"]
+        self.rng.bit_generator.state = state["rng"]
+        self.history = state["history"]
+
     def save(self) -> None:
         """Record the epoch's rollouts, then the best policy, then `last` (the commit point of a resume)."""
         save_checkpoint(self)
@@ -233,8 +247,8 @@ def train_policy(cfg: PolicyTrainConfig, on_epoch=None, on_cycle=None) -> dict:
 
 def _train(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle) -> dict:
     run = trainer.run
-    loaded = last_checkpoint(run) is None
-    if loaded:   # a new run: its datasets are inputs, checked (in memory) before the lock and the run directory
+    new_run = last_checkpoint(run) is None
+    if new_run:   # a new run: its datasets are inputs, checked (in memory) before the lock and the run directory
         _check_new_run_dir(run)
         trainer.load_datasets()
     # the run directory (and --record) locked before it is read for continuing (kaoffline.locks)
@@ -242,7 +256,7 @@ def _train(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle) -> dict
         held.enter_context(writer_lock(run, "--out"))
         if cfg.record:
             held.enter_context(writer_lock(cfg.record, "--record"))
-        return _train_locked(trainer, cfg, on_epoch, on_cycle, loaded)
+        return _train_locked(trainer, cfg, on_epoch, on_cycle, datasets_loaded=new_run)
 
 
 RUN_CPUS = "cpus.json"
@@ -266,11 +280,11 @@ def _check_new_run_dir(run: Path) -> None:
         raise TrainError(f"{run}: exists and is not a `ka train policy` run directory; choose another --out")
 
 
-def _train_locked(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle, loaded: bool) -> dict:
+def _train_locked(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle, datasets_loaded: bool) -> dict:
     run = trainer.run
     last = last_checkpoint(run)   # again: the look before the lock may be stale
     if last is not None:
-        if loaded:
+        if datasets_loaded:
             raise TrainError(f"{run}: another trainer started this run while this command loaded its datasets; "
                              "run the command again to continue it")
         check_resumable(run, cfg, trainer.threads_auto)
@@ -279,7 +293,7 @@ def _train_locked(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle, 
         write_progress(run, trainer.history)   # a kill between `last` and progress.csv left it an epoch short
     else:
         _check_new_run_dir(run)
-        if not loaded:
+        if not datasets_loaded:
             trainer.load_datasets()
         resumed = 0
     if cfg.mode == "offline" and trainer.replay.size == 0:

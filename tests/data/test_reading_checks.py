@@ -403,19 +403,19 @@ def test_a_damaged_trainer_state(tmp_path):
 
 
 def test_a_replay_chunk_of_the_wrong_shape(tmp_path):
-    from kaoffline.rl.checkpoint import CHUNK_FIELDS, load_replay
-    from kaoffline.rl.replay import EpisodeReplay
+    from kaoffline.rl.checkpoint import CHUNK_FIELDS, load_buffer_chunks
+    from kaoffline.rl.buffer import EpisodeBuffer
 
-    replay = EpisodeReplay(obs_dim=10, capacity=500)
+    replay = EpisodeBuffer(obs_dim=10, capacity=500)
     arrays = {k: np.zeros((2, *replay.data[k].shape[1:]), replay.data[k].dtype) for k in CHUNK_FIELDS}
     arrays["o"] = np.zeros((2, 51, 9), np.float32)
     np.savez(tmp_path / "0000000000-0000000002.npz", **arrays)
-    raises(lambda: load_replay(tmp_path, replay, {"size": 2, "stored": 2, "chunks": [[0, 2]]}, None),
+    raises(lambda: load_buffer_chunks(tmp_path, replay, {"size": 2, "stored": 2, "chunks": [[0, 2]]}, None),
            "0000000000-0000000002.npz", "'o'", "float32(2, 51, 9)", "expected float32(2, 51, 10)")
     arrays["o"] = np.full((2, 51, 10), np.nan, np.float32)
     np.savez(tmp_path / "0000000000-0000000002.npz", **arrays)
-    raises(lambda: load_replay(tmp_path, replay, {"size": 2, "stored": 2, "chunks": [[0, 2]]}, None), "'o'", "NaN")
-    raises(lambda: load_replay(tmp_path, replay, {"size": 2, "stored": 2, "chunks": "x"}, None), "[first, stop] pairs")
+    raises(lambda: load_buffer_chunks(tmp_path, replay, {"size": 2, "stored": 2, "chunks": [[0, 2]]}, None), "'o'", "NaN")
+    raises(lambda: load_buffer_chunks(tmp_path, replay, {"size": 2, "stored": 2, "chunks": "x"}, None), "[first, stop] pairs")
 
 
 # -- MCAP, eval outputs ------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""The hand-written DDPG gradients (kaoffline.rl.backprop) against autograd on the same losses."""
+"""The hand-written DDPG gradients (kaoffline.rl.backprop) against autograd on their specification (kaoffline.rl.losses)."""
 
 import numpy as np
 import pytest
@@ -6,23 +6,20 @@ import torch
 from torch import nn
 
 from kaoffline.cpu import BF16_ENV, describe
-from kaoffline.rl import DDPG, DDPGConfig, target_q
+from kaoffline.rl import DDPG, DDPGConfig
+from kaoffline.rl.losses import actor_loss, critic_loss
 from kaoffline.rl.backprop import MLPWeights, bf16_kernels
 from kaoffline.rl.ddpg import xavier_init
 
 
 def autograd_losses(agent: DDPG, x, x2, u, r, loss_scale: float):
-    """The losses of the reference DDPG+HER, differentiated by autograd: the critic's gradient from
-    the critic loss, the actor's from the actor loss through a frozen critic."""
-    cfg = agent.cfg
-    with torch.no_grad():
-        y = target_q(r, agent.critic_target(x2, agent.actor_target(x2)), cfg.gamma, cfg.clip_return)
-    critic_loss = torch.mean(torch.square(y - agent.critic(x, u)))
-    critic_grads = torch.autograd.grad(loss_scale * critic_loss, list(agent.critic.parameters()))
-    pi = agent.actor(x)
-    actor_loss = -torch.mean(agent.critic(x, pi)) + cfg.action_l2 * torch.mean(torch.square(pi / cfg.max_u))
-    actor_grads = torch.autograd.grad(loss_scale * actor_loss, list(agent.actor.parameters()))
-    return float(critic_loss.detach()), float(actor_loss.detach()), critic_grads, actor_grads
+    """The losses of the reference DDPG+HER as kaoffline.rl.losses writes them, differentiated by
+    autograd: the critic's gradient from the critic loss, the actor's from the actor loss through a
+    fixed critic."""
+    c_loss, a_loss = critic_loss(agent, x, x2, u, r), actor_loss(agent, x)
+    critic_grads = torch.autograd.grad(loss_scale * c_loss, list(agent.critic.parameters()))
+    actor_grads = torch.autograd.grad(loss_scale * a_loss, list(agent.actor.parameters()))
+    return float(c_loss.detach()), float(a_loss.detach()), critic_grads, actor_grads
 
 
 def batch_for(agent: DDPG, rng, n=256):

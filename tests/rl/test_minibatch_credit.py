@@ -5,7 +5,7 @@ from kaoffline.annotate import AnnotateConfig
 from kaoffline.credit import assign_ca1
 from kaoffline.envs import compute_reward
 from kaoffline.rl import contract_to_rows, lookup_rewards, predicted_rewards, sample_her_transitions, variant_rewards
-from kaoffline.rl.replay import UNKNOWN_KEY, EpisodeReplay
+from kaoffline.rl.buffer import UNKNOWN_KEY, EpisodeBuffer
 
 P = 5
 
@@ -203,7 +203,7 @@ def test_predicted_rewards_of_a_hand_worked_future_minibatch():
 
 def test_future_keys_are_worked_out_once_per_episode_and_goal_and_give_the_same_rewards():
     ep = fake_episodes(20, seed=8)
-    replay = EpisodeReplay(obs_dim=ep["observation.state"].shape[-1], horizon=T, capacity=40 * T)
+    replay = EpisodeBuffer(obs_dim=ep["observation.state"].shape[-1], horizon=T, capacity=40 * T)
     rows = contract_to_rows(ep)
     rows["r_orig"] = ep["next.reward"][..., 0]
     replay.store(rows)

@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     prog = " ".join(["ka", args.command] + ([args.what] if args.command == "train" else []))   # as argparse names it
     try:
         return COMMANDS[args.command].run(args) or 0
-    except KaError as e:
+    except (KaError, OSError) as e:   # OSError: a missing folder, a busy writer (kaoffline.locks)
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,8 +1,11 @@
-"""The errors a user can cause: each carries a one-line message naming what was wrong."""
+"""The errors a user can cause: each carries a one-line message naming what was wrong.
 
-from kaoffline.collect.collector import CollectError
-from kaoffline.data.schema import DataError
-from kaoffline.envs.fetch import EnvError
-from kaoffline.policies.base import PolicyError
+`KaError` is their one base class; each stage derives its own (`DataError` for bad dataset and
+file input, `TrainError`, `SpecError`, ...), and the command line prints any of them, or an
+OSError, as one line. This module imports nothing, so every stage can import it.
+"""
 
-KaError = (CollectError, DataError, EnvError, PolicyError, OSError)
+
+class KaError(Exception):
+    """A request or input the user can fix: the message is one line naming the file or option, the
+    field and what was expected."""

@@ -33,12 +33,12 @@ import types
 import typing
 from typing import Any
 
-from kaoffline.data.schema import DataError
+from kaoffline.errors import KaError
 
 MISSING = dataclasses.MISSING
 
 
-class SettingsError(DataError):
+class SettingsError(KaError, ValueError):
     """A setting out of its range or choices: one line naming the option, the value and what was expected."""
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kaoffline.errors import KaError
 from kaoffline.collect.rollout import episode_seeds, rollout
 from kaoffline.collect.sinks import Sink, open_sinks, provenance_for
 from kaoffline.locks import writer_lock
@@ -25,7 +26,7 @@ from kaoffline.locks import writer_lock
 FORMATS = ("lerobot", "mcap", "both")
 
 
-class CollectError(ValueError):
+class CollectError(KaError, ValueError):
     """A bad `ka collect` request."""
 
 

@@ -9,16 +9,17 @@ from pathlib import Path
 
 import numpy as np
 
+from kaoffline.errors import KaError
 from kaoffline.data.lerobot_io import PROVENANCE, LeRobotWriter, read_info, read_provenance
 from kaoffline.data.mcap_io import mcap_summary, write_mcap
-from kaoffline.data.schema import SIM_STATE_KEY, DataError, collect_features, sim_state_feature
+from kaoffline.data.schema import SIM_STATE_KEY, collect_features, sim_state_feature
 
 SCHEMA_VERSION = "kaoffline.collect/1"
 # provenance fields that must match for a run to continue an existing output
 RESUME_KEYS = ("schema", "env_id", "zone", "behaviour_policy", "seed", "observation_dim")
 
 
-class OutputError(DataError):
+class OutputError(KaError, ValueError):
     """An output folder that cannot be written or continued."""
 
 

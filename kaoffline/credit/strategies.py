@@ -22,14 +22,14 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from kaoffline.errors import KaError
 from kaoffline.credit.batched import assign_ca1_batch, assign_ca2_batch
 from kaoffline.credit.core import R_FAILURE, R_SUCCESS
-from kaoffline.data.schema import DataError
 from kaoffline.envs.zones import goal_zone
 from kaoffline.settings import check_fields, setting
 
 
-class CreditError(DataError):
+class CreditError(KaError, ValueError):
     """A bad credit-assignment setting: one line naming the option, the value and what was expected."""
 
 

@@ -5,13 +5,14 @@ An episode in memory is a dict of numpy arrays, one row per frame, keyed by the 
 
 from __future__ import annotations
 
+from kaoffline.errors import KaError
 import numpy as np
 
 FPS = 25  # env dt = 20 substeps x 2 ms = 0.04 s
 TASK = "reach the desired goal"
 
 
-class DataError(ValueError):
+class DataError(KaError, ValueError):
     """Bad dataset input: the message names the file, the field and what was expected."""
 
 

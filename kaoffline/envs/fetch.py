@@ -33,6 +33,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from kaoffline.errors import KaError
 from kaoffline.envs.zones import ZONES, goal_in_zone
 
 FETCH_ENV_IDS = ("FetchReach-v4", "FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4")
@@ -55,7 +56,7 @@ GRIPPER_BODIES = ("robot0:gripper_link", "robot0:r_gripper_finger_link", "robot0
 GRIPPER_TRAVEL_M = 0.08
 
 
-class EnvError(ValueError):
+class EnvError(KaError, ValueError):
     """A bad environment request (unknown id, zone on an env without zones)."""
 
 

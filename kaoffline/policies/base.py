@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+from kaoffline.errors import KaError
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
 
-class PolicyError(ValueError):
+class PolicyError(KaError, ValueError):
     """A policy that cannot be built (unknown name, missing checkpoint, wrong env)."""
 
 

@@ -20,8 +20,8 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from kaoffline.errors import KaError
 from kaoffline.data.lerobot_io import write_json_atomic
-from kaoffline.data.schema import DataError
 from kaoffline.locks import writer_lock
 from kaoffline.reproduce.report import write_report
 from kaoffline.reproduce.predictors import check_recorded_predictor, copy_recorded_predictor
@@ -39,7 +39,7 @@ from kaoffline.reproduce.spec import (
 ADDRESS_TIMEOUT_S = 3.0
 
 
-class ReproduceError(DataError):
+class ReproduceError(KaError, ValueError):
     """`ka reproduce` cannot go on (a cluster that does not answer, an --out in use)."""
 
 

@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 
 from kaoffline.data.schema import DataError
+from kaoffline.errors import KaError
 from kaoffline.reproduce.runs import progress_rows
 
 RUN_FILES = ("config.json", "progress.csv")
@@ -142,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             for run, name in finished_policies(args.out):
                 print(f"{run} {name}")
-        except DataError as e:
+        except KaError as e:
             print(f"export: error: {e}", file=sys.stderr)
             return 2
         return 0
@@ -150,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--to is required (or --policies)")
     try:
         summary = export_grid(args.out, args.to)
-    except DataError as e:
+    except KaError as e:
         print(f"export: error: {e}", file=sys.stderr)
         return 2
     print(f"exported to {args.to}: {len(summary['runs'])} runs of the grid"

@@ -21,14 +21,13 @@ import tomllib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from kaoffline.data.schema import DataError
+from kaoffline.errors import KaError
 from kaoffline.rl.config import CA_STRATEGIES, PRECISIONS, PolicyTrainConfig
 from kaoffline.rl.her import HER_STRATEGIES
 
 
-class SpecError(DataError):
-    """A bad `ka reproduce` spec or selection: one line naming the file and the key.
-    (`kaoffline.errors.KaError` is a tuple of classes, so this derives from one of them.)"""
+class SpecError(KaError, ValueError):
+    """A bad `ka reproduce` spec or selection: one line naming the file and the key."""
 
 
 EXPERIMENT_KEYS = ("env", "zone", "workers", "her", "methods", "distribution_length", "offset_length",

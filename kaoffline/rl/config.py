@@ -6,9 +6,9 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, fields
 
+from kaoffline.errors import KaError
 from kaoffline.cpu import native_bf16
 from kaoffline.credit import STRATEGY_NAMES, CreditConfig, strategy
-from kaoffline.data.schema import DataError
 from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
 from kaoffline.rl.her import HER_STRATEGIES
 from kaoffline.rl.objectives import OBJECTIVE_NAMES, objective
@@ -54,7 +54,7 @@ def resolve_precision(precision: str) -> str:
     return ("bf16" if native_bf16() else "fp32") if precision == "auto" else precision
 
 
-class TrainError(DataError):
+class TrainError(KaError, ValueError):
     """A bad `ka train policy` request."""
 
 

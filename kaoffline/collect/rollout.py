@@ -45,8 +45,7 @@ def rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs:
 
     numpy's BLAS runs on one thread here: a policy forward on 2-10 rows gains nothing from
     OpenBLAS's threads, and they spin between products on the cores the simulator and the learner
-    need (a 10-env test step: 2.4-2.9 ms with them, 1.2-1.3 ms without, the other core busy; the
-    same episodes, bit for bit)."""
+    need (docs/performance.md; the same episodes, bit for bit)."""
     with _blas().limit(limits=1, user_api="blas"):
         return _rollout_batch(envs, act_batch, reset_seeds, rngs, horizon)
 

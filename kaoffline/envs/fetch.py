@@ -13,7 +13,8 @@
 observation of observation/achieved_goal/desired_goal, `compute_reward(achieved, desired, info)`
 on batches). It wraps the gymnasium-robotics env (model, reset and goal sampling stay theirs, so
 the same seed gives the same episode) and replaces `step`: gymnasium-robotics builds observations
-through name lookups and generic helpers on every call, which costs about as much as the physics.
+through name lookups and generic helpers on every call, which costs a large share of a step
+(docs/benchmarks.md).
 The replacement does the same arithmetic on precomputed indices; `tests/envs` checks it equals
 gymnasium-robotics to the bit.
 
@@ -120,7 +121,7 @@ _EPS4 = np.finfo(np.float64).eps * 4.0
 def _mat2euler(m) -> tuple[float, float, float]:
     """gymnasium_robotics.utils.rotations.mat2euler for one row-major 3x3 matrix, on scalars.
 
-    numpy's arctan2 is kept (not math.atan2): the two differ in the last bit for ~1 in 6 inputs.
+    numpy's arctan2 is kept (not math.atan2): the two differ in the last bit for some inputs.
     """
     cy = np.sqrt(m[8] * m[8] + m[5] * m[5])
     if cy > _EPS4:
@@ -192,7 +193,7 @@ class FetchEnv(gym.Env):
         self._obj_velp = np.zeros(3)  # object-vs-gripper velocity * dt of the last observation (contact gate)
         self._elapsed = 0
         self.exact_contact = False  # True: scan every substep, no distance gate (tests compare the two)
-        self.track_contact = True   # False: no contact scan at all (`contact` is always False); ~15% faster steps
+        self.track_contact = True   # False: no contact scan at all (`contact` is always False); faster steps
         if seed is not None:
             self.reset(seed=seed)
 

@@ -29,13 +29,13 @@ _threshold_backward = torch.ops.aten.threshold_backward
 
 def _relu_grad(d: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
     """d where h > 0, else 0, for ReLU outputs h >= 0. In bf16 on the int16 bit patterns (the same
-    order for non-negative floats): 2x the float kernel, which converts to fp32 and back."""
+    order for non-negative floats), faster than the float kernel, which converts to fp32 and back."""
     if d.dtype == torch.bfloat16:
         return _threshold_backward(d.view(torch.int16), h.view(torch.int16), 0).view(torch.bfloat16)
     return _threshold_backward(d, h, 0)
 
 
-# oneDNN's linear with the bias and ReLU fused in: ~1.5x addmm + relu_ in bf16 (inductor's CPU path)
+# oneDNN's linear with the bias and ReLU fused in: faster than addmm + relu_ in bf16 (inductor's CPU path)
 _linear_relu = torch.ops.mkldnn._linear_pointwise
 
 
@@ -117,7 +117,7 @@ class MLPWeights:
         grads = [d_out[rows].t() @ hs[-1][rows], d_out[rows].sum(0)]
         W = self._low[2 * last]
         d = r(d_out.to(self.dtype))
-        # a one-unit output (Q): an outer product, which MKL's matmul does ~10x slower than a multiply
+        # a one-unit output (Q): an outer product, which MKL's matmul does far slower than a multiply
         d = _relu_grad(r(d * W if W.shape[0] == 1 else d @ W), hs[last])
         for layer in range(last - 1, -1, -1):
             grads += [r(d[rows].t() @ hs[layer][rows]), r(d[rows].sum(0))]

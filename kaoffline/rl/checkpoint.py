@@ -7,7 +7,7 @@
   pickled state could).
 - `checkpoints/replay/<first>-<stop>.npz`: the replay buffer in append-only chunks, one per
   epoch, holding the episodes stored with serial numbers first..stop-1. An epoch writes only its
-  new episodes (a 4-worker Slide run holds 4e6 transitions, ~0.6 GB, by its last epoch); the
+  new episodes (a whole run's buffer is large: docs/training.md); the
   checkpoint names the chunks it commits, and a resume reads those alone. Loaded with
   `allow_pickle=False`.
 """

@@ -105,7 +105,7 @@ class DDPG:
         self.critic_target.load_state_dict(self.critic.state_dict())
         for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
             p.requires_grad_(False)
-        # fused Adam: one kernel per step instead of ~10 per parameter (a third of the update's time otherwise)
+        # fused Adam: one kernel per step, not one per parameter and operation (docs/performance.md)
         self.actor_opt = ReferenceAdam(self.actor.parameters(), lr=cfg.lr_actor)
         self.critic_opt = ReferenceAdam(self.critic.parameters(), lr=cfg.lr_critic)
         self.o_norm = Normalizer(cfg.obs_dim, cfg.norm_eps, cfg.clip_obs, cfg.clip_norm)
@@ -126,8 +126,8 @@ class DDPG:
         return self._normalised(x).split(n)
 
     def _normalised(self, x: np.ndarray) -> torch.Tensor:
-        """The normalisers' clip, standardise, clip on raw float32 (o, g) rows, in place (an update's
-        ~40 us instead of ~160 us of temporaries; the same float32 operations as `Normalizer.normalize`)."""
+        """The normalisers' clip, standardise, clip on raw float32 (o, g) rows, in place (no
+        temporaries; the same float32 operations as `Normalizer.normalize`)."""
         cfg = self.cfg
         np.clip(x, -cfg.clip_obs, cfg.clip_obs, out=x)
         x -= np.concatenate([self.o_norm.mean, self.g_norm.mean])

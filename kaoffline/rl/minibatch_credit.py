@@ -10,9 +10,9 @@ HER computed. Two ways to know the reassigned rewards:
 - any other goal (`future`) runs the frozen predictor on the sampled episodes under that goal
   (`predicted_rewards`), as Algorithm 1 does. A relabelled goal is an achieved goal ag[j] of the
   same episode, so the key action is a function of (episode, j) and the frozen predictor: it is
-  worked out the first time a minibatch draws the pair and kept in the replay's `future_keys`.
-  An epoch of the paper's Push configuration samples ~410,000 relabelled transitions; the
-  predictor runs on ~4,800 pairs of them (about 48 for each new episode).
+  worked out the first time a minibatch draws the pair and kept in the replay's `future_keys`,
+  so the predictor runs on a small share of the relabelled transitions an epoch samples
+  (docs/performance.md).
 """
 
 from __future__ import annotations

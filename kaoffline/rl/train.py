@@ -63,7 +63,7 @@ class Trainer:
         self.reward_fn = lambda ag, g: compute_reward(ag, g, self.threshold)
         self.agent = DDPG(DDPGConfig(obs_dim=self.obs_dim, precision=cfg.precision), seed=cfg.seed)
         # one buffer_size buffer per worker, as the reference's one per MPI process: a 4-worker
-        # 200-epoch Slide run (4e6 transitions) never overwrites (7,614 bytes an episode: 0.61 GB)
+        # 200-epoch Slide run never overwrites (its size: docs/training.md)
         self.replay = EpisodeBuffer(self.obs_dim, capacity=cfg.buffer_size * cfg.workers)
         self.replay_saved, self.replay_chunks = 0, []   # episodes already in chunks on disk; the chunks committed
         self.credits = strategy(cfg.ca).credits   # False for `none`: HER's rewards, no predictor

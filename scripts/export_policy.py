@@ -1,6 +1,6 @@
 """Copy a run's policy checkpoint into a small folder that can be committed or shared, with its provenance.
 
-    .venv/bin/python scripts/export_policy.py --run /work/grid/paper/push/ca1-s0 --out policies/fetchpush-ca1-200ep
+    .venv/bin/python scripts/export_policy.py --run ../grid/paper/push/ca1-s0 --out policies/fetchpush-ca1-200ep
 
 Writes `<out>/policy.safetensors` and `<out>/config.json` (the checkpoint as `ka eval --policy`,
 `ka collect --policy` and `TrainedPolicy` read it), `<out>/provenance.json` (the run, its
@@ -17,9 +17,12 @@ import hashlib
 import json
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from kaoffline.reproduce.export import copy_json, machine_free  # noqa: E402
 
 
 def main() -> int:
@@ -66,8 +69,8 @@ def main() -> int:
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     (tmp / "policy.safetensors").write_bytes(weights)
-    shutil.copy(ckpt / "config.json", tmp / "config.json")
-    (tmp / "provenance.json").write_text(json.dumps(provenance, indent=2) + "\n")
+    copy_json(ckpt / "config.json", tmp / "config.json")   # no folder of this machine in what is committed
+    (tmp / "provenance.json").write_text(json.dumps(machine_free(provenance), indent=2) + "\n")
     t = provenance["train_config"]
     lines = [f"# {out.name}", "",
              f"The `{args.checkpoint}` policy (epoch {epoch} of {len(progress)}, test success "

@@ -6,7 +6,7 @@
 #   bash scripts/grid.sh stop     # kill -9 (what kill -9 loses: the epoch in flight of each run)
 #   bash scripts/grid.sh export   # the report, the runs' records and new policies into results/paper and policies/
 #
-# GRID (default /work/grid/paper) lives outside the checkout: a new checkout of the repo drops
+# GRID (default $KAOFFLINE_GRID, else ../grid/paper beside the checkout) lives outside the checkout: a new checkout of the repo drops
 # ignored folders like runs/, and the grid's checkpoints are far too large to commit. What the
 # export commits is enough to go on elsewhere: experiments/paper.toml names results/paper as its
 # records, so on a new machine `start` trains only what no record finished (docs/reproduce.md).
@@ -18,7 +18,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 REPO=$PWD
-GRID=${GRID:-/work/grid/paper}
+GRID=$(realpath -m "${GRID:-${KAOFFLINE_GRID:-$REPO/../grid/paper}}")   # default: beside the checkout
 LOG="$(dirname "$GRID")/$(basename "$GRID").log"
 SPEC=experiments/paper.toml
 

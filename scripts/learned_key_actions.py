@@ -1,7 +1,7 @@
 """Key-action accuracy on trained policies' own episodes (issue: the paper's key actions come from
 its agent's experience, ours had only been measured on scripted experts).
 
-    .venv/bin/python scripts/learned_key_actions.py --grid /work/grid/paper --experiment slide \
+    .venv/bin/python scripts/learned_key_actions.py --grid ../grid/paper --experiment slide \
         --episodes 500 --out results/paper/key_actions
 
 For each finished run of the experiment: collect `--episodes` episodes with its best policy under
@@ -66,7 +66,8 @@ def _decisive_columns(s: dict) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--grid", default="/work/grid/paper", help="the `ka reproduce --out` folder")
+    ap.add_argument("--grid", default=os.environ.get("KAOFFLINE_GRID", str(Path(__file__).resolve().parents[2] / "grid" / "paper")),
+                    help="the `ka reproduce --out` folder (default: $KAOFFLINE_GRID, else ../grid/paper beside the checkout)")
     ap.add_argument("--experiment", default="slide")
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--seed", type=int, default=100, help="collection seed (not a training or evaluation seed)")

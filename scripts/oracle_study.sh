@@ -2,7 +2,7 @@
 # The oracle strategies' upper bound, offline (docs/decisive.md): one FetchSlide dataset, annotated
 # three ways, trained on three times, each best policy scored on the same deterministic episodes.
 #
-#   PRED=/work/grid/paper/predictors/<hash>/predictor bash scripts/oracle_study.sh
+#   PRED=../grid/paper/predictors/<hash>/predictor bash scripts/oracle_study.sh
 #
 # - data: `ka collect` of EPISODES episodes of BEHAVIOUR (default: random strikes, what the grid's
 #   Slide predictor was trained on, other seeds; or a policy checkpoint) with NOISE / RANDOM_EPS,
@@ -17,7 +17,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PRED=${PRED:?set PRED to a FetchSlide predictor folder from ka train predictor}
-WORK=${WORK:-/work/oracle}
+WORK=$(realpath -m "${WORK:-../oracle}")
 OUT=${OUT:-results/oracle}
 EPISODES=${EPISODES:-2000}
 BEHAVIOUR=${BEHAVIOUR:-scripted-random-strike}

@@ -4,15 +4,15 @@
 # grid's predictor, seed, 200 epochs, 1 worker), then both beside the grid's none and CA_1 runs of
 # that seed, evaluated on the same 1000 goals (`ka eval --seed 0`, as the grid) and paired by goal.
 #
-#   bash scripts/push_ca2_offset.sh            # GRID=/work/grid/paper WORK=/work/ablation SEED=1 O=5 OUT=results/ablation/push-ca2-offset-s$SEED
+#   bash scripts/push_ca2_offset.sh            # GRID=../grid/paper WORK=../ablation SEED=1 O=5 OUT=results/ablation/push-ca2-offset-s$SEED
 #
 # A diagnosis, not a setting of the grid: `results/paper/ca2_spans.md` found that on FetchPush the
 # actions CA_2 credits come while the arm is still pushing. Training resumes and an evaluation
 # that exists is kept: rerun the same command to continue.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-GRID=${GRID:-/work/grid/paper}
-WORK=${WORK:-/work/ablation}
+GRID=$(realpath -m "${GRID:-${KAOFFLINE_GRID:-../grid/paper}}")
+WORK=$(realpath -m "${WORK:-../ablation}")
 O=${O:-5}
 SEED=${SEED:-1}
 OUT=${OUT:-results/ablation/push-ca2-offset-s$SEED}

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import shutil
 import sys
@@ -37,6 +38,25 @@ class ExportError(DataError):
     """The grid folder cannot be exported."""
 
 
+def machine_free(value, base: Path | None = None):
+    """`value` (parsed JSON) with every absolute path made relative to `base` (default: the working
+    directory, the checkout where `scripts/grid.sh export` runs): a record names no folder of the
+    machine that made it."""
+    base = Path.cwd() if base is None else base
+    if isinstance(value, dict):
+        return {k: machine_free(v, base) for k, v in value.items()}
+    if isinstance(value, list):
+        return [machine_free(v, base) for v in value]
+    if isinstance(value, str) and value.startswith("/") and not value.startswith("//") and "\n" not in value:
+        return os.path.relpath(value, base)
+    return value
+
+
+def copy_json(src: Path, dest: Path) -> None:
+    """A JSON file copied with its absolute paths made relative (`machine_free`)."""
+    dest.write_text(json.dumps(machine_free(json.loads(src.read_text())), indent=2) + "\n")
+
+
 def grid_runs(out: Path) -> list[Path]:
     """The run directories of --out that have trained an epoch, for the experiments its spec.json names."""
     try:
@@ -51,13 +71,13 @@ def _copy_run(run: Path, dest: Path) -> None:
     dest.mkdir(parents=True)
     for f in RUN_FILES:
         if (run / f).is_file():
-            shutil.copy2(run / f, dest / f)
+            (copy_json if f.endswith(".json") else shutil.copy2)(run / f, dest / f)
     for which in ("eval-best", "eval-last"):
         if (run / which / "eval.json").is_file():
             (dest / which).mkdir()
             for f in EVAL_FILES:
                 if (run / which / f).is_file():
-                    shutil.copy2(run / which / f, dest / which / f)
+                    (copy_json if f.endswith(".json") else shutil.copy2)(run / which / f, dest / which / f)
 
 
 def _swap(tmp: Path, final: Path) -> None:
@@ -101,6 +121,8 @@ def export_grid(out: str | Path, to: str | Path) -> dict:
         if (p.parent / "recipe.json").is_file():
             shutil.copy2(p.parent / "recipe.json", dest / "recipe.json")
         shutil.copytree(p, dest / "predictor")
+        if (p / "config.json").is_file():   # it names the datasets it was trained on, by path
+            copy_json(p / "config.json", dest / "predictor" / "config.json")
         predictors.append(p.parent.name)
     for part, t in tmp.items():
         _swap(t, to / part)

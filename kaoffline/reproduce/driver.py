@@ -170,6 +170,7 @@ def _run_grid(runs, pending, states, selected, out: Path, address, max_failures:
     _quiet_ray()
     import ray
     from ray import tune
+    from ray.tune.logger import JsonLoggerCallback
 
     from kaoffline.reproduce.predictors import build_predictor
     from kaoffline.reproduce.progress import GridProgress
@@ -197,8 +198,9 @@ def _run_grid(runs, pending, states, selected, out: Path, address, max_failures:
             run_config=tune.RunConfig(
                 name=time.strftime("reproduce-%Y%m%d-%H%M%S"),
                 # Tune's own bookkeeping (small; never read back: the run directories are the state).
-                # Under --out, so on a cluster it is on the shared path --out must be anyway.
-                storage_path=os.path.join(os.path.abspath(out), "ray"), verbose=0, callbacks=[view],
+                # Under --out, so on a cluster it is on the shared path --out must be anyway. Its
+                # one logger, JSON: each trial's result.json, every result with the node it ran on
+                storage_path=os.path.join(os.path.abspath(out), "ray"), verbose=0, callbacks=[view, JsonLoggerCallback()],
                 failure_config=tune.FailureConfig(max_failures=max_failures)))
         with view:
             grid = tuner.fit()

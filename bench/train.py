@@ -113,6 +113,7 @@ def main() -> None:
     ap.add_argument("--skip-workers", action="store_true", help="skip the --workers 2 rows (rollouts in 1 vs 2 processes)")
     ap.add_argument("--whole", action="store_true", help="also time whole `ka train policy --epochs 1` processes: the "
                     "4-worker FetchSlide and the 1-worker FetchPush epoch against SB3's, in wall seconds")
+    ap.add_argument("--no-slide", action="store_true", help="with --whole: the FetchPush processes only")
     args = ap.parse_args()
     torch.set_num_threads(1)
     work = Path(tempfile.mkdtemp(prefix="kaoffline-bench-train-"))
@@ -125,14 +126,20 @@ def main() -> None:
         pred = make_predictor(work)
         rows, whole = {}, {}
         if args.whole:   # whole `ka train policy --epochs 1` processes, on either side of SB3's epoch
-            whole["slide"] = [whole_process(runs, *SLIDE, "--cycles", str(args.cycles))]
+            if not args.no_slide:
+                whole["slide"] = [whole_process(runs, *SLIDE, "--cycles", str(args.cycles))]
             whole["push"] = [whole_process(runs, *PUSH, "--cycles", str(args.cycles))]
+            # the second core, idle while one worker's updates run: two learner threads
+            whole["push 2 threads"] = [whole_process(runs, *PUSH, "--cycles", str(args.cycles), "--learner-threads", "2")]
         rows[f"ours {default} (default), future"] = our_epoch(args.cycles, args.seed, runs, her="future")
         if not args.skip_sb3:
             rows["SB3 DDPG+HER, future"] = sb3_epoch(args.cycles, args.seed)
             if args.whole:
+                whole["push 2 threads"].append(whole_process(runs, *PUSH, "--cycles", str(args.cycles),
+                                                             "--learner-threads", "2"))
                 whole["push"].append(whole_process(runs, *PUSH, "--cycles", str(args.cycles)))
-                whole["slide"].append(whole_process(runs, *SLIDE, "--cycles", str(args.cycles)))
+                if not args.no_slide:
+                    whole["slide"].append(whole_process(runs, *SLIDE, "--cycles", str(args.cycles)))
             # the same epoch again right after SB3's: the machine's speed drifts over a minute by
             # up to ~10%, so the ratio takes the mean of the two measurements on either side of SB3's
             rows[f"ours {default} (default), future, again"] = our_epoch(args.cycles, args.seed, runs, her="future")
@@ -157,7 +164,10 @@ def main() -> None:
         print(f"whole `ka train policy --epochs 1` processes (wall s, start-up and checkpoint included), before / after SB3's "
               f"epoch ({sb3_wall:.1f} wall s):")
         for name, target, what in (("slide", 0.4, "FetchSlide-v4, 4 workers, HER final, 50 x (8 episodes + 40 x 1024), 80 test episodes"),
-                                   ("push", 1 / 3, "FetchPush-v4, 1 worker, 50 x (2 episodes + 40 x 256), 20 test episodes")):
+                                   ("push", 1 / 3, "FetchPush-v4, 1 worker, 50 x (2 episodes + 40 x 256), 20 test episodes"),
+                                   ("push 2 threads", 1 / 3, "the same with --learner-threads 2")):
+            if name not in whole:
+                continue
             before, after = whole[name]
             print(f"  {what}: {before:.1f} / {after:.1f} s -> {(before + after) / 2 / sb3_wall:.3f} of SB3's epoch "
                   f"(target <= {target:.3f})")

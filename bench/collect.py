@@ -91,7 +91,7 @@ def _child(env_id: str, episodes: int, workers: int, out: Path) -> None:
     import pandas  # noqa: F401  (pyarrow imports it on first use: an import, not writing)
 
     from kaoffline.collect import CollectConfig, collect
-    from kaoffline.data.lerobot_io import LeRobotWriter
+    from kaoffline.data.writer import LeRobotWriter
 
     timed = []
     original = LeRobotWriter.append
@@ -146,7 +146,7 @@ def main() -> None:
     datasets.disable_progress_bars()
     from kaoffline.collect import episode_seeds
     from kaoffline.data import collect_features, frames_to_episodes, read_frames
-    from kaoffline.data.lerobot_io import LeRobotWriter
+    from kaoffline.data.writer import LeRobotWriter
 
     n, steps = args.episodes, args.episodes * 50
     seeds = [episode_seeds(0, i)[0] for i in range(n)]

@@ -43,7 +43,7 @@ RECIPES = [
 
 def key_positions(root: Path, variant: str) -> dict[str, float]:
     from kaoffline.data import read_frames
-    from kaoffline.data.lerobot_io import episodes_array
+    from kaoffline.data.episodes import episodes_array
     from kaoffline.envs import contact_bounds
 
     ep = episodes_array(read_frames(root, columns=[f"annotation.{variant}.key_action", "complementary_info.contact"]))

@@ -34,7 +34,7 @@ def run(args) -> int:
 
 
 def describe(summary: dict) -> str:
-    from kaoffline.data.lerobot_io import read_frames, read_info
+    from kaoffline.data.reader import read_frames, read_info
 
     lines = [f"wrote {summary['new_episodes']} new episodes ({summary['episodes']} in all) to {summary['out']}"]
     if summary["new_episodes"]:

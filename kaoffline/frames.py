@@ -43,7 +43,7 @@ def _zone(goals: np.ndarray) -> np.ndarray:
 
 def _open(root: Path, need_annotation: bool = False) -> tuple[dict, dict, tuple[str, ...]]:
     """(info.json, annotation settings or {}, stored goal variants) of a kaoffline dataset."""
-    from kaoffline.data.lerobot_io import read_info, read_provenance
+    from kaoffline.data.reader import read_info, read_provenance
 
     if not root.is_dir():
         raise DataError(f"{root}: no such dataset folder")
@@ -62,7 +62,8 @@ def _open(root: Path, need_annotation: bool = False) -> tuple[dict, dict, tuple[
 
 def _read(root: Path, info: dict, columns: list[str]) -> dict[str, np.ndarray]:
     """Episodes (E, T, ...) of `columns` (and episode_index); every episode must have one length."""
-    from kaoffline.data.lerobot_io import episodes_array, read_frames
+    from kaoffline.data.episodes import episodes_array
+    from kaoffline.data.reader import read_frames
 
     names = set(info.get("features", {}))
     missing = [c for c in columns if c not in names]

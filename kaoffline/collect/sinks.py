@@ -10,9 +10,11 @@ from pathlib import Path
 import numpy as np
 
 from kaoffline.errors import KaError
-from kaoffline.data.lerobot_io import PROVENANCE, LeRobotWriter, read_info, read_provenance
+from kaoffline.data.layout import PROVENANCE
 from kaoffline.data.mcap_io import mcap_summary, write_mcap
+from kaoffline.data.reader import read_info, read_provenance
 from kaoffline.data.schema import SIM_STATE_KEY, collect_features, sim_state_feature
+from kaoffline.data.writer import LeRobotWriter
 
 SCHEMA_VERSION = "kaoffline.collect/1"
 # provenance fields that must match for a run to continue an existing output

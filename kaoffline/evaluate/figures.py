@@ -30,7 +30,8 @@ _DECISIVE_STYLE = {"color": "tab:green", "ls": "--", "lw": 1.2}
 def load_annotated(root: str | Path) -> dict:
     """Episodes (E, T, ...) of an annotated dataset and its annotation settings; `decisive`: the
     goal variants with a stored decisive step (annotation.<v>.decisive), () for none."""
-    from kaoffline.data.lerobot_io import episodes_array, read_frames, read_provenance
+    from kaoffline.data.episodes import episodes_array
+    from kaoffline.data.reader import read_frames, read_provenance
 
     root = Path(root)
     meta = read_provenance(root)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kaoffline.data.lerobot_io import dataset_fingerprint, read_frames, read_info, read_provenance
+from kaoffline.data.reader import dataset_fingerprint, read_frames, read_info, read_provenance
 from kaoffline.data.schema import DataError
 from kaoffline.predictor.model import PredictorConfig, save_predictor
 from kaoffline.predictor.train import NEEDED, TrainConfig, episodes_by_index, fit, offset_metrics, train_val_split, training_examples

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from kaoffline.credit import converted_rewards, reward_labels
-from kaoffline.data.lerobot_io import episodes_array
+from kaoffline.data.episodes import episodes_array
 from kaoffline.data.schema import DataError
 from kaoffline.envs import compute_reward
 from kaoffline.predictor.model import PredictorConfig, RewardPredictor, model_inputs

@@ -11,7 +11,7 @@ import json
 import time
 from pathlib import Path
 
-from kaoffline.data.lerobot_io import write_json_atomic
+from kaoffline.data.atomic import write_json_atomic
 from kaoffline.reproduce.runs import held_lock
 
 

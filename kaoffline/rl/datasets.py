@@ -10,7 +10,7 @@ import numpy as np
 
 from kaoffline.credit import strategy as credit_strategy
 from kaoffline.data.convert import load_frames
-from kaoffline.data.lerobot_io import episodes_array
+from kaoffline.data.episodes import episodes_array
 from kaoffline.data.schema import DataError
 from kaoffline.rl.buffer import contract_to_rows
 

@@ -26,7 +26,7 @@ import torch
 
 from kaoffline.credit import CreditConfig, strategy
 from kaoffline.collect.rollout import rollout_episodes
-from kaoffline.data.lerobot_io import write_json_atomic
+from kaoffline.data.atomic import write_json_atomic
 from kaoffline.envs import compute_reward, make_env
 from kaoffline.locks import writer_lock
 from kaoffline.policies.trained import TrainedPolicy

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-import kaoffline.data.lerobot_io as lio
+import kaoffline.data.layout as layout
+import kaoffline.data.stats as stats
 import kaoffline.data.writer as writer
 from conftest import load_lerobot
 from kaoffline.data import LeRobotWriter, collect_features, read_frames
@@ -48,14 +49,14 @@ def test_schema_info_and_stats_aggregation_equal_lerobots_own():
     from lerobot.datasets.compute_stats import aggregate_feature_stats
     from lerobot.datasets.feature_utils import create_empty_dataset_info, get_hf_features_from_features
 
-    feats = {**collect_features(25), **lio.DEFAULT_FEATURES}
-    assert lio.arrow_schema(feats).equals(get_hf_features_from_features(feats).arrow_schema, check_metadata=True)
-    theirs = create_empty_dataset_info("v3.0", 25, lio._json_features(feats), use_videos=False).to_dict()
-    assert lio.empty_info(feats) == theirs
+    feats = {**collect_features(25), **layout.DEFAULT_FEATURES}
+    assert layout.arrow_schema(feats).equals(get_hf_features_from_features(feats).arrow_schema, check_metadata=True)
+    theirs = create_empty_dataset_info("v3.0", 25, layout.json_features(feats), use_videos=False).to_dict()
+    assert layout.empty_info(feats) == theirs
     rng = np.random.default_rng(0)
-    rows = [lio.episode_stats(rng.random((1, t, 4)))for t in (50, 20, 7)]
+    rows = [stats.episode_stats(rng.random((1, t, 4)))for t in (50, 20, 7)]
     rows = [{k: v[0] for k, v in r.items()} for r in rows]
-    ours, ref = lio._aggregate_feature(rows), aggregate_feature_stats(rows)
+    ours, ref = stats.aggregate_feature(rows), aggregate_feature_stats(rows)
     assert ours.keys() == ref.keys()
     for k in ref:
         np.testing.assert_allclose(ours[k], ref[k], rtol=1e-12, err_msg=k)
@@ -143,7 +144,7 @@ def test_episode_stats_quantiles_against_lerobots_compute_episode_stats():
 
 
 def test_row_groups_hold_whole_episodes_of_about_4096_frames():
-    from kaoffline.data.lerobot_io import row_groups
+    from kaoffline.data.writer import row_groups
 
     sizes = row_groups([50] * 200)
     assert sum(sizes) == 10_000 and all(s % 50 == 0 for s in sizes)

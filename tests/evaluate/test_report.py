@@ -3,7 +3,7 @@ against hand-worked counts."""
 
 import numpy as np
 
-from kaoffline.data.lerobot_io import write_json_atomic
+from kaoffline.data.atomic import write_json_atomic
 from kaoffline.evaluate import plots
 from kaoffline.evaluate.core import success_summary
 from kaoffline.evaluate.report import write_report

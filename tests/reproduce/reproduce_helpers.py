@@ -149,7 +149,7 @@ def fake_run(run, epochs_done: int, success: np.ndarray | None, wall_per_epoch: 
     processes, as progress.csv records them; None: a progress.csv from before that column).
     `where`: another folder (a record); `episodes=False`: no episodes.npz nor evaluated.json (a
     record exported before they were); `config`: settings that differ from the run's."""
-    from kaoffline.data.lerobot_io import write_json_atomic
+    from kaoffline.data.atomic import write_json_atomic
     from kaoffline.evaluate.core import success_summary
     from kaoffline.rl.progress import write_progress
 

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kaoffline.data.lerobot_io import write_json_atomic
+from kaoffline.data.atomic import write_json_atomic
 from kaoffline.reproduce.report import mean_std, moving_average, write_report
 from kaoffline.reproduce.runs import run_state
 from kaoffline.reproduce.spec import parse_spec, plan_runs

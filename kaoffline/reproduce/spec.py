@@ -18,12 +18,12 @@ import json
 import os
 import re
 import tomllib
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from kaoffline.errors import KaError
-from kaoffline.rl.config import CA_STRATEGIES, PRECISIONS, PolicyTrainConfig
-from kaoffline.rl.her import HER_STRATEGIES
+from kaoffline.rl.config import CA_STRATEGIES, PolicyTrainConfig, TrainError
+from kaoffline.settings import check_fields, flag_of
 
 
 class SpecError(KaError, ValueError):
@@ -42,6 +42,10 @@ PREDICTOR_TRAIN_KEYS = {"epochs": None, "lr": None, "seed": None, "batch_size": 
 # without changing any run that exists (epochs: a run continues to the new count)
 FREE_KEYS = ("methods", "seeds", "epochs", "priority", "paper", "trial_cpus", "compare_with")
 RESERVED_NAMES = ("predictors", "report", "ray")
+# spec key -> the PolicyTrainConfig field whose declared bounds or choices check its value (or each of its list's)
+SETTING_FIELDS = {"workers": "workers", "her": "her", "methods": "ca", "distribution_length": "distribution_length",
+                  "offset_length": "offset_length", "min_nominations": "min_nominations", "epochs": "epochs",
+                  "seeds": "seed", **{k: k for k in TRAINING_KEYS}}
 # the PolicyTrainConfig fields every run's spec decides
 RUN_FIELDS = ("env_id", "zone", "ca", "her", "workers", "seed", "datasets", "predictor", "distribution_length",
               "offset_length", "min_nominations")
@@ -99,10 +103,31 @@ class _Where:
             self.fail(key, f"unknown {what} {v!r}, expected one of {', '.join(options)}")
         return v
 
+    def setting(self, key: str, v):
+        """A PolicyTrainConfig setting, by its field's declared bounds and choices (kaoffline.settings)."""
+        name = SETTING_FIELDS[key]
+        try:
+            check_fields(PolicyTrainConfig(env_id="", out="", **{name: v}), TrainError)
+        except TrainError as e:   # "--flag value: expected ...": the key stands for the flag
+            self.fail(key, str(e).removeprefix(f"{flag_of(_FIELDS[name])} "))
+        return v
+
+    def env_zone(self, env, zone) -> None:
+        from kaoffline.envs import check_env_zone
+
+        try:
+            check_env_zone(env, zone, TrainError)
+        except TrainError as e:
+            key = "env" if str(e).startswith("--env ") else "zone"
+            self.fail(key, str(e).removeprefix(f"--{key} "))
+
     def known_keys(self, table: dict, allowed, prefix: str = "") -> None:
         for k in table:
             if k not in allowed:
                 self.fail(prefix + k, f"unknown key, expected one of {', '.join(allowed)}")
+
+
+_FIELDS = {f.name: f for f in fields(PolicyTrainConfig)}
 
 
 def _table(where: _Where, key: str, v) -> dict:
@@ -167,8 +192,6 @@ def predictor_key(recipe: dict, env: str) -> str:
 
 
 def _check_experiment(path: str, name: str, exp: dict, recipes: dict) -> dict:
-    from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
-
     where = _Where(path, name)
     if not NAME.match(name) or name in RESERVED_NAMES:
         raise SpecError(f"{path}: [experiments.{name}]: the name must be letters, digits, - and _ "
@@ -178,27 +201,23 @@ def _check_experiment(path: str, name: str, exp: dict, recipes: dict) -> dict:
         if k not in exp:
             where.fail(k, "missing (set it here or in [defaults])")
     e = {k: exp[k] for k in EXPERIMENT_KEYS}
-    where.choice("env", e["env"], FETCH_ENV_IDS, "env")
-    where.choice("zone", e["zone"], ZONES, "zone")
-    if e["zone"] != "all" and e["env"] not in ZONED_ENV_IDS:
-        where.fail("zone", f"{e['env']} has no goal zones (only {', '.join(ZONED_ENV_IDS)})")
-    where.pos_int("workers", e["workers"])
-    where.choice("her", e["her"], HER_STRATEGIES, "her strategy")
+    where.env_zone(e["env"], e["zone"])
+    where.setting("workers", e["workers"])
+    where.setting("her", e["her"])
     if not isinstance(e["methods"], list) or not e["methods"]:
         where.fail("methods", f"expected a non-empty list of {', '.join(CA_STRATEGIES)}")
     for m in e["methods"]:
-        where.choice("methods", m, CA_STRATEGIES, "method")
+        where.setting("methods", m)
     if len(set(e["methods"])) != len(e["methods"]):
         where.fail("methods", "a method is listed twice")
-    where.pos_int("distribution_length", e["distribution_length"])
-    if e["offset_length"] != "auto" and not (_is_int(e["offset_length"]) and e["offset_length"] > 0):
-        where.fail("offset_length", f"{e['offset_length']!r}: expected \"auto\" (up to the first success) or a positive whole number")
-    where.pos_int("min_nominations", e["min_nominations"])
-    where.pos_int("epochs", e["epochs"])
+    where.setting("distribution_length", e["distribution_length"])
+    where.setting("offset_length", None if e["offset_length"] == "auto" else e["offset_length"])
+    where.setting("min_nominations", e["min_nominations"])
+    where.setting("epochs", e["epochs"])
     if not isinstance(e["seeds"], list) or not e["seeds"]:
         where.fail("seeds", "expected a non-empty list of whole numbers")
     for s in e["seeds"]:
-        where.pos_int("seeds", s, zero_ok=True)
+        where.setting("seeds", s)
     if len(set(e["seeds"])) != len(e["seeds"]):
         where.fail("seeds", "a seed is listed twice")
     where.pos_int("eval_episodes", e["eval_episodes"])
@@ -215,7 +234,10 @@ def _check_experiment(path: str, name: str, exp: dict, recipes: dict) -> dict:
     # only what the spec sets: the rest follows the trainer's defaults (its resume check guards them)
     training = {k: exp[k] for k in TRAINING_KEYS if k in exp}
     for k, v in training.items():
-        where.choice(k, v, PRECISIONS, "precision") if k == "precision" else where.pos_int(k, v)
+        where.setting(k, v)
+    # 0 (one per rollout process) is leaving it out: config.json records the count it resolved to
+    if "learner_threads" in training:
+        where.pos_int("learner_threads", training["learner_threads"])
     e["training"] = training
 
     pname = exp.get("predictor")
@@ -356,8 +378,6 @@ def plan_runs(spec: dict, out: str | Path) -> list[Run]:
     """Every run of the spec, in the order they should start: by priority, then seed (seed 0 of
     every experiment before seed 1 of any), then the file's order of experiments and methods.
     Each run's PolicyTrainConfig is validated here."""
-    from kaoffline.rl.config import TrainError
-
     out = Path(os.path.abspath(out))
     records = spec.get("records")
     runs = []

@@ -77,16 +77,22 @@ def _bad(text: str, tmp_path) -> str:
 
 @pytest.mark.parametrize("old, new, expected", [
     ('methods = ["none", "ca1"]', 'methods = ["none", "ca3"]',
-     "[reach] methods: unknown method 'ca3', expected one of none, ca1, ca2, zone"),
-    ('env = "FetchReach-v4"', 'env = "FetchFly-v9"', "[reach] env: unknown env 'FetchFly-v9', expected one of"),
-    ('zone = "all"', 'zone = "middle"', "[reach] zone: unknown zone 'middle', expected one of all, near, far"),
-    ('zone = "all"', 'zone = "far"', "[reach] zone: FetchReach-v4 has no goal zones"),
+     "[reach] methods: ca3: expected one of none, ca1, ca2, zone"),
+    ('env = "FetchReach-v4"', 'env = "FetchFly-v9"', "[reach] env: FetchFly-v9: unknown env id, expected one of"),
+    ('zone = "all"', 'zone = "middle"', "[reach] zone: middle: expected one of all, near, far"),
+    ('zone = "all"', 'zone = "far"', "[reach] zone: far: FetchReach-v4 has no goal zones"),
     # a default is checked in the experiment that takes it
-    ('her = "final"', 'her = "past"', "[reach] her: unknown her strategy 'past', expected one of future, final, none"),
+    ('her = "final"', 'her = "past"', "[reach] her: past: expected one of future, final, none"),
     ('workers = 1', 'workers = 0', "[reach] workers: 0: expected a positive whole number"),
     ('workers = 1', 'workers = 1\ntrial_cpus = 0', "[reach] trial_cpus: 0: expected a positive whole number"),
-    ('offset_length = "auto"', 'offset_length = "soon"', "[reach] offset_length: 'soon': expected \"auto\""),
+    ('offset_length = "auto"', 'offset_length = "soon"',
+     "[reach] offset_length: soon: expected auto or a positive whole number"),
     ('seeds = [0, 1]', 'seeds = [0, 0]', "[reach] seeds: a seed is listed twice"),
+    ('seeds = [0, 1]', 'seeds = [0, -1]', "[reach] seeds: -1: expected a whole number, 0 or more"),
+    # the training settings, by PolicyTrainConfig's declared bounds and choices
+    ('cycles = 2', 'cycles = 0', "[reach] cycles: 0: expected a positive whole number"),
+    ('precision = "fp32"', 'precision = "fp16"', "[reach] precision: fp16: expected one of auto, fp32, bf16"),
+    ('cycles = 2', 'cycles = 2\nlearner_threads = 0', "[reach] learner_threads: 0: expected a positive whole number"),
     ('predictor = "tiny"', 'predictor = "huge"', "[reach] predictor: unknown predictor 'huge', expected one of tiny"),
     ('predictor = "tiny"\n', '', "[reach] predictor: missing: the methods ca1 credit with a predictor"),
     ('eval_episodes = 10', '', "[reach] eval_episodes: missing (set it here or in [defaults])"),

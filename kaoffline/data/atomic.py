@@ -47,11 +47,12 @@ def write_parquet_atomic(table: pa.Table, path: Path, row_group_sizes: list[int]
     os.replace(tmp, path)
 
 
-def atomic_dir(final: Path, write) -> None:
+def atomic_dir(final: Path, write, tag: str = "") -> None:
     """Write a folder as a whole: `write(tmp)` builds it beside, then it is swapped in. `final` is
-    always whole: the new folder, or (during the swap) absent with the old one whole at `.old`."""
+    always whole: the new folder, or (during the swap) absent with the old one whole at `.old`.
+    `tag` ends the two side names (e.g. a pid, where two processes may build the same folder)."""
     final = Path(final)
-    tmp, old = final.with_name(f".{final.name}.tmp"), final.with_name(f".{final.name}.old")
+    tmp, old = final.with_name(f".{final.name}.tmp{tag}"), final.with_name(f".{final.name}.old{tag}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     write(tmp)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from ray import tune
 
+from kaoffline.reproduce.report import hms
 from kaoffline.reproduce.runs import RunState, progress_rows, results_dir
 from kaoffline.reproduce.spec import Run
 
@@ -12,10 +13,7 @@ from kaoffline.reproduce.spec import Run
 def _duration(seconds: float) -> str:
     if seconds != seconds:   # NaN: not known yet
         return "-"
-    if seconds < 60:
-        return f"{seconds:.1f} s"
-    s = int(round(seconds))
-    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+    return f"{seconds:.1f} s" if seconds < 60 else hms(seconds)
 
 
 class GridProgress(tune.Callback):

@@ -15,13 +15,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from kaoffline.data.atomic import atomic_dir
 from kaoffline.data.schema import DataError
 from kaoffline.reproduce.runs import eval_dir, progress_rows, read_eval, results_dir, run_state
 from kaoffline.reproduce.spec import FREE_KEYS, Run
@@ -383,7 +383,7 @@ def compare_table(outcomes: dict[tuple[str, int], Outcome], base: dict[tuple[str
 
 
 def budget_section(runs: pd.DataFrame, spec: dict) -> str:
-    rows = [[r.run, f"{r.epochs_done}/{r.epochs}", _hms(r.wall_time_s),
+    rows = [[r.run, f"{r.epochs_done}/{r.epochs}", hms(r.wall_time_s),
              f"{r.wall_time_s / r.epochs_done:.1f}" if r.epochs_done else "-", r.cpus, r.precision, f"{r.cpu_hours:.2f}"]
             for r in runs.itertuples()]
     text = [md_table(["run", "epochs", "training wall time", "s / epoch", "CPUs", "precision", "CPU-hours"], rows), ""]
@@ -421,7 +421,8 @@ def budget_section(runs: pd.DataFrame, spec: dict) -> str:
     return "\n".join(text)
 
 
-def _hms(seconds: float) -> str:
+def hms(seconds: float) -> str:
+    """h:mm:ss (also the grid's live view's)."""
     s = int(round(seconds))
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
@@ -493,19 +494,24 @@ def _where(path: str) -> str:
 
 
 def write_report(spec: dict, runs: list[Run], out: str | Path, spec_path: str) -> Path:
-    """Build `--out/report` beside and swap it in: a reader never sees half a report. Every
-    evaluation is read (and refused, if bad) before anything is written."""
-    from kaoffline.envs import ZONED_ENV_IDS
-
+    """Build `--out/report` beside and swap it in (atomic_dir): a reader never sees half a report.
+    Every evaluation is read (and refused, if bad) before anything is written."""
     out = Path(out)
     table = gather(runs)
     summary = summarize(spec, table)
     finished = set(table.run[table.finished]) if len(table) else set()
     outcomes = {name: best_outcomes(runs, finished, name) for name in spec["experiments"]}
     # names of this process: a --report-only may build while a running invocation builds too
-    final, tmp, old = out / "report", out / f".report.tmp-{os.getpid()}", out / f".report.old-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
+    atomic_dir(out / "report", lambda tmp: _write_report(tmp, spec, runs, spec_path, table, summary, finished,
+                                                         outcomes), tag=f"-{os.getpid()}")
+    return out / "report"
+
+
+def _write_report(tmp: Path, spec: dict, runs: list[Run], spec_path: str, table: pd.DataFrame, summary: pd.DataFrame,
+                  finished: set[str], outcomes: dict) -> None:
+    """The report's files, into the folder atomic_dir swaps in."""
+    from kaoffline.envs import ZONED_ENV_IDS
+
     table.to_csv(tmp / "runs.csv", index=False)
     summary.to_csv(tmp / "results.csv", index=False)
     n_done = len(finished)
@@ -566,9 +572,3 @@ def write_report(spec: dict, runs: list[Run], out: str | Path, spec_path: str) -
                 md += [line, ""]
     md += ["## Budget", "", budget_section(table, spec) if len(table) else "no runs", ""]
     (tmp / "report.md").write_text("\n".join(md))
-    if final.exists():
-        shutil.rmtree(old, ignore_errors=True)
-        final.rename(old)
-    tmp.rename(final)
-    shutil.rmtree(old, ignore_errors=True)
-    return final

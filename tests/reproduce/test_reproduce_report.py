@@ -213,3 +213,11 @@ def test_the_paper_order_table_pairs_every_method_the_paper_ranks(tmp_path):
     fake_run(runs["slide/ca1-s0"], 8, near_far(12, 2))
     row = paper_order_table(best_outcomes(list(runs.values()), finished, "slide"), spec, "slide").splitlines()[2]
     assert row.startswith("| ca1 > none | +7.40 | 1 | 40 | -15.0 [") and row.endswith("| reversed |")
+
+
+def test_one_h_mm_ss_for_the_report_and_the_live_view():
+    from kaoffline.reproduce.progress import _duration
+    from kaoffline.reproduce.report import hms
+
+    assert hms(3725.4) == "1:02:05" == _duration(3725.4) and hms(59.6) == "0:01:00"
+    assert _duration(12.34) == "12.3 s" and _duration(float("nan")) == "-"

@@ -62,7 +62,7 @@ def _setup(env_id: str) -> None:
 
 
 def _decide(task: tuple) -> tuple[dict, int]:
-    from kaoffline.envs.replay import success_after
+    from kaoffline.annotate.continuations import success_after
 
     state, actions, search, kinds = task
     res = success_after(_WORKER["env"], state, actions, True, kinds=kinds, search=search)
@@ -85,9 +85,9 @@ def rate(env_id: str, episodes: list[tuple], workers: int, search: str, kinds=("
 
 
 def study(env_id: str, policy: str, noise_std: float, n: int, check_early: int) -> dict:
+    from kaoffline.annotate.continuations import success_after
     from kaoffline.credit.decisive import decisive_step
     from kaoffline.envs import make_env
-    from kaoffline.envs.replay import success_after
 
     env = make_env(env_id)
     eps = successful_episodes(env_id, policy, noise_std, n, seed=1)

@@ -2,16 +2,23 @@
 
 The pipeline, stage by stage (each a subpackage; each imports only the ones above it):
 
-    envs       make_env, compute_reward, goal zones (reach_x), contact ground truth
-    data       the dataset contract, LeRobot v3 / MCAP writers and readers, convert, dataset cards
+    envs       make_env, compute_reward, goal zones (reach_x), contact ground truth, exact replay
+    data       the dataset contract, LeRobot v3 / MCAP writers and readers, convert, dataset cards, replayable episodes
     credit     the paper's formulas: reward_labels, differential_table, detect_key_action, assign_ca1/ca2/zone
     policies   random, scripted experts, trained checkpoints: make_policy
     predictor  the rewards-prediction model and its offline training: train_predictor
     collect    rollout / rollout_batch (the one rollout loop), RolloutPool (in processes), collect -> datasets
-    annotate   dataset -> annotated dataset: annotate_dataset
+    annotate   dataset -> annotated dataset: annotate_dataset; decisive steps by null continuations
     rl         DDPG+HER with credit assignment in the minibatch: train_policy
+    render     recorded episodes replayed offscreen, the credit strip under each picture: render_dataset
     evaluate   success statistics and the paper's pictures: evaluate_policy
     frames     pandas tables of datasets and eval outputs: episodes_frame, steps_frame, eval_frame
+    reproduce  the paper's experiment grid as one resumable command on Ray Tune: reproduce
+
+Beside them, errors, settings, cpu, subnormals and plotting import no stage, and any stage may
+import them; locks goes with data (its refusals are DataErrors, and data.convert takes a lock);
+the `ka` commands (kaoffline.cli, the folder cli/) come after every stage. tests/test_import_cycles.py
+checks this order.
 
 The names below load on first use (torch only comes in with the stages that need it).
 """

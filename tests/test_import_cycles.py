@@ -1,14 +1,30 @@
-"""No import cycles inside kaoffline: every `import` of a kaoffline module, at the top of a file or
-inside a function, is an edge, and the graph of modules must have no cycle."""
+"""No import cycles inside kaoffline, and the layering of kaoffline/__init__.py's docstring: every
+`import` of a kaoffline module, at the top of a file or inside a function, is an edge; the graph of
+modules must have no cycle, and no edge may go from a layer to a later one."""
 
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 # cli/ installs as kaoffline.cli (pyproject's package-dir)
 PACKAGES = {"kaoffline": ROOT / "kaoffline", "kaoffline.cli": ROOT / "cli"}
+
+# The layers, earliest first: a module may import its own layer and earlier ones. A module's
+# layer is that of its name under kaoffline (kaoffline.data.schema: "data").
+LAYERS: list[tuple[str, ...]] = [
+    ("errors", "settings", "cpu", "subnormals", "plotting"),   # import no stage (settings: errors)
+    ("envs",),
+    ("data", "locks"),   # locks' refusals are DataErrors, and data.convert takes a lock
+    ("credit",), ("policies",), ("predictor",), ("collect",), ("annotate",), ("rl",), ("render",), ("evaluate",),
+    ("frames",), ("reproduce",),
+    ("cli",),            # the `ka` commands, after every stage
+]
+STAGES = tuple(names[0] for names in LAYERS[1:-1])   # kaoffline/__init__.py's list, in its order
+# (importer, imported) -> why: upward edges kept on purpose; none today
+EXCEPTIONS: dict[tuple[str, str], str] = {}
 
 
 def module_files() -> dict[str, Path]:
@@ -84,6 +100,28 @@ def import_graph() -> dict[str, set[str]]:
     return {name: imported_modules(name, path, set(files)) for name, path in files.items()}
 
 
+def layer_index(layers: list[tuple[str, ...]]) -> dict[str, int]:
+    return {top: i for i, names in enumerate(layers) for top in names}
+
+
+def layer_of(module: str, index: dict[str, int]) -> int | None:
+    """The layer of `module` (None: unplaced); the bare top package is in none (its lazy export
+    table imports nothing)."""
+    parts = module.split(".")
+    return index.get(parts[1]) if len(parts) > 1 else None
+
+
+def upward_imports(graph: dict[str, set[str]], layers: list[tuple[str, ...]],
+                   exceptions=frozenset()) -> tuple[list[tuple[str, str]], list[str]]:
+    """(edges from a layer to a later one, but `exceptions`; the modules in no layer)."""
+    index = layer_index(layers)
+    layer = {m: layer_of(m, index) for m in {*graph, *(b for targets in graph.values() for b in targets)}}
+    unplaced = sorted(m for m in graph if m != "kaoffline" and layer[m] is None)
+    upward = sorted((a, b) for a, targets in graph.items() for b in targets
+                    if None not in (layer[a], layer[b]) and layer[b] > layer[a] and (a, b) not in exceptions)
+    return upward, unplaced
+
+
 def test_finder_sees_a_planted_cycle():
     # a -> b -> c -> a, beside an acyclic d -> a
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == ["a", "b", "c", "a"]
@@ -108,3 +146,37 @@ def test_type_checking_imports_are_not_edges():
 def test_no_import_cycle_inside_kaoffline():
     cycle = find_cycle(import_graph())
     assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+
+
+def test_checker_reports_a_planted_upward_import():
+    # envs is before data: envs.replay importing data.schema is upward, the reverse is allowed,
+    # and imports inside one layer (data.convert -> locks) or into the foundation are allowed
+    graph = {"kaoffline.envs.replay": {"kaoffline.data.schema", "kaoffline.envs.fetch"},
+             "kaoffline.envs.fetch": {"kaoffline.errors"},
+             "kaoffline.data.schema": {"kaoffline.errors"},
+             "kaoffline.data.convert": {"kaoffline.locks", "kaoffline.envs.fetch"},
+             "kaoffline.locks": {"kaoffline.data.schema"},
+             "kaoffline.errors": set(),
+             "kaoffline.newthing": set()}
+    upward, unplaced = upward_imports(graph, LAYERS)
+    assert upward == [("kaoffline.envs.replay", "kaoffline.data.schema")] and unplaced == ["kaoffline.newthing"]
+    edge = ("kaoffline.envs.replay", "kaoffline.data.schema")
+    assert upward_imports(graph, LAYERS, {edge})[0] == []
+    # a foundation module importing a stage is upward too
+    up = ("kaoffline.errors", "kaoffline.envs")
+    assert upward_imports({up[0]: {up[1]}}, LAYERS)[0] == [up]
+
+
+def test_layers_name_every_stage_of_the_docstring_in_its_order():
+    doc = ast.get_docstring(ast.parse((ROOT / "kaoffline/__init__.py").read_text()))
+    assert tuple(re.findall(r"^    (\w+) {2,}\S", doc, flags=re.M)) == STAGES
+    assert {f"kaoffline.{top}" for names in LAYERS for top in names} <= set(module_files())
+
+
+def test_every_import_goes_to_the_same_or_an_earlier_layer():
+    graph = import_graph()
+    assert set(EXCEPTIONS) <= {(a, b) for a, targets in graph.items() for b in targets}, "a stale exception"
+    upward, unplaced = upward_imports(graph, LAYERS, set(EXCEPTIONS))
+    assert not unplaced, f"modules in no layer of LAYERS: {unplaced}"
+    assert not upward, "imports of a later layer (kaoffline/__init__.py's order): " + \
+        ", ".join(f"{a} -> {b}" for a, b in upward)

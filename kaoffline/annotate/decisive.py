@@ -1,7 +1,7 @@
 """`ka annotate --decisive`: the decisive step of each successful episode under each goal variant,
 found by exact replay (docs/decisive.md), and key-action accuracy measured against it.
 
-    data = load_replay("datasets/slide")
+    data = load_replayable_episodes("datasets/slide")
     steps, stats = find_decisive(data, {"orig": None, "final": final_goals}, {"orig": ok, "final": ok_f})
 
 The replays run in `workers` processes (the forkserver pool of `kaoffline.collect`), an episode at
@@ -18,8 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kaoffline.annotate.continuations import CONTINUATIONS, success_after
+from kaoffline.data.replayable import ReplayData, ReplayError
 from kaoffline.envs import contact_bounds
-from kaoffline.envs.replay import CONTINUATIONS, ReplayData, ReplayedStates, ReplayError, success_after
+from kaoffline.envs.replay import ReplayedStates
 from kaoffline.settings import check_fields, setting
 
 SEARCH = "first"   # exact whatever the shape of success in t (docs/decisive.md: bisect is not)

@@ -22,9 +22,9 @@ from kaoffline.annotate.decisive import SEARCH, DecisiveConfig, DecisiveError, d
 from kaoffline.credit import strategy, variant_goals_and_rewards
 from kaoffline.data.convert import load_frames
 from kaoffline.data.reader import dataset_fingerprint
+from kaoffline.data.replayable import ReplayError, replay_data, replayable_env
 from kaoffline.data.schema import DataError
 from kaoffline.data.writer import LeRobotWriter
-from kaoffline.envs.replay import ReplayError, replay_data, replayable_env
 from kaoffline.locks import writer_lock
 from kaoffline.predictor import episodes_by_index, load_predictor, model_inputs
 

@@ -1,7 +1,7 @@
 """The decisive step of an episode, from the outcomes of its null continuations. Pure numpy.
 
 success_after[t]: whether the recorded actions a_0..a_t, followed by a null continuation to the
-episode's last step, end in success (`kaoffline.envs.replay.success_after` simulates them;
+episode's last step, end in success (`kaoffline.annotate.continuations.success_after` simulates them;
 t = T-1 has no continuation: the episode's own outcome). The decisive step is the earliest t
 with success_after[t] (docs/decisive.md).
 

@@ -254,7 +254,7 @@ class FetchEnv(gym.Env):
 
     def advance(self, action: np.ndarray) -> None:
         """`step`'s physics alone, for rollouts that read the state themselves (continuations in
-        `kaoffline.envs.replay`): no observation, no contact scan, no step count. `action` must be
+        `kaoffline.annotate.continuations`): no observation, no contact scan, no step count. `action` must be
         a clipped (4,) array; `step` with the same action leaves the simulator in the same state."""
         self._set_action(action)
         self._mj.mj_step(self.model, self.data, nstep=N_SUBSTEPS)

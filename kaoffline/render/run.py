@@ -85,7 +85,7 @@ def _columns(features: dict, variant: str) -> list[str]:
 class _Loaded:
     """Episodes of a dataset checked for rendering: replay data, marks, the open render env."""
 
-    data: object        # kaoffline.envs.replay.ReplayData
+    data: object        # kaoffline.data.replayable.ReplayData
     rows: list[int]
     marks: list[EpisodeMarks]
     env: object
@@ -97,7 +97,8 @@ def _load(dataset: str | Path, wanted: list[int], variant: str, size: int, out: 
     GL backend (the render env is opened), and each episode's replay against its recording."""
     from kaoffline.data.episodes import episodes_array
     from kaoffline.data.reader import read_frames, read_info, read_provenance
-    from kaoffline.envs.replay import check_replay, check_replayable, replay_data, replay_episode, replayable_env
+    from kaoffline.data.replayable import check_replay, check_replayable, replay_data, replayable_env
+    from kaoffline.envs.replay import replay_episode
 
     root = Path(dataset)
     info, meta = read_info(root), read_provenance(root)

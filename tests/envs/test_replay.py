@@ -12,19 +12,13 @@ import numpy as np
 import pytest
 
 from conftest import load_lerobot
+from kaoffline.annotate.continuations import continuation_success, success_after
 from kaoffline.collect import CollectConfig, collect, episode_seeds, rollout
 from kaoffline.data import read_frames, read_info
+from kaoffline.data.replayable import ReplayError, check_replay, load_replayable_episodes
 from kaoffline.data.schema import SIM_STATE_KEY
 from kaoffline.envs import EnvError, make_env
-from kaoffline.envs.replay import (
-    ReplayError,
-    check_replay,
-    continuation_success,
-    episode_states,
-    load_replay,
-    replay_episode,
-    success_after,
-)
+from kaoffline.envs.replay import episode_states, replay_episode
 from kaoffline.policies import make_policy
 
 SAMPLE = Path(__file__).resolve().parents[2] / "datasets/sample-push-ca1"
@@ -50,7 +44,7 @@ def _by_episode(root, key):
 @pytest.mark.parametrize("env_id", ["FetchPush-v4", "FetchSlide-v4"])
 def test_replay_reproduces_every_recorded_column_to_the_bit(datasets, env_id):
     root = datasets[env_id]
-    data = load_replay(root)
+    data = load_replayable_episodes(root)
     assert data.env_id == env_id and data.initial_states.shape == (4, 76) and data.initial_states.dtype == np.float64
     rec = {k: _by_episode(root, k) for k in ("observation.state", "observation.achieved_goal", "next.observation.state",
                                              "next.observation.achieved_goal", "next.reward", "next.success",
@@ -72,7 +66,7 @@ def test_replay_reproduces_every_recorded_column_to_the_bit(datasets, env_id):
 
 def test_replay_without_the_goal_or_a_wrong_action_does_not_reproduce(datasets):
     """The comparison has power: one action's last bit changes the replay, and check_replay says so."""
-    data = load_replay(datasets["FetchPush-v4"])
+    data = load_replayable_episodes(datasets["FetchPush-v4"])
     actions = data.actions[0].copy()
     actions[3, 0] = np.nextafter(actions[3, 0], np.float32(2))
     r = replay_episode("FetchPush-v4", "all", data.initial_states[0], actions)
@@ -135,7 +129,7 @@ def test_datasets_without_the_state_name_it_and_the_collect_command(tmp_path):
     assert SIM_STATE_KEY not in read_info(SAMPLE)["features"]
     assert len(read_frames(SAMPLE, columns=["action"])["action"]) > 0
     with pytest.raises(ReplayError) as e:
-        load_replay(SAMPLE)
+        load_replayable_episodes(SAMPLE)
     msg = str(e.value)
     assert "\n" not in msg and f"no {SIM_STATE_KEY!r} feature" in msg and "meta/info.json" in msg
     meta = json.loads((SAMPLE / "meta/kaoffline.json").read_text())
@@ -155,14 +149,14 @@ def test_a_float32_state_or_another_layout_is_refused(datasets, tmp_path):
         change(info["features"][SIM_STATE_KEY])
         (dst / "meta/info.json").write_text(json.dumps(info))
         with pytest.raises(ReplayError, match=match):
-            load_replay(dst)
+            load_replayable_episodes(dst)
 
 
 def test_lerobot_loads_the_state_and_its_tools_keep_it_with_its_episode(datasets, tmp_path):
     from lerobot.datasets import dataset_tools as dt
 
     src = datasets["FetchSlide-v4"]
-    data = load_replay(src)
+    data = load_replayable_episodes(src)
     ds = load_lerobot(src)
     # LeRobot's items (and `datasets`' numpy format) give float32; its Arrow table holds the float64 values
     np.testing.assert_array_equal(ds[3 * 50 + 7][SIM_STATE_KEY].numpy(), data.initial_states[3].astype(np.float32))
@@ -176,7 +170,7 @@ def test_lerobot_loads_the_state_and_its_tools_keep_it_with_its_episode(datasets
     assert merged.num_episodes == 6
     for root, rows in ((tmp_path / "deleted", [1, 3]), (tmp_path / "merged", [1, 3, 0, 1, 2, 3])):
         shutil.copy(src / "meta/kaoffline.json", root / "meta/kaoffline.json")  # LeRobot's tools keep only their own meta
-        got = load_replay(root)
+        got = load_replayable_episodes(root)
         np.testing.assert_array_equal(got.initial_states, data.initial_states[rows])
         env = make_env("FetchSlide-v4")
         for e in range(len(rows)):
@@ -216,14 +210,14 @@ def test_the_early_stop_gives_the_full_rollouts_outcome_at_every_step(scanned):
 def test_a_box_rocked_onto_its_edge_is_not_taken_for_settled(monkeypatch):
     """Push episode 99 of seed 1: lifting out at t=16 tips the box, which is slow at the top of its
     swing, then falls back into the goal; without the rest-height check the early stop said failure."""
-    import kaoffline.envs.replay as replay
+    import kaoffline.annotate.continuations as continuations
 
     env = make_env("FetchPush-v4")
     ep = rollout(env, make_policy("scripted", "FetchPush-v4"), *episode_seeds(1, 99))
     state = episode_states(env, ep[SIM_STATE_KEY][0], ep["action"])[16]
     full = continuation_success(env, state, 17, "lift", early_exit=False)
     assert full == (True, 33) and continuation_success(env, state, 17, "lift")[0] is True
-    monkeypatch.setattr(replay, "REST_HEIGHT_M", np.inf)
+    monkeypatch.setattr(continuations, "REST_HEIGHT_M", np.inf)
     assert continuation_success(env, state, 17, "lift")[0] is False
 
 

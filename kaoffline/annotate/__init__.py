@@ -1,15 +1,22 @@
-"""Dataset -> annotated dataset (`ka annotate`): key actions and reassigned rewards per goal variant."""
+"""Dataset -> annotated dataset (`ka annotate`): key actions and reassigned rewards per goal variant.
 
-from kaoffline.annotate.core import (
-    STRATEGIES,
-    VARIANTS,
-    AnnotateConfig,
-    annotate_episodes,
-    annotation_features,
-    key_action_accuracy,
-)
-from kaoffline.annotate.decisive import DecisiveConfig, DecisiveError, decisive_accuracy, find_decisive
-from kaoffline.annotate.run import annotate_dataset
+Names load on first use: `annotate.run` pulls in the predictor and torch, which the simulator-only
+modules here (`continuations`, the decisive-step search) do not need.
+"""
 
-__all__ = ["STRATEGIES", "VARIANTS", "AnnotateConfig", "DecisiveConfig", "DecisiveError", "annotate_dataset",
-           "annotate_episodes", "annotation_features", "decisive_accuracy", "find_decisive", "key_action_accuracy"]
+import importlib
+
+_WHERE = {
+    "STRATEGIES": "core", "VARIANTS": "core", "AnnotateConfig": "core", "annotate_episodes": "core",
+    "annotation_features": "core", "key_action_accuracy": "core",
+    "DecisiveConfig": "decisive", "DecisiveError": "decisive", "decisive_accuracy": "decisive", "find_decisive": "decisive",
+    "annotate_dataset": "run",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module 'kaoffline.annotate' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"kaoffline.annotate.{_WHERE[name]}"), name)

@@ -107,7 +107,7 @@ def test_an_out_of_another_spec_is_refused_naming_the_first_difference(grid, tmp
 def test_spec_error_never_starts_ray_and_is_one_line(tmp_path, ray_tmp):
     bad = write_spec(tmp_path, TINY_SPEC.replace('methods = ["none", "ca1"]', 'methods = ["none", "ca3"]'))
     r = ka_reproduce(ray_tmp, bad, "--out", tmp_path / "out")
-    line = one_line_error(r, str(bad), "[reach] methods: unknown method 'ca3', expected one of none, ca1, ca2, zone")
+    line = one_line_error(r, str(bad), "[reach] methods: ca3: expected one of none, ca1, ca2, zone")
     assert line.startswith("ka reproduce: error: ")
     assert r.returncode == 2
     assert not (tmp_path / "out").exists()

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import csv
-import io
 from pathlib import Path
 
 from kaoffline.data.schema import DataError
@@ -53,6 +51,7 @@ RUN_FIELDS = {"env_id": str, "zone": str, "ca": str, "her": str, "mode": str, "w
 
 def _run(path: Path) -> str:
     from kaoffline.data.validate import field, read_json
+    from kaoffline.rl.progress import read_progress
 
     where = path / "config.json"
     started = (path / "progress.csv").exists() or any((path / "checkpoints" / n).exists() for n in ("best", "last"))
@@ -67,7 +66,7 @@ def _run(path: Path) -> str:
              f"workers {cfg.get('workers')}  seed {cfg.get('seed')}  precision {cfg.get('precision')}",
              f"  datasets: {', '.join(map(str, cfg.get('datasets') or [])) or 'none'}  predictor: {cfg.get('predictor') or 'none'}"]
     lines += _cpus(path / "cpus.json", cfg.get("precision"))
-    rows = _progress(path / "progress.csv") if (path / "progress.csv").exists() else []
+    rows = read_progress(path / "progress.csv", missing_ok=True)
     if rows:
         best = max(rows, key=lambda r: r["test_success_rate"])
         last = rows[-1]
@@ -97,37 +96,6 @@ def _cpus(where: Path, precision) -> list[str]:
         lines.append(f"  cpu from epoch {field(e, 'from_epoch', int, where)}: {field(e, 'cpu', str, where)}; "
                      + ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in flags.items()) + f"; {arith}")
     return lines
-
-
-PROGRESS_COLUMNS = ("epoch", "env_steps", "wall_time_s", "test_success_rate", "mean_q")
-
-
-def _progress(path: Path) -> list[dict[str, float]]:
-    """progress.csv's rows, the columns `ka info` shows as numbers."""
-    try:
-        text = path.read_text()
-        reader = csv.DictReader(io.StringIO(text, newline=""))
-        rows, header = list(reader), reader.fieldnames or []
-    except (OSError, UnicodeDecodeError, csv.Error) as e:
-        raise DataError(f"{path}: not a readable CSV file ({' '.join(str(e).split())[:100]})") from None
-    if not text.endswith("\n"):   # the writer ends every row: a cut file is not read as fewer epochs
-        raise DataError(f"{path}: {'is empty' if not text else 'ends inside a row (truncated?)'}; expected a header "
-                        f"and rows, each ending with a newline")
-    missing = [c for c in PROGRESS_COLUMNS if c not in header]
-    if missing:
-        raise DataError(f"{path}: no column {missing[0]!r} in its header (expected {', '.join(PROGRESS_COLUMNS)})")
-    out = []
-    for i, row in enumerate(rows):
-        values = {}
-        for c in PROGRESS_COLUMNS:
-            try:
-                values[c] = float(row[c])
-            except KeyError:
-                raise DataError(f"{path}: no column {c!r} (expected {', '.join(PROGRESS_COLUMNS)})") from None
-            except (TypeError, ValueError):
-                raise DataError(f"{path}: row {i + 1} column {c!r} is {row[c]!r}, expected a number") from None
-        out.append(values)
-    return out
 
 
 def _eval(path: Path) -> str:

@@ -6,25 +6,28 @@
 
 from __future__ import annotations
 
-import csv
 import shutil
 from pathlib import Path
 
+from kaoffline.data.schema import DataError
 from kaoffline.data.validate import read_eval_summary, read_json
 from kaoffline.plotting import pyplot
-from kaoffline.rl.progress import plot_curves
-
+from kaoffline.rl.progress import plot_curves, read_progress
 
 
 def _progress(run: Path) -> list[dict]:
-    return [{k: float(v) for k, v in r.items()} for r in csv.DictReader((run / "progress.csv").open())]
+    rows = read_progress(run / "progress.csv")
+    if not rows:
+        raise DataError(f"{run / 'progress.csv'}: no epochs; expected a row per epoch trained")
+    return rows
 
 
 def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], dataset: str | None = None,
                  budget: str = "") -> Path:
-    # every evaluation read (and refused, if bad) before anything is written
+    # every evaluation and run read (and refused, if bad) before anything is written
     summaries = {name: read_eval_summary(Path(path)) for name, path in evals.items()}
     paired = paired_lines(evals, summaries) if len(evals) > 1 else []
+    histories = {name: _progress(Path(run)) for name, run in runs.items()}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs_p = {k: Path(v) for k, v in runs.items()}
@@ -56,12 +59,12 @@ def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], d
                       "![predicted rewards](predicted_rewards.png)"]
         lines.append("")
     if runs_p:
-        plot_curves({name: _progress(run) for name, run in runs_p.items()}, out / "curves.png", "test success per epoch")
+        plot_curves(histories, out / "curves.png", "test success per epoch")
         lines += ["## Training (DDPG+HER)", "", "| run | epochs | best test success | last test success | last mean Q | wall s |",
                   "| --- | --- | --- | --- | --- | --- |"]
         tests = set()
         for name, run in runs_p.items():
-            h = _progress(run)
+            h = histories[name]
             cfg = read_json(run / "config.json", required={"ca": str, "her": str, "test_episodes": int, "workers": int})
             tests.add(cfg["test_episodes"] * cfg["workers"])
             lines.append(f"| {name} (ca={cfg['ca']}, her={cfg['her']}) | {len(h)} | {max(r['test_success_rate'] for r in h):.0%} | "
@@ -114,8 +117,6 @@ def paired_lines(evals: dict[str, str], summaries: dict[str, dict]) -> list[str]
 
 
 def parse_named(values: list[str], flag: str) -> dict[str, str]:
-    from kaoffline.data.schema import DataError
-
     out = {}
     for v in values:
         if "=" not in v:

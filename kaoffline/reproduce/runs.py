@@ -17,13 +17,13 @@ machine went away) cannot be continued, and that run starts again from epoch 0.
 from __future__ import annotations
 
 import contextlib
-import csv
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
 from kaoffline import locks
 from kaoffline.reproduce.spec import Run, SpecError
+from kaoffline.rl.progress import read_progress
 
 EVALS = ("best", "last")   # checkpoints/<which> -> <run>/eval-<which>
 EVALUATED = "evaluated.json"
@@ -63,11 +63,8 @@ class RunState:
 
 
 def progress_rows(run_dir: str | Path) -> list[dict[str, float]]:
-    path = Path(run_dir) / "progress.csv"
-    if not path.exists():
-        return []
-    with path.open() as f:
-        return [{k: float(v) if v not in ("", None) else float("nan") for k, v in row.items()} for row in csv.DictReader(f)]
+    """The run directory's progress.csv (kaoffline.rl.progress.read_progress); none yet: no rows."""
+    return read_progress(Path(run_dir) / "progress.csv", missing_ok=True)
 
 
 def eval_dir(run_dir: str | Path, which: str) -> Path:

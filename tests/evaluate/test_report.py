@@ -60,3 +60,31 @@ def test_a_bad_evaluation_is_refused_before_anything_is_written(tmp_path):
     with pytest.raises(DataError, match=r"episodes\.npz: not a readable \.npz of plain arrays"):
         write_report(tmp_path / "report", {}, {"a": a, "b": b})
     assert not (tmp_path / "report").exists()
+
+
+def run_folder(path, success_per_epoch):
+    """A run directory as `ka train policy` leaves it: config.json and progress.csv."""
+    from kaoffline.rl.progress import write_progress
+
+    path.mkdir(parents=True)
+    write_json_atomic(path / "config.json", {"ca": "ca1", "her": "final", "test_episodes": 10, "workers": 2})
+    write_progress(path, [{"epoch": e, "test_success_rate": s, "train_success_rate": 0.0, "mean_q": -1.5,
+                           "actor_loss": 0.0, "critic_loss": 0.0, "env_steps": 100 * e, "wall_time_s": 3.0 * e,
+                           "episodes_stored": e, "credited_share": 0.0} for e, s in enumerate(success_per_epoch, 1)])
+    return str(path)
+
+
+def test_the_training_section_reads_progress_csv_and_refuses_a_bad_one(tmp_path):
+    import pytest
+
+    from kaoffline.data.schema import DataError
+
+    run = run_folder(tmp_path / "run", [0.25, 0.75, 0.5])
+    md = write_report(tmp_path / "report", {"a": run}, {}).read_text()
+    assert "| a (ca=ca1, her=final) | 3 | 75% | 50% | -1.50 | 9 |" in md
+    assert "over 20 deterministic episodes per epoch" in md
+    progress = tmp_path / "run" / "progress.csv"
+    progress.write_text(progress.read_text()[:-2])
+    with pytest.raises(DataError, match=r"progress\.csv: ends inside a row"):
+        write_report(tmp_path / "again", {"a": run}, {})
+    assert not (tmp_path / "again").exists()

@@ -73,7 +73,7 @@ FILES = [
     "ann/README.md", "ann/meta/info.json", "ann/meta/stats.json", "ann/meta/kaoffline.json", "ann/meta/tasks.parquet",
     "ann/meta/episodes/chunk-000/file-000.parquet", "ann/data/chunk-000/file-000.parquet",
     "pred/config.json", "pred/metrics.json", "pred/model.safetensors",
-    "run/config.json", "run/progress.csv", "run/checkpoints/best/config.json", "run/checkpoints/best/policy.safetensors",
+    "run/config.json", "run/progress.csv", "run/cpus.json", "run/checkpoints/best/config.json", "run/checkpoints/best/policy.safetensors",
     "run/checkpoints/last/config.json", "run/checkpoints/last/policy.safetensors", "run/checkpoints/last/trainer.json",
     "run/checkpoints/last/trainer.safetensors", "run/checkpoints/replay/0000000000-0000000005.npz",
     "rec.mcap", "ev/eval.json", "ev/episodes.npz",
@@ -81,8 +81,8 @@ FILES = [
 BINARY = (".parquet", ".safetensors", ".npz", ".mcap")
 # files a valid input may lack, so that deleting one leaves a different valid input: progress.csv (a run
 # killed between its checkpoint and progress.csv has none yet), a predictor's metrics.json (`save_predictor`
-# writes none)
-OPTIONAL = ("run/progress.csv", "pred/metrics.json")
+# writes none), a run's cpus.json (a run older than it has none; `ka info` says so)
+OPTIONAL = ("run/progress.csv", "run/cpus.json", "pred/metrics.json")
 # type swaps: a value of another JSON type (for a float, an integer is no other type: both are numbers)
 REPLACEMENTS = ["x", 7, 0.5, None, True, [], {}, [1, "x"]]
 

@@ -21,7 +21,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from kaoffline.errors import KaError
-from kaoffline.data.lerobot_io import write_json_atomic
+from kaoffline.data.atomic import write_json_atomic
 from kaoffline.locks import writer_lock
 from kaoffline.reproduce.report import write_report
 from kaoffline.reproduce.predictors import check_recorded_predictor, copy_recorded_predictor

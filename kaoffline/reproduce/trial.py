@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from kaoffline.data.lerobot_io import write_json_atomic
+from kaoffline.data.atomic import write_json_atomic
 from kaoffline.reproduce.runs import EVALS, EVALUATED, eval_dir, evaluated_at, held_lock, lock_path, read_eval, run_state
 from kaoffline.reproduce.spec import Run
 

@@ -58,8 +58,12 @@ def core_speed(n: int) -> dict[str, float]:
             if k is not None:
                 assign_ca1(rewards[e], k, 5)
         t5 = time.perf_counter()
-        times = {"batched_inference": (t1 - t0) / n, "batched_credit": (t2 - t1) / n,
-                 "loop_inference": (t4 - t3) / m, "loop_credit": (t5 - t4) / m}
+        times = {
+            "batched_inference": (t1 - t0) / n,
+            "batched_credit": (t2 - t1) / n,
+            "loop_inference": (t4 - t3) / m,
+            "loop_credit": (t5 - t4) / m,
+        }
         best = {k: min(v, best.get(k, np.inf)) for k, v in times.items()}
     best["batched"] = best["batched_inference"] + best["batched_credit"]
     best["loop"] = best["loop_inference"] + best["loop_credit"]
@@ -81,38 +85,61 @@ def main() -> None:
     from kaoffline.predictor.train import TrainConfig
 
     speed = core_speed(args.episodes)
-    for part, what in (("", "core (inference + credit)"), ("_inference", "  predictor inference"),
-                       ("_credit", "  credit (eq. 1, key action, CA_1)")):
+    for part, what in (
+        ("", "core (inference + credit)"),
+        ("_inference", "  predictor inference"),
+        ("_credit", "  credit (eq. 1, key action, CA_1)"),
+    ):
         b, lp = speed["batched" + part], speed["loop" + part]
-        print(f"{what:36s} one thread, {args.episodes} episodes (T = p = 50): batched {b:8.0f} episodes/s, "
-              f"per-episode loop {lp:6.0f} episodes/s -> {b / lp:5.1f}x")
+        print(
+            f"{what:36s} one thread, {args.episodes} episodes (T = p = 50): batched {b:8.0f} episodes/s, "
+            f"per-episode loop {lp:6.0f} episodes/s -> {b / lp:5.1f}x"
+        )
     tmp = Path(tempfile.mkdtemp(prefix="kaoffline-bench-annotate-"))
     try:
-        collect(CollectConfig(env_id="FetchSlide-v4", out=str(tmp / "slide"), episodes=args.accuracy_episodes,
-                              policy="scripted", noise_std=0.1, seed=5, workers=2), progress=False)
+        collect(
+            CollectConfig(
+                env_id="FetchSlide-v4",
+                out=str(tmp / "slide"),
+                episodes=args.accuracy_episodes,
+                policy="scripted",
+                noise_std=0.1,
+                seed=5,
+                workers=2,
+            ),
+            progress=False,
+        )
         train_predictor([str(tmp / "slide")], str(tmp / "pred"), TrainConfig(epochs=args.epochs, lr=1e-3, seed=0))
         e2e = []
         for attempt in range(3):  # the first call also pays one-time imports and caches
             shutil.rmtree(tmp / "ann", ignore_errors=True)
             t = time.perf_counter()
-            r = annotate_dataset(str(tmp / "slide"), str(tmp / "pred"), str(tmp / "ann"), AnnotateConfig(strategy="zone"))
+            r = annotate_dataset(
+                str(tmp / "slide"), str(tmp / "pred"), str(tmp / "ann"), AnnotateConfig(strategy="zone")
+            )
             e2e.append(time.perf_counter() - t)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    print(f"annotate_dataset end to end (read, predict, detect, assign, write), {r['episodes']} episodes: "
-          f"{r['episodes'] / min(e2e):6.0f} episodes/s best of 3, first call {r['episodes'] / e2e[0]:6.0f} "
-          f"(predictor load included)")
+    print(
+        f"annotate_dataset end to end (read, predict, detect, assign, write), {r['episodes']} episodes: "
+        f"{r['episodes'] / min(e2e):6.0f} episodes/s best of 3, first call {r['episodes'] / e2e[0]:6.0f} "
+        f"(predictor load included)"
+    )
     for v in ("orig", "final"):
         acc = r[v]["key_action_accuracy"]
-        print(f"key-action accuracy, {v:5s} goal: {acc['within_tolerance']}/{acc['episodes']} successful episodes "
-              f"within +-1 step of the last contact = {acc['accuracy']:.1%}; inside the contact span "
-              f"{acc['span_accuracy']:.1%}")
-    print(f"  (predictor: {args.accuracy_episodes} scripted FetchSlide episodes, noise 0.1, {args.epochs} epochs, "
-          "lr 1e-3, batch 128, hindsight on; the paper's lr 1e-4 needs more epochs)")
+        print(
+            f"key-action accuracy, {v:5s} goal: {acc['within_tolerance']}/{acc['episodes']} successful episodes "
+            f"within +-1 step of the last contact = {acc['accuracy']:.1%}; inside the contact span "
+            f"{acc['span_accuracy']:.1%}"
+        )
+    print(
+        f"  (predictor: {args.accuracy_episodes} scripted FetchSlide episodes, noise 0.1, {args.epochs} epochs, "
+        "lr 1e-3, batch 128, hindsight on; the paper's lr 1e-4 needs more epochs)"
+    )
 
 
 if __name__ == "__main__":
     from kaoffline.cpu import describe
 
-    print(f"CPU: {describe()}", flush=True)   # a figure without its CPU is not comparable
+    print(f"CPU: {describe()}", flush=True)  # a figure without its CPU is not comparable
     main()

@@ -79,8 +79,12 @@ def collect_run(env_id: str, episodes: int, workers: int, out: Path) -> tuple[fl
     import json
     import subprocess
 
-    r = subprocess.run([sys.executable, __file__, "--child", env_id, str(episodes), str(workers), str(out)],
-                       capture_output=True, text=True, check=True)
+    r = subprocess.run(
+        [sys.executable, __file__, "--child", env_id, str(episodes), str(workers), str(out)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     result = json.loads(r.stdout.strip().splitlines()[-1])
     return result["seconds"], result["writes"]
 
@@ -104,7 +108,10 @@ def _child(env_id: str, episodes: int, workers: int, out: Path) -> None:
     LeRobotWriter.append = timed_append
     try:
         t = time.perf_counter()
-        collect(CollectConfig(env_id=env_id, out=str(out), episodes=episodes, policy="random", seed=0, workers=workers), progress=False)
+        collect(
+            CollectConfig(env_id=env_id, out=str(out), episodes=episodes, policy="random", seed=0, workers=workers),
+            progress=False,
+        )
         print(json.dumps({"seconds": time.perf_counter() - t, "writes": timed}))
     finally:
         LeRobotWriter.append = original
@@ -139,9 +146,10 @@ def main() -> None:
     import logging
 
     logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
-    import datasets
     import lerobot.datasets.compute_stats  # noqa: F401  (import torch and LeRobot before any timing)
     import lerobot.datasets.feature_utils  # noqa: F401
+
+    import datasets
 
     datasets.disable_progress_bars()
     from kaoffline.collect import episode_seeds
@@ -157,10 +165,15 @@ def main() -> None:
         rounds = []
         for r in range(args.rounds):
             part = slice(r * n // args.rounds, (r + 1) * n // args.rounds)
-            rounds.append([gym_loop(args.env, actions[part], seeds[part]), sim_only(args.env, actions[part], seeds[part]),
-                           fast_steps(args.env, actions[part], seeds[part], exact_contact=False),
-                           fast_steps(args.env, actions[part], seeds[part], exact_contact=True),
-                           kaoffline_gym_loop(args.env, actions[part], seeds[part])])
+            rounds.append(
+                [
+                    gym_loop(args.env, actions[part], seeds[part]),
+                    sim_only(args.env, actions[part], seeds[part]),
+                    fast_steps(args.env, actions[part], seeds[part], exact_contact=False),
+                    fast_steps(args.env, actions[part], seeds[part], exact_contact=True),
+                    kaoffline_gym_loop(args.env, actions[part], seeds[part]),
+                ]
+            )
         rounds = np.array(rounds)
         t_gym, t_sim, t_fast, t_scan, t_kgym = rounds.sum(axis=0)
         med = lambda a, b: float(np.median(rounds[:, a] / rounds[:, b]))  # noqa: E731  median per-round ratio
@@ -187,15 +200,27 @@ def main() -> None:
     print("  ka collect: wall time, two runs each, alternating")
     print(f"  gymnasium.make step loop (no writing)   {rate(t_gym):8.0f} steps/s   1.00x  (baseline)")
     print(f"  simulator only, mj_step(nstep=20)        {rate(t_sim):8.0f} steps/s   {med(0, 1):.2f}x gym")
-    print(f"  kaoffline FetchEnv.step (gated contact)  {rate(t_fast):8.0f} steps/s   {med(0, 2):.2f}x gym   {med(1, 2):.2f}x sim-only")
-    print(f"  kaoffline FetchEnv.step (scan every substep) {rate(t_scan):4.0f} steps/s   contact gate saves {med(3, 2):.2f}x")
-    print(f"  gymnasium.make('kaoffline/{args.env}')  {rate(t_kgym):8.0f} steps/s   {med(0, 4):.2f}x gym   "
-          f"{med(2, 4):.2f}x FetchEnv.step (the wrappers' cost)")
-    print(f"  ka collect -> LeRobot, 1 worker          {rate(t_c1):8.0f} steps/s   {t_gym / t_c1:.2f}x gym   {t_sim / t_c1:.2f}x sim-only")
-    print(f"  ka collect -> LeRobot, 2 workers         {rate(t_c2):8.0f} steps/s   {t_gym / t_c2:.2f}x gym   {t_c1 / t_c2:.2f}x 1 worker")
+    print(
+        f"  kaoffline FetchEnv.step (gated contact)  {rate(t_fast):8.0f} steps/s   {med(0, 2):.2f}x gym   {med(1, 2):.2f}x sim-only"
+    )
+    print(
+        f"  kaoffline FetchEnv.step (scan every substep) {rate(t_scan):4.0f} steps/s   contact gate saves {med(3, 2):.2f}x"
+    )
+    print(
+        f"  gymnasium.make('kaoffline/{args.env}')  {rate(t_kgym):8.0f} steps/s   {med(0, 4):.2f}x gym   "
+        f"{med(2, 4):.2f}x FetchEnv.step (the wrappers' cost)"
+    )
+    print(
+        f"  ka collect -> LeRobot, 1 worker          {rate(t_c1):8.0f} steps/s   {t_gym / t_c1:.2f}x gym   {t_sim / t_c1:.2f}x sim-only"
+    )
+    print(
+        f"  ka collect -> LeRobot, 2 workers         {rate(t_c2):8.0f} steps/s   {t_gym / t_c2:.2f}x gym   {t_c1 / t_c2:.2f}x 1 worker"
+    )
     print(f"  writing share of 1-worker collection     {sum(writes1) / t_c1:8.1%}")
     print(f"  LeRobot add_frame/save_episode           {args.native_episodes / t_native:8.1f} episodes/s")
-    print(f"  kaoffline bulk writer, same episodes     {args.native_episodes / t_bulk:8.1f} episodes/s   {t_native / t_bulk:.1f}x LeRobot")
+    print(
+        f"  kaoffline bulk writer, same episodes     {args.native_episodes / t_bulk:8.1f} episodes/s   {t_native / t_bulk:.1f}x LeRobot"
+    )
     print("  (ka collect timed in a fresh process around collect(): env and worker start-up and")
     print("   dataset creation included, interpreter imports not)")
 
@@ -203,5 +228,5 @@ def main() -> None:
 if __name__ == "__main__":
     from kaoffline.cpu import describe
 
-    print(f"CPU: {describe()}", flush=True)   # a figure without its CPU is not comparable
+    print(f"CPU: {describe()}", flush=True)  # a figure without its CPU is not comparable
     main()

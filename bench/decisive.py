@@ -49,8 +49,12 @@ def successful_episodes(env_id: str, policy: str, noise_std: float, n: int, seed
 
 
 # (env, scripted policy, action noise) of the study; more noise than this leaves Slide few successes
-STUDY = (("FetchSlide-v4", "scripted", 0.0), ("FetchSlide-v4", "scripted", 0.05), ("FetchPush-v4", "scripted", 0.0),
-         ("FetchPush-v4", "scripted", 0.3))
+STUDY = (
+    ("FetchSlide-v4", "scripted", 0.0),
+    ("FetchSlide-v4", "scripted", 0.05),
+    ("FetchPush-v4", "scripted", 0.0),
+    ("FetchPush-v4", "scripted", 0.3),
+)
 
 _WORKER: dict = {}
 
@@ -110,16 +114,30 @@ def study(env_id: str, policy: str, noise_std: float, n: int, check_early: int) 
             full = success_after(env, state, actions, True, search="scan", early_exit=False)
             early_mismatch += sum(int((full[k].success_after != res[k].success_after).sum()) for k in res)
             checked += 1
-    return {"env": env_id, "policy": policy, "noise": noise_std, "episodes": n, "successful": len(eps),
-            "non_monotone": non_monotone, "hold_vs_lift_differ": differ, "early_checked": checked,
-            "early_mismatch_t": early_mismatch,
-            "steps_per_episode": {k: round(v / max(1, len(eps))) for k, v in search_steps.items()},
-            "search_not_earliest": wrong, "median_step": {k: float(np.median(v)) if v else None for k, v in steps.items()}}
+    return {
+        "env": env_id,
+        "policy": policy,
+        "noise": noise_std,
+        "episodes": n,
+        "successful": len(eps),
+        "non_monotone": non_monotone,
+        "hold_vs_lift_differ": differ,
+        "early_checked": checked,
+        "early_mismatch_t": early_mismatch,
+        "steps_per_episode": {k: round(v / max(1, len(eps))) for k, v in search_steps.items()},
+        "search_not_earliest": wrong,
+        "median_step": {k: float(np.median(v)) if v else None for k, v in steps.items()},
+    }
 
 
 def main() -> None:
     p = argparse.ArgumentParser()
-    p.add_argument("--episodes", type=int, default=200, help="scripted FetchSlide episodes collected (the successful ones are timed)")
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=200,
+        help="scripted FetchSlide episodes collected (the successful ones are timed)",
+    )
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--search", nargs="+", default=["first", "bisect"], choices=["scan", "first", "bisect"])
     p.add_argument("--study", action="store_true")
@@ -140,17 +158,21 @@ def main() -> None:
         for search in args.search:
             r, steps, env_steps = rate("FetchSlide-v4", eps, args.workers, search, kinds)
             found[search, kinds] = steps
-            print(f"  {search:6s} {'+'.join(kinds):9s}: {r:6.1f} successful episodes/s ({r / TARGET_PER_S:.2f} x the "
-                  f"{TARGET_PER_S:.0f}/s budget), {env_steps / len(eps):.0f} continuation steps an episode")
+            print(
+                f"  {search:6s} {'+'.join(kinds):9s}: {r:6.1f} successful episodes/s ({r / TARGET_PER_S:.2f} x the "
+                f"{TARGET_PER_S:.0f}/s budget), {env_steps / len(eps):.0f} continuation steps an episode"
+            )
     for (search, kinds), steps in found.items():
         if search != "first" and ("first", kinds) in found:
             same = sum(a == b for a, b in zip(steps, found["first", kinds]))
-            print(f"  {search:6s} gives the earliest success (search 'first') in {same} of {len(steps)} episodes "
-                  f"({'+'.join(kinds)})")
+            print(
+                f"  {search:6s} gives the earliest success (search 'first') in {same} of {len(steps)} episodes "
+                f"({'+'.join(kinds)})"
+            )
 
 
 if __name__ == "__main__":
     from kaoffline.cpu import describe
 
-    print(f"CPU: {describe()}", flush=True)   # a figure without its CPU is not comparable
+    print(f"CPU: {describe()}", flush=True)  # a figure without its CPU is not comparable
     main()

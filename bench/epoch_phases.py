@@ -21,8 +21,13 @@ from pathlib import Path
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-PHASES = {"collect": ("trainer", "collect_episodes"), "store": ("trainer", "store"), "sample": ("trainer", "sample"),
-          "update": ("agent", "update"), "targets": ("agent", "update_targets")}
+PHASES = {
+    "collect": ("trainer", "collect_episodes"),
+    "store": ("trainer", "store"),
+    "sample": ("trainer", "sample"),
+    "update": ("agent", "update"),
+    "targets": ("agent", "update_targets"),
+}
 
 
 def main() -> None:
@@ -37,8 +42,15 @@ def main() -> None:
     args = p.parse_args()
     extra = {k: json.loads(v) for k, v in (s.split("=", 1) for s in args.set)}
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = PolicyTrainConfig(env_id=args.env, workers=args.workers, cycles=args.cycles, her="final", epochs=2,
-                                out=str(Path(tmp) / "run"), **extra)
+        cfg = PolicyTrainConfig(
+            env_id=args.env,
+            workers=args.workers,
+            cycles=args.cycles,
+            her="final",
+            epochs=2,
+            out=str(Path(tmp) / "run"),
+            **extra,
+        )
         trainer = Trainer(cfg)
         spent = dict.fromkeys(PHASES, 0.0)
 
@@ -49,21 +61,24 @@ def main() -> None:
                     return f(*a, **k)
                 finally:
                     spent[key] += time.perf_counter() - t
+
             return g
 
         owners = {"trainer": trainer, "agent": trainer.agent}
         for key, (owner, name) in PHASES.items():
             setattr(owners[owner], name, timed(key, getattr(owners[owner], name)))
         try:
-            trainer.run_epoch()   # warm-up: fills the buffer, starts the pool, first kernels
+            trainer.run_epoch()  # warm-up: fills the buffer, starts the pool, first kernels
             spent.update(dict.fromkeys(PHASES, 0.0))
             t = time.perf_counter()
             trainer.run_epoch()
             total = time.perf_counter() - t
         finally:
             trainer.close()
-    print(f"{args.env}, {args.workers} workers, {args.cycles} cycles, {cfg.rollout_processes()} rollout processes, "
-          f"{cfg.learner_threads} learner threads, {cfg.precision}: epoch {total:.2f} s")
+    print(
+        f"{args.env}, {args.workers} workers, {args.cycles} cycles, {cfg.rollout_processes()} rollout processes, "
+        f"{cfg.learner_threads} learner threads, {cfg.precision}: epoch {total:.2f} s"
+    )
     for key, s in spent.items():
         print(f"  {key:8s} {s:6.2f} s")
     print(f"  per update {1e3 * spent['update'] / (args.cycles * cfg.batches):.2f} ms")
@@ -72,5 +87,5 @@ def main() -> None:
 if __name__ == "__main__":
     from kaoffline.cpu import describe
 
-    print(f"CPU: {describe()}", flush=True)   # a figure without its CPU is not comparable
+    print(f"CPU: {describe()}", flush=True)  # a figure without its CPU is not comparable
     main()

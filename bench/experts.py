@@ -1,6 +1,6 @@
 """Success rates of the scripted experts (no exploration noise), per env and goal zone.
 
-    .venv/bin/python bench/experts.py [--episodes 200] [--seed 0]
+.venv/bin/python bench/experts.py [--episodes 200] [--seed 0]
 """
 
 from __future__ import annotations
@@ -33,13 +33,20 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    for env_id, zone in [("FetchPush-v4", "all"), ("FetchSlide-v4", "all"), ("FetchSlide-v4", "near"), ("FetchSlide-v4", "far")]:
+    for env_id, zone in [
+        ("FetchPush-v4", "all"),
+        ("FetchSlide-v4", "all"),
+        ("FetchSlide-v4", "near"),
+        ("FetchSlide-v4", "far"),
+    ]:
         p, ci = success_rate(env_id, zone, args.episodes, args.seed)
-        print(f"{env_id:14s} zone={zone:4s} scripted expert success {p:6.1%} +- {ci:.1%} (95%, {args.episodes} episodes, seed {args.seed})")
+        print(
+            f"{env_id:14s} zone={zone:4s} scripted expert success {p:6.1%} +- {ci:.1%} (95%, {args.episodes} episodes, seed {args.seed})"
+        )
 
 
 if __name__ == "__main__":
     from kaoffline.cpu import describe
 
-    print(f"CPU: {describe()}", flush=True)   # a figure without its CPU is not comparable
+    print(f"CPU: {describe()}", flush=True)  # a figure without its CPU is not comparable
     main()

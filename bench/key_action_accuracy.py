@@ -51,15 +51,20 @@ def key_positions(root: Path, variant: str) -> dict[str, float]:
     has_contact, first, last = contact_bounds(ep["complementary_info.contact"][..., 0].astype(bool))
     has = key.any(1) & has_contact
     k = key.argmax(1)
-    return {"before": float(np.mean((k < first - 1)[has])), "after": float(np.mean((k > last + 1)[has])),
-            "median": float(np.median((k - last)[has]))}
+    return {
+        "before": float(np.mean((k < first - 1)[has])),
+        "after": float(np.mean((k > last + 1)[has])),
+        "median": float(np.median((k - last)[has])),
+    }
 
 
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--out", default=None, help="also write the table here")
     p.add_argument("--expert", action="append", help="only the recipes of this expert (repeatable)")
-    p.add_argument("--episodes", action="append", type=int, help="only the recipes with this many training episodes (repeatable)")
+    p.add_argument(
+        "--episodes", action="append", type=int, help="only the recipes with this many training episodes (repeatable)"
+    )
     p.add_argument("--epochs", action="append", type=int, help="only the recipes with this many epochs (repeatable)")
     args = p.parse_args()
     import logging
@@ -78,19 +83,34 @@ def main() -> None:
     def dataset(expert: str, episodes: int, seed: int) -> str:
         path = tmp / f"{expert}-{episodes}-s{seed}"
         if not path.exists():
-            collect(CollectConfig(env_id="FetchSlide-v4", out=str(path), episodes=episodes, policy=expert,
-                                  noise_std=0.1, seed=seed, workers=1), progress=False)
+            collect(
+                CollectConfig(
+                    env_id="FetchSlide-v4",
+                    out=str(path),
+                    episodes=episodes,
+                    policy=expert,
+                    noise_std=0.1,
+                    seed=seed,
+                    workers=1,
+                ),
+                progress=False,
+            )
         return str(path)
 
-    lines = ["FetchSlide-v4 key-action accuracy (key within +-1 step of the last contact), zone strategy,",
-             "evaluation set: 600 episodes of the same expert (noise 0.1, seed 5); predictor lr 1e-3, batch 128, hindsight on",
-             f"{'expert':16s} {'train eps':>9s} {'epochs':>6s} | {'variant':7s} {'accuracy':>16s} {'in span':>8s} "
-             f"{'early':>6s} {'late':>6s} {'median key-last':>15s}"]
+    lines = [
+        "FetchSlide-v4 key-action accuracy (key within +-1 step of the last contact), zone strategy,",
+        "evaluation set: 600 episodes of the same expert (noise 0.1, seed 5); predictor lr 1e-3, batch 128, hindsight on",
+        f"{'expert':16s} {'train eps':>9s} {'epochs':>6s} | {'variant':7s} {'accuracy':>16s} {'in span':>8s} "
+        f"{'early':>6s} {'late':>6s} {'median key-last':>15s}",
+    ]
     print("\n".join(lines), flush=True)
     try:
         for expert, episodes, seed, epochs in RECIPES:
-            if (args.expert and expert not in args.expert) or (args.episodes and episodes not in args.episodes) \
-                    or (args.epochs and epochs not in args.epochs):
+            if (
+                (args.expert and expert not in args.expert)
+                or (args.episodes and episodes not in args.episodes)
+                or (args.epochs and epochs not in args.epochs)
+            ):
                 continue
             evaluation = dataset(expert, 600, 5)
             train = dataset(expert, episodes, seed)
@@ -101,9 +121,11 @@ def main() -> None:
             summary = annotate_dataset(evaluation, str(pred), str(out), AnnotateConfig(strategy="zone"))
             for v in ("orig", "final"):
                 acc, pos = summary[v]["key_action_accuracy"], key_positions(out, v)
-                line = (f"{expert:16s} {episodes:9d} {epochs:6d} | {v:7s} "
-                        f"{acc['within_tolerance']:4d}/{acc['episodes']:<4d} = {acc['accuracy']:5.1%} "
-                        f"{acc['span_accuracy']:8.1%} {pos['before']:6.0%} {pos['after']:6.0%} {pos['median']:15.0f}")
+                line = (
+                    f"{expert:16s} {episodes:9d} {epochs:6d} | {v:7s} "
+                    f"{acc['within_tolerance']:4d}/{acc['episodes']:<4d} = {acc['accuracy']:5.1%} "
+                    f"{acc['span_accuracy']:8.1%} {pos['before']:6.0%} {pos['after']:6.0%} {pos['median']:15.0f}"
+                )
                 lines.append(line)
                 print(line, flush=True)
     finally:
@@ -116,5 +138,5 @@ def main() -> None:
 if __name__ == "__main__":
     from kaoffline.cpu import describe
 
-    print(f"CPU: {describe()}", flush=True)   # a figure without its CPU is not comparable
+    print(f"CPU: {describe()}", flush=True)  # a figure without its CPU is not comparable
     main()

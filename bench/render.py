@@ -43,7 +43,9 @@ def ka_render(env, marks, state, actions, recorded, size: int, hold: int, folder
     from kaoffline.render import Mp4Writer, Painter, render_episode
 
     w = Mp4Writer(folder / f"episode-{marks.episode}.mp4", 25)
-    n = render_episode(env, Painter(marks, size, header=f"episode {marks.episode}  "), state, actions, [w], hold, recorded)
+    n = render_episode(
+        env, Painter(marks, size, header=f"episode {marks.episode}  "), state, actions, [w], hold, recorded
+    )
     w.close()
     return n
 
@@ -59,7 +61,7 @@ def main() -> None:
 
     from kaoffline.cpu import describe
 
-    print(f"CPU: {describe()}", flush=True)   # a figure without its CPU is not comparable
+    print(f"CPU: {describe()}", flush=True)  # a figure without its CPU is not comparable
     print(f"load average (1 min) at start: {os.getloadavg()[0]:.2f}", flush=True)
 
     from kaoffline.data import read_frames, read_provenance
@@ -76,13 +78,21 @@ def main() -> None:
     times = {"env loop": [0.0, 0], "ka render": [0.0, 0]}
     with tempfile.TemporaryDirectory() as tmp:
         try:
-            ka_render(env, marks[0], ep[SIM_STATE_KEY][0, 0], ep["action"][0], None, args.size, args.hold, Path(tmp))  # warm
+            ka_render(
+                env, marks[0], ep[SIM_STATE_KEY][0, 0], ep["action"][0], None, args.size, args.hold, Path(tmp)
+            )  # warm
             for k in range(args.rounds):
                 for r, m in zip(rows, marks):
                     state, actions = ep[SIM_STATE_KEY][r, 0], ep["action"][r]
-                    runs = [("env loop", lambda: env_loop(env, state, actions)),
-                            ("ka render", lambda: ka_render(env, m, state, actions, ep["observation.state"][r],
-                                                            args.size, args.hold, Path(tmp)))]
+                    runs = [
+                        ("env loop", lambda: env_loop(env, state, actions)),
+                        (
+                            "ka render",
+                            lambda: ka_render(
+                                env, m, state, actions, ep["observation.state"][r], args.size, args.hold, Path(tmp)
+                            ),
+                        ),
+                    ]
                     for name, fn in runs if (k + r) % 2 == 0 else runs[::-1]:
                         t = time.perf_counter()
                         n = fn()
@@ -91,19 +101,28 @@ def main() -> None:
         finally:
             close_render_env(env)
         t = time.perf_counter()
-        r = render_dataset(root, Path(tmp) / "whole", RenderConfig(episodes=",".join(str(m.episode) for m in marks),
-                                                                   size=args.size, hold=args.hold))
+        r = render_dataset(
+            root,
+            Path(tmp) / "whole",
+            RenderConfig(episodes=",".join(str(m.episode) for m in marks), size=args.size, hold=args.hold),
+        )
         whole = time.perf_counter() - t
     rate = {name: n / s for name, (s, n) in times.items()}
     ratio = rate["ka render"] / rate["env loop"]
-    print(f"{meta['env_id']} at {args.size}x{args.size} (+ the strip), {args.rounds} rounds x {len(rows)} episodes, "
-          f"{times['env loop'][1]} states each:")
+    print(
+        f"{meta['env_id']} at {args.size}x{args.size} (+ the strip), {args.rounds} rounds x {len(rows)} episodes, "
+        f"{times['env loop'][1]} states each:"
+    )
     print(f"  env loop  (step + render)         : {rate['env loop']:6.1f} states/s")
-    print(f"  ka render (+ strip, flags, MP4)   : {rate['ka render']:6.1f} states/s  = {ratio:.2f}x the env loop "
-          f"(target >= {TARGET_RATIO}x: {'met' if ratio >= TARGET_RATIO else 'NOT met'}; real time {REAL_TIME:.0f}/s: "
-          f"{'met' if rate['ka render'] >= REAL_TIME else 'NOT met'})")
-    print(f"  render_dataset end to end         : {r['states'] / whole:6.1f} states/s ({len(rows)} episodes in {whole:.1f} s, "
-          "with the dataset read, GL start and check replays)")
+    print(
+        f"  ka render (+ strip, flags, MP4)   : {rate['ka render']:6.1f} states/s  = {ratio:.2f}x the env loop "
+        f"(target >= {TARGET_RATIO}x: {'met' if ratio >= TARGET_RATIO else 'NOT met'}; real time {REAL_TIME:.0f}/s: "
+        f"{'met' if rate['ka render'] >= REAL_TIME else 'NOT met'})"
+    )
+    print(
+        f"  render_dataset end to end         : {r['states'] / whole:6.1f} states/s ({len(rows)} episodes in {whole:.1f} s, "
+        "with the dataset read, GL start and check replays)"
+    )
     print(f"load average (1 min) at end: {os.getloadavg()[0]:.2f}")
 
 

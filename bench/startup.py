@@ -45,8 +45,22 @@ def main() -> None:
             times["python + import torch"].append(wall([sys.executable, "-c", "import torch"], HERE))
             for tree in trees:
                 out = work / f"run-{len(list(work.iterdir()))}"
-                cmd = [sys.executable, "-m", "kaoffline.cli.main", "train", "policy", "--env", "FetchPush-v4", "--epochs", "1",
-                       "--cycles", "1", "--no-progress", "--out", str(out)]
+                cmd = [
+                    sys.executable,
+                    "-m",
+                    "kaoffline.cli.main",
+                    "train",
+                    "policy",
+                    "--env",
+                    "FetchPush-v4",
+                    "--epochs",
+                    "1",
+                    "--cycles",
+                    "1",
+                    "--no-progress",
+                    "--out",
+                    str(out),
+                ]
                 times.setdefault(f"ka train policy, 1 cycle: {tree}", []).append(wall(cmd, tree))
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -58,5 +72,5 @@ def main() -> None:
 if __name__ == "__main__":
     from kaoffline.cpu import describe
 
-    print(f"CPU: {describe()}", flush=True)   # a figure without its CPU is not comparable
+    print(f"CPU: {describe()}", flush=True)  # a figure without its CPU is not comparable
     main()

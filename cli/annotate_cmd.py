@@ -35,30 +35,43 @@ def _options(p) -> None:
 
 
 def run(args) -> int:
+    from kaoffline.annotate.decisive import DecisiveConfig
     from kaoffline.credit import CreditConfig
     from kaoffline.settings import config_from_args
 
-    from kaoffline.annotate.decisive import DecisiveConfig
-
     cfg, dcfg = config_from_args(CreditConfig, args), config_from_args(DecisiveConfig, args)
-    cfg.validate()   # before torch loads and anything is read or written
+    cfg.validate()  # before torch loads and anything is read or written
     dcfg.validate()
     from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemainingColumn
 
-    from kaoffline.cli.progress import LazyBar
     from kaoffline.annotate import annotate_dataset
+    from kaoffline.cli.progress import LazyBar
     from kaoffline.data.card import accuracy_phrases
 
-    bar = LazyBar(TextColumn("decisive steps"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                  total=0, disable=args.no_progress)
+    bar = LazyBar(
+        TextColumn("decisive steps"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        total=0,
+        disable=args.no_progress,
+    )
     with bar:
-        r = annotate_dataset(args.dataset, args.predictor, args.out, cfg, dcfg,
-                             progress=lambda done, total: bar.update(completed=done, total=total))
+        r = annotate_dataset(
+            args.dataset,
+            args.predictor,
+            args.out,
+            cfg,
+            dcfg,
+            progress=lambda done, total: bar.update(completed=done, total=total),
+        )
     print(f"annotated {r['episodes']} episodes ({r['frames']} frames) with {args.strategy}: {r['out']}")
     for v in ("orig", "final"):
         s = r[v]
-        line = (f"  {v:5s} goal: {s['successful_episodes']} successful episodes ({s['successful_from_start']} from the "
-                f"first step), {s['key_actions']} key actions")
+        line = (
+            f"  {v:5s} goal: {s['successful_episodes']} successful episodes ({s['successful_from_start']} from the "
+            f"first step), {s['key_actions']} key actions"
+        )
         contact, decisive = accuracy_phrases(s, dcfg.continuation)
         print(line + (f"; {contact}" if contact else ""))
         if decisive:

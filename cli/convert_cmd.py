@@ -1,7 +1,7 @@
 """`ka convert SRC DST`: an MCAP recording to a LeRobot dataset, or a LeRobot dataset to MCAP.
 
-    ka convert datasets/push datasets/push.mcap        # one MCAP file
-    ka convert datasets/push.mcap datasets/push-again  # back to LeRobot, value for value
+ka convert datasets/push datasets/push.mcap        # one MCAP file
+ka convert datasets/push.mcap datasets/push-again  # back to LeRobot, value for value
 """
 
 from __future__ import annotations

@@ -22,8 +22,13 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, help="folder of eval.json and the plots")
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes")
     p.add_argument("--record", help="also write the episodes as a LeRobot dataset here")
-    p.add_argument("--video", type=int, default=0, metavar="N",
-                   help="also write the first N episodes as MP4 beside eval.json (successes and failures alike)")
+    p.add_argument(
+        "--video",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also write the first N episodes as MP4 beside eval.json (successes and failures alike)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -35,17 +40,34 @@ def run(args) -> int:
         raise DataError(f"--episodes {args.episodes}: expected a positive whole number")
     if args.video < 0:
         raise DataError(f"--video {args.video}: expected a number of episodes to record, 0 or more")
-    check_env_zone(args.env_id, args.zone)   # before the policy loads or anything is drawn
+    check_env_zone(args.env_id, args.zone)  # before the policy loads or anything is drawn
     from rich.progress import BarColumn, MofNCompleteColumn, TextColumn
 
     from kaoffline.cli.progress import LazyBar
     from kaoffline.evaluate import evaluate_policy
 
-    with LazyBar(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                 total=args.episodes, description="eval", info="", disable=args.no_progress) as bar:
-        s = evaluate_policy(args.policy, args.env_id, args.out, args.episodes, args.zone, args.seed, args.record,
-                            progress=lambda n, rate: bar.update(completed=n, info=f"success {rate:.1%}"), video=args.video,
-                            video_progress=lambda k, n: bar.update(info=f"video {k}/{n} written"))
+    with LazyBar(
+        TextColumn("eval"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        total=args.episodes,
+        description="eval",
+        info="",
+        disable=args.no_progress,
+    ) as bar:
+        s = evaluate_policy(
+            args.policy,
+            args.env_id,
+            args.out,
+            args.episodes,
+            args.zone,
+            args.seed,
+            args.record,
+            progress=lambda n, rate: bar.update(completed=n, info=f"success {rate:.1%}"),
+            video=args.video,
+            video_progress=lambda k, n: bar.update(info=f"video {k}/{n} written"),
+        )
     lo, hi = s["ci95"]
     print(f"{s['env_id']} {s['n_episodes']} episodes: success {s['success_rate']:.1%} (95% CI {lo:.1%}-{hi:.1%})")
     for z, v in s["zones"].items():

@@ -20,12 +20,31 @@ import os
 import sys
 import warnings
 
-from kaoffline.cli import annotate_cmd, collect_cmd, convert_cmd, eval_cmd, render_cmd, reproduce_cmd, share_cmd, train_cmd
+from kaoffline.cli import (
+    annotate_cmd,
+    collect_cmd,
+    convert_cmd,
+    eval_cmd,
+    render_cmd,
+    reproduce_cmd,
+    share_cmd,
+    train_cmd,
+)
 from kaoffline.settings import HelpFormatter
 
-COMMANDS = {"collect": collect_cmd, "convert": convert_cmd, "train": train_cmd, "annotate": annotate_cmd, "eval": eval_cmd,
-            "card": share_cmd, "push": share_cmd, "info": share_cmd, "report": share_cmd, "reproduce": reproduce_cmd,
-            "render": render_cmd}
+COMMANDS = {
+    "collect": collect_cmd,
+    "convert": convert_cmd,
+    "train": train_cmd,
+    "annotate": annotate_cmd,
+    "eval": eval_cmd,
+    "card": share_cmd,
+    "push": share_cmd,
+    "info": share_cmd,
+    "report": share_cmd,
+    "reproduce": reproduce_cmd,
+    "render": render_cmd,
+}
 
 
 def quiet_third_party(command: str | None) -> None:
@@ -85,12 +104,12 @@ def main(argv: list[str] | None = None) -> int:
     from kaoffline import locks
     from kaoffline.errors import KaError
 
-    locks.set_command(["ka", *argv])   # what a refused second writer of the same folder is told holds it
+    locks.set_command(["ka", *argv])  # what a refused second writer of the same folder is told holds it
 
-    prog = " ".join(["ka", args.command] + ([args.what] if args.command == "train" else []))   # as argparse names it
+    prog = " ".join(["ka", args.command] + ([args.what] if args.command == "train" else []))  # as argparse names it
     try:
         return COMMANDS[args.command].run(args) or 0
-    except (KaError, OSError) as e:   # OSError: a missing folder, a busy writer (kaoffline.locks)
+    except (KaError, OSError) as e:  # OSError: a missing folder, a busy writer (kaoffline.locks)
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

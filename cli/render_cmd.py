@@ -15,8 +15,9 @@ from __future__ import annotations
 
 
 def add_parser(sub) -> None:
-    sub.add_parser("render", help="render recorded episodes to video, the key action marked", description=__doc__,
-                   fill=_options)
+    sub.add_parser(
+        "render", help="render recorded episodes to video, the key action marked", description=__doc__, fill=_options
+    )
 
 
 def _options(p) -> None:
@@ -34,16 +35,23 @@ def run(args) -> int:
     from kaoffline.settings import config_from_args
 
     cfg = config_from_args(RenderConfig, args)
-    cfg.validate()   # before the dataset is read or GL is opened
+    cfg.validate()  # before the dataset is read or GL is opened
     from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemainingColumn
 
     from kaoffline.cli.progress import LazyBar
     from kaoffline.render import render_dataset
 
-    with LazyBar(TextColumn("render"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), total=0,
-                 disable=args.no_progress) as bar:
-        r = render_dataset(args.dataset, args.out, cfg,
-                           progress=lambda done, total: bar.update(completed=done, total=total))
+    with LazyBar(
+        TextColumn("render"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        total=0,
+        disable=args.no_progress,
+    ) as bar:
+        r = render_dataset(
+            args.dataset, args.out, cfg, progress=lambda done, total: bar.update(completed=done, total=total)
+        )
     print(f"rendered {len(r['episodes'])} episodes ({r['states']} states, {r['fps']:.1f} states/s) into {r['out']}")
     for e, steps in r["marks"].items():
         shown = ", ".join(f"{k} t={v}" for k, v in steps.items()) or "no key action, decisive step or contact"

@@ -1,9 +1,9 @@
 """`ka card`, `ka push`, `ka info`: make datasets something people can hand to each other.
 
-    ka card datasets/push-ca1                      # (re)write README.md, the dataset card
-    ka push datasets/push-ca1 --repo-id me/push-ca1  # LeRobot's hub upload, card included
-    ka info datasets/push-ca1                      # also: run directories, predictors, eval outputs
-    ka report --run none=runs/none --eval none=runs/none/eval --dataset datasets/push-ca1 --out report
+ka card datasets/push-ca1                      # (re)write README.md, the dataset card
+ka push datasets/push-ca1 --repo-id me/push-ca1  # LeRobot's hub upload, card included
+ka info datasets/push-ca1                      # also: run directories, predictors, eval outputs
+ka report --run none=runs/none --eval none=runs/none/eval --dataset datasets/push-ca1 --out report
 """
 
 from __future__ import annotations
@@ -20,10 +20,16 @@ def add_parsers(sub) -> None:
     p.add_argument("--branch", help="push to this branch (default: the main branch)")
     i = sub.add_parser("info", help="summarise a dataset, run directory, predictor or eval output", description=__doc__)
     i.add_argument("path", help="a dataset, run directory, predictor or eval output")
-    r = sub.add_parser("report", help="write a markdown report of runs, evaluations and an annotated dataset",
-                       description=__doc__)
+    r = sub.add_parser(
+        "report", help="write a markdown report of runs, evaluations and an annotated dataset", description=__doc__
+    )
     r.add_argument("--run", action="append", default=[], help="NAME=RUN_DIR (repeatable)")
-    r.add_argument("--eval", action="append", default=[], help="NAME=EVAL_DIR (repeatable; evaluations of the same goals are also compared paired by goal)")
+    r.add_argument(
+        "--eval",
+        action="append",
+        default=[],
+        help="NAME=EVAL_DIR (repeatable; evaluations of the same goals are also compared paired by goal)",
+    )
     r.add_argument("--dataset", help="an annotated dataset: one predicted-reward heatmap")
     r.add_argument("--budget", default="", help="the budget, stated in the report")
     r.add_argument("--out", required=True, help="folder of report.md and its pictures")
@@ -37,7 +43,7 @@ def run(args) -> int:
 
         try:
             kind = kind_of(args.dataset)
-        except DataError:   # its line lists what `ka info` reads; ka card reads datasets only
+        except DataError:  # its line lists what `ka info` reads; ka card reads datasets only
             kind = None
         if kind != "dataset":
             raise DataError(f"{args.dataset}: not a kaoffline LeRobot dataset (ka card writes dataset cards)")
@@ -50,7 +56,11 @@ def run(args) -> int:
     elif args.command == "report":
         from kaoffline.evaluate.report import parse_named, write_report
 
-        print(write_report(args.out, parse_named(args.run, "--run"), parse_named(args.eval, "--eval"), args.dataset, args.budget))
+        print(
+            write_report(
+                args.out, parse_named(args.run, "--run"), parse_named(args.eval, "--eval"), args.dataset, args.budget
+            )
+        )
     else:
         from kaoffline.evaluate.info import describe
 

@@ -50,13 +50,19 @@ def _open(root: Path, need_annotation: bool = False) -> tuple[dict, dict, tuple[
     info, meta = read_info(root), read_provenance(root)
     ann = meta.get("annotation") or {}
     if need_annotation and not ann:
-        raise DataError(f"{root / 'meta/kaoffline.json'}: no 'annotation' (expected a dataset written by `ka annotate`)")
+        raise DataError(
+            f"{root / 'meta/kaoffline.json'}: no 'annotation' (expected a dataset written by `ka annotate`)"
+        )
     if not info.get("total_episodes"):
-        raise DataError(f"{root / 'meta/info.json'}: total_episodes is {info.get('total_episodes')}, expected at least 1")
+        raise DataError(
+            f"{root / 'meta/info.json'}: total_episodes is {info.get('total_episodes')}, expected at least 1"
+        )
     variants = tuple(ann.get("variants", VARIANTS)) if ann else ()
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown:
-        raise DataError(f"{root / 'meta/kaoffline.json'}: annotation variant {unknown[0]!r}, expected one of {VARIANTS}")
+        raise DataError(
+            f"{root / 'meta/kaoffline.json'}: annotation variant {unknown[0]!r}, expected one of {VARIANTS}"
+        )
     return info, ann, variants
 
 
@@ -106,9 +112,19 @@ def episodes_frame(path: str | Path) -> pd.DataFrame:
     root = Path(path)
     info, ann, variants = _open(root)
     decisive = [v for v in variants if f"annotation.{v}.decisive" in info["features"]]
-    ep = _read(root, info, ["next.success", "next.reward", "observation.desired_goal", "next.observation.achieved_goal",
-                            CONTACT, *(f"annotation.{v}.{c}" for v in variants for c in ("key_action", "credited")),
-                            *(f"annotation.{v}.decisive" for v in decisive)])
+    ep = _read(
+        root,
+        info,
+        [
+            "next.success",
+            "next.reward",
+            "observation.desired_goal",
+            "next.observation.achieved_goal",
+            CONTACT,
+            *(f"annotation.{v}.{c}" for v in variants for c in ("key_action", "credited")),
+            *(f"annotation.{v}.decisive" for v in decisive),
+        ],
+    )
     e, t_len = ep["next.success"].shape[:2]
     success = ep["next.success"][..., 0].astype(bool)
     goal = ep["observation.desired_goal"][:, 0]
@@ -119,7 +135,9 @@ def episodes_frame(path: str | Path) -> pd.DataFrame:
         "success": success[:, -1],
         "first_success": _nullable(np.argmax(success, axis=1), success.any(axis=1)),
         "final_distance": np.linalg.norm(ep["next.observation.achieved_goal"][:, -1] - goal, axis=1),
-        "goal_x": goal[:, 0], "goal_y": goal[:, 1], "zone": _zone(goal),
+        "goal_x": goal[:, 0],
+        "goal_y": goal[:, 1],
+        "zone": _zone(goal),
         "contact_steps": ep[CONTACT][..., 0].astype(bool).sum(axis=1).astype(np.int64),
         "first_contact": _nullable(first_contact, has_contact),
         "last_contact": _nullable(last_contact, has_contact),
@@ -175,7 +193,9 @@ def steps_frame(path: str | Path, episodes=None, variant: str | None = None) -> 
             raise DataError(f"steps_frame: episodes must be episode indices (integers), got {wanted.dtype}")
         absent = np.setdiff1d(wanted, ids)
         if len(absent):
-            raise DataError(f"{root}: no episode {int(absent[0])} (the dataset holds episodes {ids.min()}..{ids.max()})")
+            raise DataError(
+                f"{root}: no episode {int(absent[0])} (the dataset holds episodes {ids.min()}..{ids.max()})"
+            )
         keep = np.isin(ids, wanted)
     sel = np.flatnonzero(keep)
     t_len = ep["next.reward"].shape[1]
@@ -189,15 +209,24 @@ def steps_frame(path: str | Path, episodes=None, variant: str | None = None) -> 
         t, j = tt[inside], jj[inside]
         i = t + j
         r01 = _rewards01({k: ep[k][sel] for k in ("next.reward", "next.observation.achieved_goal") if k in ep}, v, ann)
-        cand = key_action_candidates_batch(tables, r01)           # (E, T): c_i per reward index i
+        cand = key_action_candidates_batch(tables, r01)  # (E, T): c_i per reward index i
         n = len(sel)
-        parts.append(pd.DataFrame({
-            "variant": np.full(n * len(t), v, dtype=object), "episode": np.repeat(ids[sel], len(t)),
-            "t": np.tile(t, n).astype(np.int64), "i": np.tile(i, n).astype(np.int64), "j": np.tile(j, n).astype(np.int64),
-            "P": tables[:, t, j].ravel(), "dP": differential_tables(tables)[:, t, j].ravel(),
-            "success_i": (r01[:, i] == 1).ravel(), "candidate": (cand[:, i] == t).ravel(),
-            "key_action": ep[f"annotation.{v}.key_action"][sel][:, t, 0].astype(bool).ravel(),
-        }))
+        parts.append(
+            pd.DataFrame(
+                {
+                    "variant": np.full(n * len(t), v, dtype=object),
+                    "episode": np.repeat(ids[sel], len(t)),
+                    "t": np.tile(t, n).astype(np.int64),
+                    "i": np.tile(i, n).astype(np.int64),
+                    "j": np.tile(j, n).astype(np.int64),
+                    "P": tables[:, t, j].ravel(),
+                    "dP": differential_tables(tables)[:, t, j].ravel(),
+                    "success_i": (r01[:, i] == 1).ravel(),
+                    "candidate": (cand[:, i] == t).ravel(),
+                    "key_action": ep[f"annotation.{v}.key_action"][sel][:, t, 0].astype(bool).ravel(),
+                }
+            )
+        )
     return pd.concat(parts, ignore_index=True)
 
 
@@ -211,15 +240,22 @@ def eval_frame(eval_dir: str | Path) -> pd.DataFrame:
     from kaoffline.data.validate import read_eval_episodes, read_eval_summary
 
     path = Path(eval_dir)
-    for f in (path / "eval.json", path / "episodes.npz"):   # both named before either is read
+    for f in (path / "eval.json", path / "episodes.npz"):  # both named before either is read
         if not f.is_file():
             raise DataError(f"{f}: no such file (expected a `ka eval --out` folder with eval.json and episodes.npz)")
     summary = read_eval_summary(path)
     arrays = read_eval_episodes(path, summary["n_episodes"])
     goal, success, dist = arrays["goal"], arrays["success"], arrays["final_distance"]
     n = len(success)
-    return pd.DataFrame({
-        "run": np.full(n, path.name, dtype=object), "episode": np.arange(n, dtype=np.int64),
-        "goal_x": goal[:, 0], "goal_y": goal[:, 1], "goal_z": goal[:, 2], "final_distance": dist,
-        "success": success, "zone": _zone(goal),
-    })
+    return pd.DataFrame(
+        {
+            "run": np.full(n, path.name, dtype=object),
+            "episode": np.arange(n, dtype=np.int64),
+            "goal_x": goal[:, 0],
+            "goal_y": goal[:, 1],
+            "goal_z": goal[:, 2],
+            "final_distance": dist,
+            "success": success,
+            "zone": _zone(goal),
+        }
+    )

@@ -34,11 +34,11 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-_COMMAND: str | None = None   # the command line the lock file records (set by the `ka` CLI)
-_HELD: dict[str, list] = {}   # lock file -> [fd, depth, thread id] of the locks this process holds
+_COMMAND: str | None = None  # the command line the lock file records (set by the `ka` CLI)
+_HELD: dict[str, list] = {}  # lock file -> [fd, depth, thread id] of the locks this process holds
 _GUARD = threading.Lock()
-READ_TRIES = 20   # a holder writes its record just after its flock: a refused writer re-reads a moment for it
-MAX_COMMAND = 500   # characters of the holder's command line kept in the refusal
+READ_TRIES = 20  # a holder writes its record just after its flock: a refused writer re-reads a moment for it
+MAX_COMMAND = 500  # characters of the holder's command line kept in the refusal
 
 
 class WriterBusy(OSError):
@@ -99,7 +99,9 @@ def writer_lock(target: str | Path, flag: str = "--out", wait_s: float = 0.0) ->
 
 
 @contextlib.contextmanager
-def held(path: str | Path, wait_s: float = 0.0, refused: Callable[[dict | None], Exception] | None = None) -> Iterator[None]:
+def held(
+    path: str | Path, wait_s: float = 0.0, refused: Callable[[dict | None], Exception] | None = None
+) -> Iterator[None]:
     """An exclusive flock on the file `path` for the block (the primitive under `writer_lock`);
     `refused(holder)` is the error raised when another holder keeps it past `wait_s`."""
     path = Path(path)
@@ -148,9 +150,13 @@ def _acquire(path: Path, wait_s: float, refused) -> int:
             raise
         if _is_at(fd, path):
             break
-        os.close(fd)   # the holder before us removed this file as we opened it: lock the one at the path
-    record = {"pid": os.getpid(), "command": command_line(), "started": time.strftime("%Y-%m-%d %H:%M:%S"),
-              "host": socket.gethostname()}
+        os.close(fd)  # the holder before us removed this file as we opened it: lock the one at the path
+    record = {
+        "pid": os.getpid(),
+        "command": command_line(),
+        "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "host": socket.gethostname(),
+    }
     os.ftruncate(fd, 0)
     os.pwrite(fd, (json.dumps(record) + "\n").encode(), 0)
     return fd
@@ -159,9 +165,9 @@ def _acquire(path: Path, wait_s: float, refused) -> int:
 def _release(path: Path, fd: int) -> None:
     try:
         if _is_at(fd, path):
-            os.unlink(path)   # while held: a waiter that opened it finds it gone and opens the path again
+            os.unlink(path)  # while held: a waiter that opened it finds it gone and opens the path again
     finally:
-        os.close(fd)   # closing the descriptor drops the lock
+        os.close(fd)  # closing the descriptor drops the lock
 
 
 def _is_at(fd: int, path: Path) -> bool:
@@ -192,7 +198,8 @@ def _parse(data: bytes) -> dict | None:
 
 def _check_creatable(target: Path, folder: Path) -> None:
     """The lock's folder can be made here: one line, as the writers' own checks say it."""
-    from kaoffline.data.schema import DataError   # here, not above: kaoffline.data imports this module
+    from kaoffline.data.schema import DataError  # here, not above: kaoffline.data imports this module
+
     probe = folder
     while not probe.exists():
         probe = probe.parent

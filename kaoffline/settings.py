@@ -100,7 +100,12 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
 
     def _get_help_string(self, action):
         help = action.help or ""
-        if "%(default)" in help or action.required or action.nargs == 0 or action.default in (None, argparse.SUPPRESS, [], ""):
+        if (
+            "%(default)" in help
+            or action.required
+            or action.nargs == 0
+            or action.default in (None, argparse.SUPPRESS, [], "")
+        ):
             return help
         return f"{help} (default: %(default)s)"
 
@@ -112,7 +117,10 @@ def _none_or(spelling: str, inner: type):
         try:
             return inner(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r}: expected {spelling} or a {_TYPE_WORDS.get(inner, inner.__name__)}") from None
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: expected {spelling} or a {_TYPE_WORDS.get(inner, inner.__name__)}"
+            ) from None
+
     convert.__name__ = f"{spelling} or {inner.__name__}"
     return convert
 
@@ -120,8 +128,9 @@ def _none_or(spelling: str, inner: type):
 _TYPE_WORDS = {int: "whole number", float: "number", str: "text"}
 
 
-def add_dataclass_arguments(parser: argparse.ArgumentParser, cls, *, exclude: tuple[str, ...] = (),
-                            overrides: dict[str, dict] | None = None) -> list[str]:
+def add_dataclass_arguments(
+    parser: argparse.ArgumentParser, cls, *, exclude: tuple[str, ...] = (), overrides: dict[str, dict] | None = None
+) -> list[str]:
     """One option per field of the dataclass `cls` (less `exclude` and `cli=False` fields); returns
     the fields added. `overrides[field]` may change `help`, `required` or `metavar` of the option
     (never its default, dest or type: the dataclass decides those)."""
@@ -135,7 +144,10 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls, *, exclude: tu
             raise TypeError(f"{cls.__name__}.{f.name}: an override may change help, required or metavar only")
         inner, optional, is_list = _kind(hints[f.name])
         default = field_default(f)
-        kw: dict[str, Any] = {"dest": dest_of(f), "help": (extra.get("help") or f.metadata.get("help", "")).replace("%", "%%")}
+        kw: dict[str, Any] = {
+            "dest": dest_of(f),
+            "help": (extra.get("help") or f.metadata.get("help", "")).replace("%", "%%"),
+        }
         if inner is bool and not is_list:
             kw["action"] = "store_true"
             kw["default"] = False
@@ -146,7 +158,7 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls, *, exclude: tu
             if is_list:
                 kw["action"] = "append"
             choices = _choices(f.metadata)
-            if choices:   # shown, not enforced here: the config's check gives the one-line message
+            if choices:  # shown, not enforced here: the config's check gives the one-line message
                 kw["metavar"] = "{" + ",".join(map(str, choices)) + "}"
             if "metavar" in extra or "metavar" in f.metadata:
                 kw["metavar"] = extra.get("metavar") or f.metadata["metavar"]
@@ -167,7 +179,7 @@ def config_from_args(cls, args: argparse.Namespace, **values):
         if f.name in values or not hasattr(args, dest):
             continue
         value = getattr(args, dest)
-        negated = hints[f.name] is bool and f.default is True   # `--no-x` sets no_x
+        negated = hints[f.name] is bool and f.default is True  # `--no-x` sets no_x
         values[f.name] = (not value) if negated else value
     return cls(**values)
 

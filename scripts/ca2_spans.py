@@ -41,9 +41,24 @@ def annotated_ca2(run: Path) -> Path:
     out = run.with_name(f"{run.name}-ca2")
     if not (out / "meta" / "kaoffline.json").is_file():
         meta = json.loads((run.with_name(f"{run.name}-annotated") / "meta" / "kaoffline.json").read_text())
-        done = subprocess.run([KA, "annotate", "--dataset", str(run), "--predictor", meta["annotation"]["predictor"]["path"],
-                               "--strategy", "ca2", "--out", str(out), "--no-progress"],
-                              env={**os.environ, "HF_HUB_OFFLINE": "1"}, capture_output=True, text=True)
+        done = subprocess.run(
+            [
+                KA,
+                "annotate",
+                "--dataset",
+                str(run),
+                "--predictor",
+                meta["annotation"]["predictor"]["path"],
+                "--strategy",
+                "ca2",
+                "--out",
+                str(out),
+                "--no-progress",
+            ],
+            env={**os.environ, "HF_HUB_OFFLINE": "1"},
+            capture_output=True,
+            text=True,
+        )
         if done.returncode:
             raise SystemExit(f"ka annotate failed: {done.stderr.strip()}")
     return out
@@ -64,10 +79,16 @@ def spans(root: Path) -> list[dict]:
         credited = f[f"annotation.{v}.credited"][:, 0]
         per_ep = np.bincount(ep[credited], minlength=ep.max() + 1)
         n = int(credited.sum())
-        rows.append({"variant": v, "episodes": int(ep.max() + 1), "credited_episodes": int((per_ep > 0).sum()),
-                     "actions_per_credited_episode": float(per_ep[per_ep > 0].mean()) if n else float("nan"),
-                     "touching": float(contact[credited].mean()) if n else float("nan"),
-                     "after_last_contact": float(after_last[credited].mean()) if n else float("nan")})
+        rows.append(
+            {
+                "variant": v,
+                "episodes": int(ep.max() + 1),
+                "credited_episodes": int((per_ep > 0).sum()),
+                "actions_per_credited_episode": float(per_ep[per_ep > 0].mean()) if n else float("nan"),
+                "touching": float(contact[credited].mean()) if n else float("nan"),
+                "after_last_contact": float(after_last[credited].mean()) if n else float("nan"),
+            }
+        )
     return rows
 
 
@@ -82,15 +103,20 @@ def main() -> int:
         if not sep:
             raise SystemExit(f"{arg}: expected LABEL=FOLDER")
         for run in sorted((Path(folder) / "data").glob("*-s[0-9]*")):
-            if run.is_dir() and run.name.rsplit("-s", 1)[1].isdigit():   # the collected episodes, not an annotation
+            if run.is_dir() and run.name.rsplit("-s", 1)[1].isdigit():  # the collected episodes, not an annotation
                 rows += [{"episodes of": f"{label}/{run.name}", **r} for r in spans(annotated_ca2(run))]
     frame = pd.DataFrame(rows)
-    shown = frame.assign(actions_per_credited_episode=frame.actions_per_credited_episode.map("{:.1f}".format),
-                         touching=frame.touching.map("{:.1%}".format),
-                         after_last_contact=frame.after_last_contact.map("{:.1%}".format))
+    shown = frame.assign(
+        actions_per_credited_episode=frame.actions_per_credited_episode.map("{:.1f}".format),
+        touching=frame.touching.map("{:.1%}".format),
+        after_last_contact=frame.after_last_contact.map("{:.1%}".format),
+    )
     command = " ".join([".venv/bin/python", "scripts/ca2_spans.py", *sys.argv[1:]])
-    Path(args.out).write_text(f"# What CA_2 credits on learned policies' episodes\n\n`{command}`\n\n"
-                              + md_table(list(shown.columns), shown.values.tolist()) + "\n")
+    Path(args.out).write_text(
+        f"# What CA_2 credits on learned policies' episodes\n\n`{command}`\n\n"
+        + md_table(list(shown.columns), shown.values.tolist())
+        + "\n"
+    )
     print(shown.to_string(index=False))
     return 0
 

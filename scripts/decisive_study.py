@@ -30,8 +30,8 @@ import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
 KA = str(ROOT / ".venv" / "bin" / "ka")
-PREDICTOR = "results/paper/predictors/db9a9e95272b8d08/predictor"   # the grid's FetchSlide recipe (5000 random strikes)
-BEHAVIOURS = {   # name: ka collect options
+PREDICTOR = "results/paper/predictors/db9a9e95272b8d08/predictor"  # the grid's FetchSlide recipe (5000 random strikes)
+BEHAVIOURS = {  # name: ka collect options
     "scripted expert (noise 0.1)": ["--policy", "scripted", "--noise-std", "0.1"],
     "random striker (noise 0.1)": ["--policy", "scripted-random-strike", "--noise-std", "0.1"],
 }
@@ -45,7 +45,7 @@ def ka(*args: str) -> None:
 
 
 def annotated(data: Path, predictor: str, continuation: str, workers: int) -> Path:
-    done = data.with_name(f"{data.name}-annotated")   # learned_key_actions.py's, when made the same way
+    done = data.with_name(f"{data.name}-annotated")  # learned_key_actions.py's, when made the same way
     if (done / "meta" / "kaoffline.json").is_file():
         ann = json.loads((done / "meta" / "kaoffline.json").read_text())["annotation"]
         sha = hashlib.sha256((Path(predictor) / "model.safetensors").read_bytes()).hexdigest()
@@ -53,8 +53,23 @@ def annotated(data: Path, predictor: str, continuation: str, workers: int) -> Pa
             return done
     out = data.with_name(f"{data.name}-{continuation}")
     if not (out / "meta" / "kaoffline.json").is_file():
-        ka("annotate", "--dataset", data, "--predictor", predictor, "--strategy", "zone", "--decisive",
-           "--continuation", continuation, "--workers", workers, "--out", out, "--no-progress")
+        ka(
+            "annotate",
+            "--dataset",
+            data,
+            "--predictor",
+            predictor,
+            "--strategy",
+            "zone",
+            "--decisive",
+            "--continuation",
+            continuation,
+            "--workers",
+            workers,
+            "--out",
+            out,
+            "--no-progress",
+        )
     return out
 
 
@@ -64,16 +79,26 @@ def rows_of(behaviour: str, root: Path, continuation: str) -> list[dict]:
     for variant, s in ann["summary"].items():
         d = s["decisive_accuracy"]
         c = d.get("contact") or {}
-        rows.append({"behaviour": behaviour, "continuation": continuation, "variant": variant,
-                     "successful_at_end": d["episodes"], "with_key_action": d["with_key_action"],
-                     "key_on_decisive": d["exact_share"], "key_within_1_of_decisive": d["accuracy"],
-                     "touched": c.get("episodes"), "touched_with_key": c.get("with_key_action"),
-                     "same_episodes_key_within_1_of_decisive": c.get("key_decisive_accuracy"),
-                     "key_within_1_of_last_contact": c.get("key_accuracy"),
-                     "decisive_within_1_of_last_contact": c.get("agreement"),
-                     "histogram": json.dumps(d["key_minus_decisive"]),
-                     "continuation_steps_per_episode": round(ann["decisive"]["continuation_steps"]
-                                                             / max(1, ann["decisive"]["episodes_replayed"]), 1)})
+        rows.append(
+            {
+                "behaviour": behaviour,
+                "continuation": continuation,
+                "variant": variant,
+                "successful_at_end": d["episodes"],
+                "with_key_action": d["with_key_action"],
+                "key_on_decisive": d["exact_share"],
+                "key_within_1_of_decisive": d["accuracy"],
+                "touched": c.get("episodes"),
+                "touched_with_key": c.get("with_key_action"),
+                "same_episodes_key_within_1_of_decisive": c.get("key_decisive_accuracy"),
+                "key_within_1_of_last_contact": c.get("key_accuracy"),
+                "decisive_within_1_of_last_contact": c.get("agreement"),
+                "histogram": json.dumps(d["key_minus_decisive"]),
+                "continuation_steps_per_episode": round(
+                    ann["decisive"]["continuation_steps"] / max(1, ann["decisive"]["episodes_replayed"]), 1
+                ),
+            }
+        )
     return rows
 
 
@@ -109,8 +134,11 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=7, help="collection seed")
     ap.add_argument("--predictor", default=PREDICTOR)
     ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--learned", default="results/paper/key_actions/data",
-                    help="the datasets of scripts/learned_key_actions.py (trained policies' episodes), if any")
+    ap.add_argument(
+        "--learned",
+        default="results/paper/key_actions/data",
+        help="the datasets of scripts/learned_key_actions.py (trained policies' episodes), if any",
+    )
     ap.add_argument("--out", default="results/decisive")
     args = ap.parse_args()
 
@@ -120,8 +148,21 @@ def main() -> int:
     for behaviour, options in BEHAVIOURS.items():
         data = data_dir / behaviour.split(" (")[0].replace(" ", "-")
         if not (data / "meta" / "info.json").is_file():
-            ka("collect", "--env", "FetchSlide-v4", *options, "--episodes", args.episodes, "--seed", args.seed,
-               "--workers", args.workers, "--out", data, "--no-progress")
+            ka(
+                "collect",
+                "--env",
+                "FetchSlide-v4",
+                *options,
+                "--episodes",
+                args.episodes,
+                "--seed",
+                args.seed,
+                "--workers",
+                args.workers,
+                "--out",
+                data,
+                "--no-progress",
+            )
         for continuation in ("hold", "lift"):
             rows += rows_of(behaviour, annotated(data, args.predictor, continuation, args.workers), continuation)
     learned = Path(args.learned)
@@ -129,14 +170,20 @@ def main() -> int:
         if data.name.endswith(("-annotated", "-hold", "-lift")) or not (data / "meta" / "info.json").is_file():
             continue
         for continuation in ("hold", "lift"):
-            rows += rows_of(f"trained policy {data.name}", annotated(data, args.predictor, continuation, args.workers),
-                            continuation)
+            rows += rows_of(
+                f"trained policy {data.name}", annotated(data, args.predictor, continuation, args.workers), continuation
+            )
     frame = pd.DataFrame(rows)
     frame.to_csv(out / "study.csv", index=False)
     histogram_png(frame, out / "histogram.png")
     shown = frame.drop(columns=["histogram"]).copy()
-    for c in ("key_on_decisive", "key_within_1_of_decisive", "same_episodes_key_within_1_of_decisive",
-              "key_within_1_of_last_contact", "decisive_within_1_of_last_contact"):
+    for c in (
+        "key_on_decisive",
+        "key_within_1_of_decisive",
+        "same_episodes_key_within_1_of_decisive",
+        "key_within_1_of_last_contact",
+        "decisive_within_1_of_last_contact",
+    ):
         shown[c] = shown[c].map(pct)
     command = " ".join([".venv/bin/python", "scripts/decisive_study.py", *sys.argv[1:]])
     lines = ["| " + " | ".join(shown.columns) + " |", "|" + " --- |" * len(shown.columns)]
@@ -146,7 +193,9 @@ def main() -> int:
         f"`{command}`\n\n"
         f"FetchSlide-v4, {args.episodes} episodes per behaviour (collection seed {args.seed}), annotated with "
         f"`ka annotate --decisive` and the predictor `{args.predictor}`. Method: docs/decisive.md.\n\n"
-        + "\n".join(lines) + "\n")
+        + "\n".join(lines)
+        + "\n"
+    )
     print(shown.to_string(index=False))
     return 0
 

@@ -30,8 +30,10 @@ def main() -> int:
     ap.add_argument("--run", required=True, help="a `ka train policy` run directory")
     ap.add_argument("--checkpoint", default="best", choices=("best", "last"))
     ap.add_argument("--out", required=True)
-    ap.add_argument("--code-commit", help="the commit whose trainer made the run (default: the grid's code.commit, "
-                                          "else this checkout's HEAD)")
+    ap.add_argument(
+        "--code-commit",
+        help="the commit whose trainer made the run (default: the grid's code.commit, else this checkout's HEAD)",
+    )
     args = ap.parse_args()
 
     run, out = Path(args.run), Path(args.out)
@@ -53,15 +55,39 @@ def main() -> int:
         evaluation = {k: e[k] for k in ("env_id", "zone", "seed", "n_episodes", "success_rate", "ci95")}
     code = run.parent.parent / "code.commit"
     provenance = {
-        "source_run": str(run), "checkpoint": args.checkpoint, "epoch": epoch, "epochs_trained": len(progress),
+        "source_run": str(run),
+        "checkpoint": args.checkpoint,
+        "epoch": epoch,
+        "epochs_trained": len(progress),
         "test_success_at_epoch": float(row["test_success_rate"]),
         "test_episodes_per_epoch": train["test_episodes"] * train["workers"],
-        "train_config": {k: train[k] for k in ("env_id", "zone", "ca", "her", "epochs", "workers", "seed", "cycles",
-                                               "batches", "batch_size", "distribution_length", "offset_length",
-                                               "min_nominations", "precision")},
-        "code_commit": args.code_commit or (code.read_text().strip() if code.is_file() else
-                                            subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"],
-                                                           capture_output=True, text=True).stdout.strip()),
+        "train_config": {
+            k: train[k]
+            for k in (
+                "env_id",
+                "zone",
+                "ca",
+                "her",
+                "epochs",
+                "workers",
+                "seed",
+                "cycles",
+                "batches",
+                "batch_size",
+                "distribution_length",
+                "offset_length",
+                "min_nominations",
+                "precision",
+            )
+        },
+        "code_commit": args.code_commit
+        or (
+            code.read_text().strip()
+            if code.is_file()
+            else subprocess.run(
+                ["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True
+            ).stdout.strip()
+        ),
         "sha256": hashlib.sha256(weights).hexdigest(),
         "evaluation": evaluation,
     }
@@ -69,21 +95,32 @@ def main() -> int:
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     (tmp / "policy.safetensors").write_bytes(weights)
-    copy_json(ckpt / "config.json", tmp / "config.json")   # no folder of this machine in what is committed
+    copy_json(ckpt / "config.json", tmp / "config.json")  # no folder of this machine in what is committed
     (tmp / "provenance.json").write_text(json.dumps(machine_free(provenance), indent=2) + "\n")
     t = provenance["train_config"]
-    lines = [f"# {out.name}", "",
-             f"The `{args.checkpoint}` policy (epoch {epoch} of {len(progress)}, test success "
-             f"{provenance['test_success_at_epoch']:.0%} on its {provenance['test_episodes_per_epoch']} test episodes) of "
-             f"the run `{run.parent.name}/{run.name}` of `ka reproduce experiments/paper.toml`: {t['env_id']}, "
-             f"`--ca {t['ca']} --her {t['her']}`, {t['workers']} worker(s), seed {t['seed']}, {t['epochs']} epochs, "
-             f"trained by kaoffline at commit `{provenance['code_commit'][:12]}`.", ""]
+    lines = [
+        f"# {out.name}",
+        "",
+        f"The `{args.checkpoint}` policy (epoch {epoch} of {len(progress)}, test success "
+        f"{provenance['test_success_at_epoch']:.0%} on its {provenance['test_episodes_per_epoch']} test episodes) of "
+        f"the run `{run.parent.name}/{run.name}` of `ka reproduce experiments/paper.toml`: {t['env_id']}, "
+        f"`--ca {t['ca']} --her {t['her']}`, {t['workers']} worker(s), seed {t['seed']}, {t['epochs']} epochs, "
+        f"trained by kaoffline at commit `{provenance['code_commit'][:12]}`.",
+        "",
+    ]
     if evaluation:
         lo, hi = evaluation["ci95"]
-        lines += [f"The run's own evaluation of it: {evaluation['success_rate']:.1%} (95% CI {lo:.1%}-{hi:.1%}) on "
-                  f"{evaluation['n_episodes']} episodes (`ka eval`, seed {evaluation['seed']}).", ""]
-    lines += ["    ka eval --policy " + str(out) + f" --env {t['env_id']} --episodes 1000 --out runs/eval-{out.name}", "",
-              f"`policy.safetensors` sha256 `{provenance['sha256']}`; everything else in `provenance.json`.", ""]
+        lines += [
+            f"The run's own evaluation of it: {evaluation['success_rate']:.1%} (95% CI {lo:.1%}-{hi:.1%}) on "
+            f"{evaluation['n_episodes']} episodes (`ka eval`, seed {evaluation['seed']}).",
+            "",
+        ]
+    lines += [
+        "    ka eval --policy " + str(out) + f" --env {t['env_id']} --episodes 1000 --out runs/eval-{out.name}",
+        "",
+        f"`policy.safetensors` sha256 `{provenance['sha256']}`; everything else in `provenance.json`.",
+        "",
+    ]
     (tmp / "README.md").write_text("\n".join(lines))
     tmp.rename(out)
     print(f"{out}: epoch {epoch}, {len(weights)} bytes of weights")

@@ -59,15 +59,21 @@ def _decisive_columns(s: dict) -> dict:
     d = s.get("decisive_accuracy")
     if not d:
         return {}
-    return {"decisive_scored": d["with_key_action"], "on_decisive": d["exact_share"],
-            "within_1_of_decisive": d["accuracy"],
-            "decisive_within_1_of_last_contact": (d.get("contact") or {}).get("agreement")}
+    return {
+        "decisive_scored": d["with_key_action"],
+        "on_decisive": d["exact_share"],
+        "within_1_of_decisive": d["accuracy"],
+        "decisive_within_1_of_last_contact": (d.get("contact") or {}).get("agreement"),
+    }
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--grid", default=os.environ.get("KAOFFLINE_GRID", str(Path(__file__).resolve().parents[2] / "grid" / "paper")),
-                    help="the `ka reproduce --out` folder (default: $KAOFFLINE_GRID, else ../grid/paper beside the checkout)")
+    ap.add_argument(
+        "--grid",
+        default=os.environ.get("KAOFFLINE_GRID", str(Path(__file__).resolve().parents[2] / "grid" / "paper")),
+        help="the `ka reproduce --out` folder (default: $KAOFFLINE_GRID, else ../grid/paper beside the checkout)",
+    )
     ap.add_argument("--experiment", default="slide")
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--seed", type=int, default=100, help="collection seed (not a training or evaluation seed)")
@@ -75,8 +81,12 @@ def main() -> int:
     ap.add_argument("--checkpoint", default="best", choices=("best", "last"))
     ap.add_argument("--predictor", help="default: the one the experiment's CA runs use")
     ap.add_argument("--out", default="results/paper/key_actions")
-    ap.add_argument("--no-decisive", dest="decisive", action="store_false",
-                    help="leave out the decisive steps (they replay every episode: the hindsight goal's, and the episode goal's where it succeeds)")
+    ap.add_argument(
+        "--no-decisive",
+        dest="decisive",
+        action="store_false",
+        help="leave out the decisive steps (they replay every episode: the hindsight goal's, and the episode goal's where it succeeds)",
+    )
     ap.add_argument("--workers", type=int, default=1, help="processes for collection and the replays")
     args = ap.parse_args()
 
@@ -90,38 +100,85 @@ def main() -> int:
             continue
         cfg = json.loads((run / "config.json").read_text())
         data, annotated = out / "data" / run.name, out / "data" / f"{run.name}-annotated"
-        sidecar = out / "data" / f"{run.name}.policy.json"   # which epoch's policy made the episodes
+        sidecar = out / "data" / f"{run.name}.policy.json"  # which epoch's policy made the episodes
         if not (annotated / "meta" / "kaoffline.json").is_file():
             ckpt = run / "checkpoints" / args.checkpoint
             sidecar.parent.mkdir(parents=True, exist_ok=True)
             sidecar.write_text(json.dumps({"epoch": json.loads((ckpt / "config.json").read_text())["epoch"]}))
-            ka("collect", "--env", cfg["env_id"], "--zone", cfg["zone"], "--policy", str(ckpt),
-               "--noise-std", str(cfg["noise_eps"]), "--random-eps", str(cfg["random_eps"]),
-               "--episodes", str(args.episodes), "--seed", str(args.seed), "--workers", str(args.workers), "--out", str(data),
-               "--no-progress")
+            ka(
+                "collect",
+                "--env",
+                cfg["env_id"],
+                "--zone",
+                cfg["zone"],
+                "--policy",
+                str(ckpt),
+                "--noise-std",
+                str(cfg["noise_eps"]),
+                "--random-eps",
+                str(cfg["random_eps"]),
+                "--episodes",
+                str(args.episodes),
+                "--seed",
+                str(args.seed),
+                "--workers",
+                str(args.workers),
+                "--out",
+                str(data),
+                "--no-progress",
+            )
             # the strategy does not change where the key action is; zone records every parameter
             decisive = ["--decisive", "--workers", str(args.workers), "--no-progress"] if args.decisive else []
-            ka("annotate", "--dataset", str(data), "--predictor", predictor, "--strategy", "zone", *decisive,
-               "--out", str(annotated))
+            ka(
+                "annotate",
+                "--dataset",
+                str(data),
+                "--predictor",
+                predictor,
+                "--strategy",
+                "zone",
+                *decisive,
+                "--out",
+                str(annotated),
+            )
         summary = json.loads((annotated / "meta" / "kaoffline.json").read_text())["annotation"]["summary"]
         method, seed = run.name.rsplit("-s", 1)
         done = len((run / "progress.csv").read_text().strip().splitlines()) - 1
         policy_epoch = json.loads(sidecar.read_text())["epoch"]
         for variant, s in summary.items():
             acc = s["key_action_accuracy"]
-            rows.append({"method": method, "seed": int(seed), "epochs_done": done, "policy_epoch": policy_epoch,
-                         "variant": variant, "episodes": args.episodes,
-                         "successful": s["successful_episodes"], "scored": acc["episodes"],
-                         "within_1_of_last_contact": acc["accuracy"], "inside_contact_span": acc["span_accuracy"],
-                         **_decisive_columns(s)})
+            rows.append(
+                {
+                    "method": method,
+                    "seed": int(seed),
+                    "epochs_done": done,
+                    "policy_epoch": policy_epoch,
+                    "variant": variant,
+                    "episodes": args.episodes,
+                    "successful": s["successful_episodes"],
+                    "scored": acc["episodes"],
+                    "within_1_of_last_contact": acc["accuracy"],
+                    "inside_contact_span": acc["span_accuracy"],
+                    **_decisive_columns(s),
+                }
+            )
     if not rows:
         print("no finished runs", file=sys.stderr)
         return 1
     frame = pd.DataFrame(rows)
     out.mkdir(parents=True, exist_ok=True)
     frame.to_csv(out / "key_actions.csv", index=False)
-    shares = [c for c in ("within_1_of_last_contact", "inside_contact_span", "on_decisive", "within_1_of_decisive",
-                          "decisive_within_1_of_last_contact") if c in frame]
+    shares = [
+        c
+        for c in (
+            "within_1_of_last_contact",
+            "inside_contact_span",
+            "on_decisive",
+            "within_1_of_decisive",
+            "decisive_within_1_of_last_contact",
+        )
+        if c in frame
+    ]
     table = frame.assign(**{c: frame[c].map(lambda x: "-" if pd.isna(x) else f"{x:.1%}") for c in shares})
     (out / "key_actions.md").write_text(
         f"# Key actions on the trained policies' own episodes: {args.experiment}\n\n"
@@ -131,7 +188,9 @@ def main() -> int:
         f"step and touched the object (the denominator of both contact shares). `decisive_scored`: episodes that end in "
         f"success under the variant's goal and have a key action (the denominator of `on_decisive` and "
         f"`within_1_of_decisive`; decisive steps by replay with the hold continuation, docs/decisive.md).\n\n"
-        + markdown(table) + "\n")
+        + markdown(table)
+        + "\n"
+    )
     print(table.to_string(index=False))
     return 0
 

@@ -29,7 +29,7 @@ def moving_average(x: np.ndarray, n: int) -> np.ndarray:
 
 
 def first_epoch_above(ma: np.ndarray, level: float) -> str:
-    hit = np.flatnonzero(ma >= level - 1e-9)   # a mean of tenths that is 0.9 may be 0.8999...
+    hit = np.flatnonzero(ma >= level - 1e-9)  # a mean of tenths that is 0.9 may be 0.8999...
     return str(hit[0] + 1) if len(hit) else "-"
 
 
@@ -46,13 +46,17 @@ def main() -> None:
         if not path or not seed:
             raise SystemExit(f"--run {spec}: expected CONFIG:SEED=progress.csv")
         rows = list(csv.DictReader(Path(path).open()))
-        runs[config][seed] = {k: np.array([float(r[k]) for r in rows]) for k in ("epoch", "test_success_rate", "mean_q")}
+        runs[config][seed] = {
+            k: np.array([float(r[k]) for r in rows]) for k in ("epoch", "test_success_rate", "mean_q")
+        }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     plt = pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
-    table = [f"| run | epochs | MA{args.smooth} >= 0.5 at | MA{args.smooth} >= 0.9 at | MA50 at the end | last mean Q |",
-             "| --- | --- | --- | --- | --- | --- |"]
+    table = [
+        f"| run | epochs | MA{args.smooth} >= 0.5 at | MA{args.smooth} >= 0.9 at | MA50 at the end | last mean Q |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
     for color, (config, seeds) in zip(plt.rcParams["axes.prop_cycle"].by_key()["color"], runs.items()):
         smoothed = []
         for seed, r in seeds.items():
@@ -60,15 +64,23 @@ def main() -> None:
             smoothed.append(ma)
             a.plot(r["epoch"], ma, color=color, alpha=0.35, lw=1)
             b.plot(r["epoch"], r["mean_q"], color=color, alpha=0.35, lw=1)
-            table.append(f"| {config} seed {seed} | {len(ma)} | {first_epoch_above(ma, 0.5)} | {first_epoch_above(ma, 0.9)} | "
-                         f"{moving_average(r['test_success_rate'], 50)[-1]:.1%} | {r['mean_q'][-1]:.2f} |")
+            table.append(
+                f"| {config} seed {seed} | {len(ma)} | {first_epoch_above(ma, 0.5)} | {first_epoch_above(ma, 0.9)} | "
+                f"{moving_average(r['test_success_rate'], 50)[-1]:.1%} | {r['mean_q'][-1]:.2f} |"
+            )
         n = min(len(s) for s in smoothed)
         median = np.median(np.stack([s[:n] for s in smoothed]), axis=0)
         a.plot(np.arange(1, n + 1), median, color=color, lw=2.2, label=f"{config}: median of {len(smoothed)} seeds")
-        table.append(f"| **{config}, median of the seeds' curves** | {n} | {first_epoch_above(median, 0.5)} | "
-                     f"{first_epoch_above(median, 0.9)} | | |")
-    a.set(xlabel="epoch", ylabel=f"test success, {args.smooth}-epoch moving average", ylim=(-0.02, 1.02),
-          title="test success (thin: one seed)")
+        table.append(
+            f"| **{config}, median of the seeds' curves** | {n} | {first_epoch_above(median, 0.5)} | "
+            f"{first_epoch_above(median, 0.9)} | | |"
+        )
+    a.set(
+        xlabel="epoch",
+        ylabel=f"test success, {args.smooth}-epoch moving average",
+        ylim=(-0.02, 1.02),
+        title="test success (thin: one seed)",
+    )
     a.legend()
     b.set(xlabel="epoch", ylabel="mean Q (test episodes)", title="mean Q")
     fig.tight_layout()

@@ -46,14 +46,22 @@ def rows() -> list[str]:
     for folder in sorted(p for p in POLICIES.iterdir() if (p / "provenance.json").is_file()):
         prov = json.loads((folder / "provenance.json").read_text())
         t, ev = prov["train_config"], prov.get("evaluation")
-        success = (f"{100 * ev['success_rate']:.1f}% [{100 * ev['ci95'][0]:.1f}, {100 * ev['ci95'][1]:.1f}] "
-                   f"(n = {ev['n_episodes']})") if ev else "not evaluated"
+        success = (
+            (
+                f"{100 * ev['success_rate']:.1f}% [{100 * ev['ci95'][0]:.1f}, {100 * ev['ci95'][1]:.1f}] "
+                f"(n = {ev['n_episodes']})"
+            )
+            if ev
+            else "not evaluated"
+        )
         method = "none" if t["ca"] == "none" else t["ca"].upper().replace("CA", "CA_")
         run = Path(prov["source_run"])
         grid_run = f"{run.parent.name}/{run.name}"
-        out.append(f"| `{folder.name}` | {t['env_id']} | {t['zone']} | {method} | {t['seed']} | "
-                   f"{prov['epoch']} of {t['epochs']} | {t['precision']} | {success} | "
-                   f"`ka reproduce experiments/paper.toml` (run `{grid_run}`, commit `{prov['code_commit'][:12]}`) |")
+        out.append(
+            f"| `{folder.name}` | {t['env_id']} | {t['zone']} | {method} | {t['seed']} | "
+            f"{prov['epoch']} of {t['epochs']} | {t['precision']} | {success} | "
+            f"`ka reproduce experiments/paper.toml` (run `{grid_run}`, commit `{prov['code_commit'][:12]}`) |"
+        )
     return out
 
 

@@ -17,7 +17,9 @@ def _hf_cache(tmp_path_factory):
 
 def ka(*args, check=True, **kw) -> subprocess.CompletedProcess:
     """Run the real `ka` command line in a subprocess."""
-    r = subprocess.run([sys.executable, "-m", "kaoffline.cli.main", *map(str, args)], capture_output=True, text=True, **kw)
+    r = subprocess.run(
+        [sys.executable, "-m", "kaoffline.cli.main", *map(str, args)], capture_output=True, text=True, **kw
+    )
     if check and r.returncode != 0:
         raise AssertionError(f"ka {' '.join(map(str, args))} failed:\n{r.stdout}\n{r.stderr}")
     return r
@@ -33,7 +35,9 @@ def load_lerobot(root: Path):
     return LeRobotDataset("kaoffline/test", root=root)
 
 
-def tiny_dataset(root: Path, mutate=lambda episode, features: None, obs_dim: int = 25, env_id: str = "FetchPush-v4") -> None:
+def tiny_dataset(
+    root: Path, mutate=lambda episode, features: None, obs_dim: int = 25, env_id: str = "FetchPush-v4"
+) -> None:
     """A one-episode LeRobot dataset of random values (real format), after `mutate(episode, features)`."""
     import numpy as np
 
@@ -41,8 +45,10 @@ def tiny_dataset(root: Path, mutate=lambda episode, features: None, obs_dim: int
 
     features = collect_features(obs_dim)
     rng = np.random.default_rng(0)
-    episode = {k: (np.zeros((50, 1), bool) if v["dtype"] == "bool" else rng.random((50, *v["shape"])).astype(np.float32))
-               for k, v in features.items()}
+    episode = {
+        k: (np.zeros((50, 1), bool) if v["dtype"] == "bool" else rng.random((50, *v["shape"])).astype(np.float32))
+        for k, v in features.items()
+    }
     episode["next.reward"] = -np.ones((50, 1), np.float32)
     mutate(episode, features)
     LeRobotWriter(root, features, "t/x", meta={"env_id": env_id}).append([episode])

@@ -27,8 +27,10 @@ def test_describe_names_the_model_and_flags_of_proc_cpuinfo():
     assert cpu.bf16_hardware() == (path == "native")
 
 
-@pytest.mark.parametrize("env, value", [("KAOFFLINE_BF16", "software"), ("ONEDNN_MAX_CPU_ISA", "AVX2"),
-                                        ("ONEDNN_MAX_CPU_ISA", "avx512_core")])
+@pytest.mark.parametrize(
+    "env, value",
+    [("KAOFFLINE_BF16", "software"), ("ONEDNN_MAX_CPU_ISA", "AVX2"), ("ONEDNN_MAX_CPU_ISA", "avx512_core")],
+)
 def test_software_bf16_when_asked_or_when_onednn_is_capped_below_bf16(monkeypatch, env, value):
     monkeypatch.setenv(env, value)
     assert not cpu.native_bf16() and cpu.bf16_path() == "software"

@@ -15,9 +15,9 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
+from conftest import tiny_dataset
 
 import kaoffline
-from conftest import tiny_dataset
 from kaoffline.data.schema import DataError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,8 +100,11 @@ def test_episodes_frame_matches_the_parquet_columns(sample):
             assert getattr(row, f"credited_{v}") == sum(ep[f"annotation.{v}.credited"])
             lc = last(contact)
             assert na(getattr(row, f"key_minus_last_contact_{v}")) == (None if key is None or lc is None else key - lc)
-            reached = ([r == 0.0 for r in ep["next.reward"]] if v == "orig" else
-                       [math.dist(ag, final) <= 0.05 for ag in ep["next.observation.achieved_goal"]])
+            reached = (
+                [r == 0.0 for r in ep["next.reward"]]
+                if v == "orig"
+                else [math.dist(ag, final) <= 0.05 for ag in ep["next.observation.achieved_goal"]]
+            )
             assert getattr(row, f"successful_{v}") == any(reached)
             assert na(getattr(row, f"first_success_{v}")) == first(reached)
 
@@ -110,8 +113,10 @@ def test_episodes_frame_types_and_the_card_counts(sample):
     df, raw = sample
     types = df.dtypes.astype(str).to_dict()
     assert {types[c] for c in ("episode", "steps", "contact_steps", "credited_orig", "credited_final")} == {"int64"}
-    assert {types[c] for c in ("first_success", "first_contact", "last_contact", "key_action_orig",
-                               "key_minus_last_contact_final")} == {"Int64"}
+    assert {
+        types[c]
+        for c in ("first_success", "first_contact", "last_contact", "key_action_orig", "key_minus_last_contact_final")
+    } == {"Int64"}
     assert {types[c] for c in ("success", "successful_orig", "successful_final")} == {"bool"}
     assert types["goal_x"].startswith("float") and types["final_distance"].startswith("float")
     # what the dataset card says of the sample (datasets/sample-push-ca1/README.md), and what
@@ -136,7 +141,7 @@ def test_episodes_frame_types_and_the_card_counts(sample):
         zone = hand_zone(goal[0], goal[1])
         n, s = hand.get(zone, (0, 0))
         hand[zone] = (n + 1, s + int(ep["next.success"][-1]))
-    assert set(hand) == {"near", "far"}      # both zones occur: the split is not trivial
+    assert set(hand) == {"near", "far"}  # both zones occur: the split is not trivial
     per_zone = df.groupby("zone").success.agg(["count", "sum"])
     assert {z: (int(r["count"]), int(r["sum"])) for z, r in per_zone.iterrows()} == hand
 
@@ -169,22 +174,27 @@ def test_steps_frame_matches_the_stored_tables():
         ep = raw[e]
         P = ep[f"annotation.{v}.predicted_reward"]
         t_len, p = len(P), len(P[0])
-        assert len(g) == sum(min(p, t_len - t) for t in range(t_len))      # 1275 for T = p = 50
+        assert len(g) == sum(min(p, t_len - t) for t in range(t_len))  # 1275 for T = p = 50
         assert list(zip(g.t, g.i)) == [(t, i) for t in range(t_len) for i in range(t, min(t_len, t + p))]
         assert (g.j == g.i - g.t).all()
         assert g.P.tolist() == [np.float32(P[t][i - t]) for t, i in zip(g.t, g.i)]
-        hand_dp = [np.float32(P[t][i - t]) - np.float32(P[t - 1][i - t + 1]) if t >= 1 and i - t + 1 < p else 0.0
-                   for t, i in zip(g.t, g.i)]
+        hand_dp = [
+            np.float32(P[t][i - t]) - np.float32(P[t - 1][i - t + 1]) if t >= 1 and i - t + 1 < p else 0.0
+            for t, i in zip(g.t, g.i)
+        ]
         assert g.dP.tolist() == hand_dp
         final = ep["next.observation.achieved_goal"][-1]
-        success_i = ([r == 0.0 for r in ep["next.reward"]] if v == "orig" else
-                     [math.dist(ag, final) <= 0.05 for ag in ep["next.observation.achieved_goal"]])
+        success_i = (
+            [r == 0.0 for r in ep["next.reward"]]
+            if v == "orig"
+            else [math.dist(ag, final) <= 0.05 for ag in ep["next.observation.achieved_goal"]]
+        )
         assert g.drop_duplicates("i").set_index("i").success_i.tolist() == success_i
         cand = hand_candidates(P, success_i)
         assert sorted(zip(g.i[g.candidate], g.t[g.candidate])) == sorted(cand.items())
         key = first(ep[f"annotation.{v}.key_action"])
         assert set(g.t[g.key_action]) == (set() if key is None else {key})
-        if key is not None:   # the stored key action is the most nominated candidate (Fig. 6)
+        if key is not None:  # the stored key action is the most nominated candidate (Fig. 6)
             nominations = g[g.candidate].t.value_counts()
             assert nominations.max() >= 2 and key == max(t for t, n in nominations.items() if n == nominations.max())
 
@@ -206,7 +216,14 @@ T, P_LEN = 6, 4
 #   i=4: t1 0, t2 .5, t3 .125, t4 .125              -> c_4 = 2
 #   i=5: t2 0, t3 .125, t4 .125, t5 0               -> c_5 = 4 (tie: the later t)
 # nominations: t2 twice -> key action 2.
-TABLE0 = [[0, 0, 0, 0], [0, .25, .25, .25], [.25, .75, .75, .75], [1, .875, .875, .875], [1, 1, 1, 1], [1, 1, 1, 1]]
+TABLE0 = [
+    [0, 0, 0, 0],
+    [0, 0.25, 0.25, 0.25],
+    [0.25, 0.75, 0.75, 0.75],
+    [1, 0.875, 0.875, 0.875],
+    [1, 1, 1, 1],
+    [1, 1, 1, 1],
+]
 
 
 def tiny_annotated(root: Path, drop: str | None = None) -> None:
@@ -225,7 +242,7 @@ def tiny_annotated(root: Path, drop: str | None = None) -> None:
         ep = {k: np.zeros((T, *s["shape"]), np.dtype(s["dtype"])) for k, s in features.items()}
         ep["observation.desired_goal"][:] = goal
         ag = np.array([[1.0, 0.5, 0.42]] * T, np.float32)
-        ag[success_steps] = goal                          # at the goal exactly at these steps
+        ag[success_steps] = goal  # at the goal exactly at these steps
         ep["next.observation.achieved_goal"][:] = ag
         ep["next.success"][success_steps, 0] = True
         ep["next.reward"][:, 0] = -1.0
@@ -248,24 +265,50 @@ def tiny_annotated(root: Path, drop: str | None = None) -> None:
         # near goal reached at t = 1 only (not a success at the last step), contact at 4, key 0
         episode([1.20, 0.70, 0.42], [1], [4], 0, [0], 3, 0.0),
     ]
-    ann = {"strategy": "ca1", "r_s": 0.0, "r_f": -1.0, "threshold": 0.05, "horizon": P_LEN, "variants": ["orig", "final"]}
-    LeRobotWriter(root, features, "t/tiny", meta={"env_id": "FetchPush-v4", "kind": "annotated", "annotation": ann}).append(episodes)
+    ann = {
+        "strategy": "ca1",
+        "r_s": 0.0,
+        "r_f": -1.0,
+        "threshold": 0.05,
+        "horizon": P_LEN,
+        "variants": ["orig", "final"],
+    }
+    LeRobotWriter(
+        root, features, "t/tiny", meta={"env_id": "FetchPush-v4", "kind": "annotated", "annotation": ann}
+    ).append(episodes)
 
 
 def test_episodes_frame_on_hand_worked_episodes(tmp_path):
     tiny_annotated(tmp_path / "d")
     df = kaoffline.episodes_frame(tmp_path / "d").set_index("episode")
-    got = df[["success", "first_success", "first_contact", "last_contact", "contact_steps", "key_action_orig",
-              "credited_orig", "key_minus_last_contact_orig", "successful_orig", "key_action_final", "zone"]]
+    got = df[
+        [
+            "success",
+            "first_success",
+            "first_contact",
+            "last_contact",
+            "contact_steps",
+            "key_action_orig",
+            "credited_orig",
+            "key_minus_last_contact_orig",
+            "successful_orig",
+            "key_action_final",
+            "zone",
+        ]
+    ]
     assert df.first_success_orig.tolist() == [3, pd.NA, 1] and df.first_success_final.tolist() == [3, 0, 0]
-    want = [[True, 3, 1, 2, 2, 2, 3, 0, True, 5, "far"],
-            [False, None, None, None, 0, None, 0, None, False, 5, "near"],
-            [False, 1, 4, 4, 1, 0, 1, -4, True, 3, "near"]]
+    want = [
+        [True, 3, 1, 2, 2, 2, 3, 0, True, 5, "far"],
+        [False, None, None, None, 0, None, 0, None, False, 5, "near"],
+        [False, 1, 4, 4, 1, 0, 1, -4, True, 3, "near"],
+    ]
     assert [[None if x is pd.NA else x for x in r] for r in got.itertuples(index=False)] == want
     assert df.key_minus_last_contact_final.tolist() == [3, pd.NA, -1]
     # the final goal is the last next achieved goal: every episode is at it at its last step
     assert df.successful_final.all()
-    assert df.final_distance.tolist() == pytest.approx([0.0, math.dist((1.0, 0.5), (1.30, 0.60)), math.dist((1.0, 0.5), (1.2, 0.7))])
+    assert df.final_distance.tolist() == pytest.approx(
+        [0.0, math.dist((1.0, 0.5), (1.30, 0.60)), math.dist((1.0, 0.5), (1.2, 0.7))]
+    )
 
 
 def test_steps_frame_on_the_hand_worked_table(tmp_path):
@@ -298,7 +341,7 @@ def test_frames_refuse_bad_input(tmp_path):
     with pytest.raises(DataError, match=r"info\.json: no feature 'complementary_info\.contact'"):
         kaoffline.episodes_frame(tmp_path / "nocontact")
     tiny_dataset(tmp_path / "plain")
-    assert len(kaoffline.episodes_frame(tmp_path / "plain")) == 1     # not annotated: no variant columns
+    assert len(kaoffline.episodes_frame(tmp_path / "plain")) == 1  # not annotated: no variant columns
     assert not any(c.endswith(("_orig", "_final")) for c in kaoffline.episodes_frame(tmp_path / "plain").columns)
     with pytest.raises(DataError, match=r"kaoffline\.json: no 'annotation'"):
         kaoffline.steps_frame(tmp_path / "plain")
@@ -335,15 +378,28 @@ def test_eval_frame_refuses_bad_input(tmp_path):
     (d / "eval.json").write_text((src / "eval.json").read_text())
     with pytest.raises(DataError, match=r"episodes\.npz: no such file"):
         kaoffline.eval_frame(d)
-    np.savez(d / "episodes.npz", goal=np.zeros((3, 3), np.float32), success=np.zeros(3, bool),
-             final_distance=np.zeros(3, np.float32))
+    np.savez(
+        d / "episodes.npz",
+        goal=np.zeros((3, 3), np.float32),
+        success=np.zeros(3, bool),
+        final_distance=np.zeros(3, np.float32),
+    )
     with pytest.raises(DataError, match="n_episodes is 300, but episodes.npz holds 3"):
         kaoffline.eval_frame(d)
-    np.savez(d / "episodes.npz", goal=np.array([[{"x": 1}]] * 3, dtype=object), success=np.zeros(3, bool),
-             final_distance=np.zeros(3, np.float32))
+    np.savez(
+        d / "episodes.npz",
+        goal=np.array([[{"x": 1}]] * 3, dtype=object),
+        success=np.zeros(3, bool),
+        final_distance=np.zeros(3, np.float32),
+    )
     # an object array would need unpickling: refused, naming the file and the array
-    with pytest.raises(DataError, match=re.escape(f"{d / 'episodes.npz'}: array 'goal' is an object array (it would "
-                                                  "need unpickling), expected float with 2 dimension(s)")):
+    with pytest.raises(
+        DataError,
+        match=re.escape(
+            f"{d / 'episodes.npz'}: array 'goal' is an object array (it would "
+            "need unpickling), expected float with 2 dimension(s)"
+        ),
+    ):
         kaoffline.eval_frame(d)
     np.savez(d / "episodes.npz", goal=np.zeros((3, 3), np.float32), success=np.zeros(3, bool))
     with pytest.raises(DataError, match="no array 'final_distance'"):
@@ -354,19 +410,25 @@ def test_eval_frame_names_the_object_array(tmp_path):
     d = tmp_path / "e"
     d.mkdir()
     (d / "eval.json").write_text((EVALS[0] / "eval.json").read_text())
-    np.savez(d / "episodes.npz", goal=np.array([[{"x": 1}]] * 3, dtype=object), success=np.zeros(3, bool),
-             final_distance=np.zeros(3, np.float32))
+    np.savez(
+        d / "episodes.npz",
+        goal=np.array([[{"x": 1}]] * 3, dtype=object),
+        success=np.zeros(3, bool),
+        final_distance=np.zeros(3, np.float32),
+    )
     with pytest.raises(DataError) as e:
         kaoffline.eval_frame(d)
     msg = str(e.value)
     assert msg.startswith(f"{d / 'episodes.npz'}: ")
-    assert "goal" in msg.removeprefix(f"{d / 'episodes.npz'}: "), msg      # the field, not just the file
+    assert "goal" in msg.removeprefix(f"{d / 'episodes.npz'}: "), msg  # the field, not just the file
 
 
 def test_frames_are_lazy_exports_without_torch():
     assert {"episodes_frame", "steps_frame", "eval_frame"} <= set(kaoffline.__all__)
     frames = importlib.import_module("kaoffline.frames")
     assert kaoffline.episodes_frame is frames.episodes_frame and kaoffline.eval_frame is frames.eval_frame
-    code = ("import sys, kaoffline; kaoffline.episodes_frame(sys.argv[1]); kaoffline.steps_frame(sys.argv[1], episodes=[0]); "
-            "kaoffline.eval_frame(sys.argv[2]); assert 'torch' not in sys.modules, 'torch imported'")
+    code = (
+        "import sys, kaoffline; kaoffline.episodes_frame(sys.argv[1]); kaoffline.steps_frame(sys.argv[1], episodes=[0]); "
+        "kaoffline.eval_frame(sys.argv[2]); assert 'torch' not in sys.modules, 'torch imported'"
+    )
     subprocess.run([sys.executable, "-c", code, str(SAMPLE), str(EVALS[0])], check=True)

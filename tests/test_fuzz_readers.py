@@ -46,20 +46,50 @@ from typing import NamedTuple
 
 import numpy as np
 import pytest
-
 from conftest import tree_bytes
 from hypothesis import HealthCheck, Phase, event, example, given, settings
 from hypothesis import strategies as st
 
 ENV = "FetchPush-v4"
-POLICY = ["--env", ENV, "--dataset", "ann", "--predictor", "pred", "--ca", "ca1", "--her", "final", "--epochs", "1",
-          "--cycles", "1", "--test-episodes", "1", "--batches", "2", "--batch-size", "16", "--episodes-per-worker", "1",
-          "--buffer-size", "2000", "--rollout-procs", "1", "--no-progress"]
+POLICY = [
+    "--env",
+    ENV,
+    "--dataset",
+    "ann",
+    "--predictor",
+    "pred",
+    "--ca",
+    "ca1",
+    "--her",
+    "final",
+    "--epochs",
+    "1",
+    "--cycles",
+    "1",
+    "--test-episodes",
+    "1",
+    "--batches",
+    "2",
+    "--batch-size",
+    "16",
+    "--episodes-per-worker",
+    "1",
+    "--buffer-size",
+    "2000",
+    "--rollout-procs",
+    "1",
+    "--no-progress",
+]
 # name: (argv, output under out/ or None for `ka info`, which writes nothing)
 COMMANDS = {
-    "annotate": (["annotate", "--dataset", "ann", "--predictor", "pred", "--strategy", "ca1", "--out", "out/ann"], "ann"),
-    "annotate-mcap": (["annotate", "--dataset", "rec.mcap", "--predictor", "pred", "--strategy", "ca1",
-                       "--out", "out/ann-mcap"], "ann-mcap"),
+    "annotate": (
+        ["annotate", "--dataset", "ann", "--predictor", "pred", "--strategy", "ca1", "--out", "out/ann"],
+        "ann",
+    ),
+    "annotate-mcap": (
+        ["annotate", "--dataset", "rec.mcap", "--predictor", "pred", "--strategy", "ca1", "--out", "out/ann-mcap"],
+        "ann-mcap",
+    ),
     "train": (["train", "policy", "--out", "out/run", *POLICY], "run"),
     "eval": (["eval", "--policy", "run", "--env", ENV, "--episodes", "2", "--out", "out/ev", "--no-progress"], "ev"),
     "to-mcap": (["convert", "ann", "out/rec.mcap"], "rec.mcap"),
@@ -67,16 +97,37 @@ COMMANDS = {
     **{f"info-{x}": (["info", x], None) for x in ("ann", "pred", "run", "ev", "rec.mcap")},
 }
 # the commands that read each input
-READERS = {"ann": ["annotate", "train", "to-mcap", "info-ann"], "pred": ["annotate", "train", "info-pred"],
-           "run": ["eval", "info-run"], "rec.mcap": ["from-mcap", "annotate-mcap", "info-rec.mcap"], "ev": ["info-ev"]}
+READERS = {
+    "ann": ["annotate", "train", "to-mcap", "info-ann"],
+    "pred": ["annotate", "train", "info-pred"],
+    "run": ["eval", "info-run"],
+    "rec.mcap": ["from-mcap", "annotate-mcap", "info-rec.mcap"],
+    "ev": ["info-ev"],
+}
 FILES = [
-    "ann/README.md", "ann/meta/info.json", "ann/meta/stats.json", "ann/meta/kaoffline.json", "ann/meta/tasks.parquet",
-    "ann/meta/episodes/chunk-000/file-000.parquet", "ann/data/chunk-000/file-000.parquet",
-    "pred/config.json", "pred/metrics.json", "pred/model.safetensors",
-    "run/config.json", "run/progress.csv", "run/cpus.json", "run/checkpoints/best/config.json", "run/checkpoints/best/policy.safetensors",
-    "run/checkpoints/last/config.json", "run/checkpoints/last/policy.safetensors", "run/checkpoints/last/trainer.json",
-    "run/checkpoints/last/trainer.safetensors", "run/checkpoints/replay/0000000000-0000000005.npz",
-    "rec.mcap", "ev/eval.json", "ev/episodes.npz",
+    "ann/README.md",
+    "ann/meta/info.json",
+    "ann/meta/stats.json",
+    "ann/meta/kaoffline.json",
+    "ann/meta/tasks.parquet",
+    "ann/meta/episodes/chunk-000/file-000.parquet",
+    "ann/data/chunk-000/file-000.parquet",
+    "pred/config.json",
+    "pred/metrics.json",
+    "pred/model.safetensors",
+    "run/config.json",
+    "run/progress.csv",
+    "run/cpus.json",
+    "run/checkpoints/best/config.json",
+    "run/checkpoints/best/policy.safetensors",
+    "run/checkpoints/last/config.json",
+    "run/checkpoints/last/policy.safetensors",
+    "run/checkpoints/last/trainer.json",
+    "run/checkpoints/last/trainer.safetensors",
+    "run/checkpoints/replay/0000000000-0000000005.npz",
+    "rec.mcap",
+    "ev/eval.json",
+    "ev/episodes.npz",
 ]
 BINARY = (".parquet", ".safetensors", ".npz", ".mcap")
 # files a valid input may lack, so that deleting one leaves a different valid input: progress.csv (a run
@@ -88,14 +139,16 @@ REPLACEMENTS = ["x", 7, 0.5, None, True, [], {}, [1, "x"]]
 
 
 class Damage(NamedTuple):
-    file: str             # one of FILES
-    kind: str             # truncate | flip | delete | swap | replace
+    file: str  # one of FILES
+    kind: str  # truncate | flip | delete | swap | replace
     where: float | tuple  # [0, 1): the byte (truncate, flip) or the JSON value (swap) as a fraction; or a value's path
-    pick: int             # 1..255: the XOR mask of a flip, the replacement of a swap or replace (an index)
+    pick: int  # 1..255: the XOR mask of a flip, the replacement of a swap or replace (an index)
 
 
 def _json_kind(v) -> str:
-    return {bool: "bool", type(None): "null", int: "int", float: "float", str: "str", list: "list", dict: "dict"}[type(v)]
+    return {bool: "bool", type(None): "null", int: "int", float: "float", str: "str", list: "list", dict: "dict"}[
+        type(v)
+    ]
 
 
 def _swaps_for(old) -> list:
@@ -134,8 +187,12 @@ def replaced(obj, path, old, new):
 
 def spares_of(suffix: str, spares: Path, inputs: Path, exclude: str) -> list[bytes]:
     """What a binary file may be replaced by: junk, junk behind the format's magic, another file of its kind."""
-    magic = {".parquet": b"PAR1", ".mcap": b"\x89MCAP0\r\n", ".npz": b"PK\x03\x04",
-             ".safetensors": b"\x08\x00\x00\x00\x00\x00\x00\x00{}"}
+    magic = {
+        ".parquet": b"PAR1",
+        ".mcap": b"\x89MCAP0\r\n",
+        ".npz": b"PK\x03\x04",
+        ".safetensors": b"\x08\x00\x00\x00\x00\x00\x00\x00{}",
+    }
     junk = [b"junk" * 300, magic[suffix] + b"junk" * 300 + (b"PAR1" if suffix == ".parquet" else b"")]
     others = [p for root in (spares, inputs) for p in sorted(root.rglob(f"*{suffix}")) if p != inputs / exclude]
     return junk + [p.read_bytes() for p in others]
@@ -146,10 +203,10 @@ def apply(root: Path, d: Damage, spares: Path) -> tuple | None:
     p = root / d.file
     data = p.read_bytes()
     if d.kind == "truncate":
-        p.write_bytes(data[:int(d.where * len(data))])
+        p.write_bytes(data[: int(d.where * len(data))])
     elif d.kind == "flip":
         i = int(d.where * len(data))
-        p.write_bytes(data[:i] + bytes([data[i] ^ d.pick]) + data[i + 1:])
+        p.write_bytes(data[:i] + bytes([data[i] ^ d.pick]) + data[i + 1 :])
     elif d.kind == "delete":
         p.unlink()
     elif d.kind == "swap":
@@ -168,11 +225,16 @@ def apply(root: Path, d: Damage, spares: Path) -> tuple | None:
 
 @st.composite
 def damages(draw) -> Damage:
-    group = draw(st.sampled_from(list(READERS)))   # each input as often, whatever its number of files
+    group = draw(st.sampled_from(list(READERS)))  # each input as often, whatever its number of files
     file = draw(st.sampled_from([f for f in FILES if f.split("/")[0] == group]))
-    kinds = ["truncate", "flip", "delete"] + (["swap"] if file.endswith(".json") else []) + \
-        (["replace"] if file.endswith(BINARY) else [])
-    return Damage(file, draw(st.sampled_from(kinds)), draw(st.floats(0, 1, exclude_max=True)), draw(st.integers(1, 255)))
+    kinds = (
+        ["truncate", "flip", "delete"]
+        + (["swap"] if file.endswith(".json") else [])
+        + (["replace"] if file.endswith(BINARY) else [])
+    )
+    return Damage(
+        file, draw(st.sampled_from(kinds)), draw(st.floats(0, 1, exclude_max=True)), draw(st.integers(1, 255))
+    )
 
 
 # -- what a file holds, read by the format's own reader (never by kaoffline) -----------------------
@@ -251,13 +313,13 @@ def output_files(root: Path) -> dict[str, bytes]:
                 if isinstance(entry, dict) and key in entry:
                     entry[key] = None
             files[name] = json.dumps(meta, indent=2).encode()
-        elif name == "README.md":   # the card shows the two sha256 prefixes
+        elif name == "README.md":  # the card shows the two sha256 prefixes
             files[name] = re.sub(rb"`[0-9a-f]{16}\.\.\.`", b"`sha256`", data)
     return files
 
 
 def normal_stdout(text: str) -> str:
-    return re.sub(r"\b\d+ s\b", "N s", text)   # `ka train policy`'s epoch line shows its wall time
+    return re.sub(r"\b\d+ s\b", "N s", text)  # `ka train policy`'s epoch line shows its wall time
 
 
 def carries_swap(name: str, got: bytes, want: bytes, swap: tuple) -> bool:
@@ -300,7 +362,7 @@ def run_ka(argv: list[str], capfd=None) -> tuple[int, str, str]:
             stack.enter_context(contextlib.redirect_stderr(cap.err))
         try:
             rc = main(list(argv))
-        except BaseException as e:   # an escaping exception is a traceback on the command line
+        except BaseException as e:  # an escaping exception is a traceback on the command line
             out, err = cap.readouterr()
             pytest.fail(f"ka {' '.join(argv)} raised {type(e).__name__}: {e}\n{traceback.format_exc()}\n{err[-2000:]}")
     out, err = cap.readouterr()
@@ -334,7 +396,7 @@ NOT_A_KIND = "not a kaoffline dataset, MCAP recording, run directory, predictor 
 
 
 def command_name(argv: list[str]) -> str:
-    return " ".join(argv[:2] if argv[0] == "train" else argv[:1])   # `ka train policy`, `ka annotate`, ...
+    return " ".join(argv[:2] if argv[0] == "train" else argv[:1])  # `ka train policy`, `ka annotate`, ...
 
 
 def _standalone(token: str, line: str) -> bool:
@@ -367,7 +429,7 @@ def names_the_damage(d: Damage, argv: list[str], line: str, root: Path, src: Pat
     if _standalone(d.file, line):
         return True
     parts = inner.split("/") if inner else []
-    first = line.split(": error: ", 1)[1].split(":")[0].split("/")[0]   # the input the line starts with
+    first = line.split(": error: ", 1)[1].split(":")[0].split("/")[0]  # the input the line starts with
     if first == top or f" {top}/" in line:
         if any(_standalone("/".join(parts[i:]), line) for i in range(len(parts))):
             return True
@@ -390,11 +452,11 @@ def names_the_damage(d: Damage, argv: list[str], line: str, root: Path, src: Pat
 
 # -- the inputs -------------------------------------------------------------------------------------
 class Inputs(NamedTuple):
-    src: Path     # the undamaged inputs
+    src: Path  # the undamaged inputs
     spares: Path  # files that replace the inputs' own: another dataset, an MCAP file of something else
-    want: dict    # {command: (stdout, output files)} of the undamaged runs
+    want: dict  # {command: (stdout, output files)} of the undamaged runs
 
-    def __repr__(self) -> str:   # hypothesis shows the arguments of a failing example
+    def __repr__(self) -> str:  # hypothesis shows the arguments of a failing example
         return f"Inputs({self.src})"
 
 
@@ -406,13 +468,27 @@ def inputs(tmp_path_factory):
     src.mkdir()
     spares.mkdir()
     with contextlib.chdir(src):
-        for argv in (["collect", "--env", ENV, "--policy", "scripted", "--episodes", "4", "--seed", "0", "--out", "ds",
-                      "--no-progress"],
-                     ["train", "predictor", "--dataset", "ds", "--out", "pred", "--epochs", "1", "--no-progress"],
-                     ["annotate", "--dataset", "ds", "--predictor", "pred", "--strategy", "ca1", "--out", "ann"],
-                     ["train", "policy", "--out", "run", *POLICY],
-                     ["eval", "--policy", "run", "--env", ENV, "--episodes", "2", "--out", "ev", "--no-progress"],
-                     ["convert", "ann", "rec.mcap"]):
+        for argv in (
+            [
+                "collect",
+                "--env",
+                ENV,
+                "--policy",
+                "scripted",
+                "--episodes",
+                "4",
+                "--seed",
+                "0",
+                "--out",
+                "ds",
+                "--no-progress",
+            ],
+            ["train", "predictor", "--dataset", "ds", "--out", "pred", "--epochs", "1", "--no-progress"],
+            ["annotate", "--dataset", "ds", "--predictor", "pred", "--strategy", "ca1", "--out", "ann"],
+            ["train", "policy", "--out", "run", *POLICY],
+            ["eval", "--policy", "run", "--env", ENV, "--episodes", "2", "--out", "ev", "--no-progress"],
+            ["convert", "ann", "rec.mcap"],
+        ):
             rc, out, err = run_ka(argv)
             assert rc == 0, err
     # another dataset's files (the collected one: no annotation columns) replace some of the inputs', and
@@ -420,7 +496,7 @@ def inputs(tmp_path_factory):
     shutil.move(src / "ds", spares / "ds")
     foreign_mcap(spares / "foreign.mcap")
     for png in src.rglob("*.png"):
-        png.unlink()   # plots are only written
+        png.unlink()  # plots are only written
     assert sorted(k for k in tree_bytes(src)) == sorted(FILES)
     shutil.copytree(src, ref)
     (ref / "out").mkdir()
@@ -446,8 +522,9 @@ def check(inputs, capfd, d: Damage) -> list[str]:
         (root / "out").mkdir()
         swap = apply(root, d, spares)
         content = decoded(root / d.file) if d.kind in ("flip", "truncate") else None
-        other_content = (content is not None and content != decoded(src / d.file)) or \
-            (d.kind == "delete" and d.file in OPTIONAL)
+        other_content = (content is not None and content != decoded(src / d.file)) or (
+            d.kind == "delete" and d.file in OPTIONAL
+        )
         before = snapshot(root)
         outcomes = []
         group = d.file.split("/")[0]
@@ -464,21 +541,26 @@ def check(inputs, capfd, d: Damage) -> list[str]:
                 lines = [line for line in err.splitlines() if line.strip()]
                 assert len(lines) == 1, f"{what}: {len(lines)} lines on stderr:\n{err}"
                 assert lines[0].startswith(f"ka {command_name(argv)}: error: "), f"{what}: {lines[0]}"
-                assert names_the_damage(d, argv, lines[0], root, src), f"{what}: the line does not name {d.file}: {lines[0]}"
+                assert names_the_damage(d, argv, lines[0], root, src), (
+                    f"{what}: the line does not name {d.file}: {lines[0]}"
+                )
                 assert left == [], f"{what}: exit 2 left {left}"
                 continue
             assert rc == 0, f"{what}: exit {rc}\n{err}"
             assert left == ([output] if output else []), f"{what}: left {left}"
             want_out, want_files = want[name]
             got_files = output_files(root / "out" / output) if output else None
-            if other_content:   # a different valid input: any output, as long as it is whole
+            if other_content:  # a different valid input: any output, as long as it is whole
                 pass
             elif normal_stdout(out) != want_out:
                 pytest.fail(f"{what}: exit 0 with another stdout:\n{out}\n--- undamaged:\n{want_out}")
-            elif got_files != want_files:   # only where the damage is carried as it is
+            elif got_files != want_files:  # only where the damage is carried as it is
                 differ = sorted(k for k in set(got_files) | set(want_files) if got_files.get(k) != want_files.get(k))
-                carried = swap is not None and set(got_files) == set(want_files) and all(
-                    carries_swap(k, got_files[k], want_files[k], swap) for k in differ)
+                carried = (
+                    swap is not None
+                    and set(got_files) == set(want_files)
+                    and all(carries_swap(k, got_files[k], want_files[k], swap) for k in differ)
+                )
                 assert carried, f"{what}: exit 0 with other output files {differ}"
             if output:
                 p = root / "out" / output
@@ -488,20 +570,25 @@ def check(inputs, capfd, d: Damage) -> list[str]:
 
 # no shrinking: an example runs several commands, and a failure names its damage whole; capfd is read
 # afresh by each command, so its function scope is what an example needs
-SETTINGS = dict(deadline=None, derandomize=True, database=None, phases=(Phase.explicit, Phase.generate),
-                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+SETTINGS = dict(
+    deadline=None,
+    derandomize=True,
+    database=None,
+    phases=(Phase.explicit, Phase.generate),
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
 
 # the damages that showed a bug (fixed), kept as examples; then hypothesis' own
 FOUND = [
-    Damage("run/checkpoints/best/policy.safetensors", "delete", 0.0, 1),   # eval took checkpoints/last instead
-    Damage("run/progress.csv", "truncate", 0.3, 1),   # cut in its header: `ka info` showed no epochs
-    Damage("run/config.json", "swap", ("workers",), 4),   # `ka info` showed workers []
-    Damage("run/config.json", "delete", 0.0, 1),   # `ka info` showed a run of None
-    Damage("ann/meta/kaoffline.json", "swap", ("distance_threshold",), 2),   # annotate's card: "threshold True m"
+    Damage("run/checkpoints/best/policy.safetensors", "delete", 0.0, 1),  # eval took checkpoints/last instead
+    Damage("run/progress.csv", "truncate", 0.3, 1),  # cut in its header: `ka info` showed no epochs
+    Damage("run/config.json", "swap", ("workers",), 4),  # `ka info` showed workers []
+    Damage("run/config.json", "delete", 0.0, 1),  # `ka info` showed a run of None
+    Damage("ann/meta/kaoffline.json", "swap", ("distance_threshold",), 2),  # annotate's card: "threshold True m"
     # `ka info`: a traceback (a string formatted as a percentage)
     Damage("ann/meta/kaoffline.json", "swap", ("annotation", "summary", "orig", "key_action_accuracy", "accuracy"), 0),
-    Damage("rec.mcap", "flip", 0.6, 1),   # a flipped byte in a chunk: convert wrote other values
+    Damage("rec.mcap", "flip", 0.6, 1),  # a flipped byte in a chunk: convert wrote other values
 ]
 
 
@@ -516,7 +603,7 @@ def found(test):
 @given(d=damages())
 def test_a_damaged_input_is_refused_in_one_line_or_unused(inputs, capfd, d):
     for outcome in check(inputs, capfd, d):
-        event(outcome)   # --hypothesis-show-statistics: how often each command refused or used a damage
+        event(outcome)  # --hypothesis-show-statistics: how often each command refused or used a damage
 
 
 @pytest.mark.slow

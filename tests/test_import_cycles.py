@@ -15,14 +15,22 @@ PACKAGES = {"kaoffline": ROOT / "kaoffline", "kaoffline.cli": ROOT / "cli"}
 # The layers, earliest first: a module may import its own layer and earlier ones. A module's
 # layer is that of its name under kaoffline (kaoffline.data.schema: "data").
 LAYERS: list[tuple[str, ...]] = [
-    ("errors", "settings", "cpu", "subnormals", "plotting"),   # import no stage (settings: errors)
+    ("errors", "settings", "cpu", "subnormals", "plotting"),  # import no stage (settings: errors)
     ("envs",),
-    ("data", "locks"),   # locks' refusals are DataErrors, and data.convert takes a lock
-    ("credit",), ("policies",), ("predictor",), ("collect",), ("annotate",), ("rl",), ("render",), ("evaluate",),
-    ("frames",), ("reproduce",),
-    ("cli",),            # the `ka` commands, after every stage
+    ("data", "locks"),  # locks' refusals are DataErrors, and data.convert takes a lock
+    ("credit",),
+    ("policies",),
+    ("predictor",),
+    ("collect",),
+    ("annotate",),
+    ("rl",),
+    ("render",),
+    ("evaluate",),
+    ("frames",),
+    ("reproduce",),
+    ("cli",),  # the `ka` commands, after every stage
 ]
-STAGES = tuple(names[0] for names in LAYERS[1:-1])   # kaoffline/__init__.py's list, in its order
+STAGES = tuple(names[0] for names in LAYERS[1:-1])  # kaoffline/__init__.py's list, in its order
 # (importer, imported) -> why: upward edges kept on purpose; none today
 EXCEPTIONS: dict[tuple[str, str], str] = {}
 
@@ -82,7 +90,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
         stack.append(node)
         for nxt in sorted(graph[node]):
             if colour[nxt] == 1:
-                return stack[stack.index(nxt):] + [nxt]
+                return stack[stack.index(nxt) :] + [nxt]
             if colour[nxt] == 0 and (cycle := visit(nxt)):
                 return cycle
         stack.pop()
@@ -111,14 +119,19 @@ def layer_of(module: str, index: dict[str, int]) -> int | None:
     return index.get(parts[1]) if len(parts) > 1 else None
 
 
-def upward_imports(graph: dict[str, set[str]], layers: list[tuple[str, ...]],
-                   exceptions=frozenset()) -> tuple[list[tuple[str, str]], list[str]]:
+def upward_imports(
+    graph: dict[str, set[str]], layers: list[tuple[str, ...]], exceptions=frozenset()
+) -> tuple[list[tuple[str, str]], list[str]]:
     """(edges from a layer to a later one, but `exceptions`; the modules in no layer)."""
     index = layer_index(layers)
     layer = {m: layer_of(m, index) for m in {*graph, *(b for targets in graph.values() for b in targets)}}
     unplaced = sorted(m for m in graph if m != "kaoffline" and layer[m] is None)
-    upward = sorted((a, b) for a, targets in graph.items() for b in targets
-                    if None not in (layer[a], layer[b]) and layer[b] > layer[a] and (a, b) not in exceptions)
+    upward = sorted(
+        (a, b)
+        for a, targets in graph.items()
+        for b in targets
+        if None not in (layer[a], layer[b]) and layer[b] > layer[a] and (a, b) not in exceptions
+    )
     return upward, unplaced
 
 
@@ -151,13 +164,15 @@ def test_no_import_cycle_inside_kaoffline():
 def test_checker_reports_a_planted_upward_import():
     # envs is before data: envs.replay importing data.schema is upward, the reverse is allowed,
     # and imports inside one layer (data.convert -> locks) or into the foundation are allowed
-    graph = {"kaoffline.envs.replay": {"kaoffline.data.schema", "kaoffline.envs.fetch"},
-             "kaoffline.envs.fetch": {"kaoffline.errors"},
-             "kaoffline.data.schema": {"kaoffline.errors"},
-             "kaoffline.data.convert": {"kaoffline.locks", "kaoffline.envs.fetch"},
-             "kaoffline.locks": {"kaoffline.data.schema"},
-             "kaoffline.errors": set(),
-             "kaoffline.newthing": set()}
+    graph = {
+        "kaoffline.envs.replay": {"kaoffline.data.schema", "kaoffline.envs.fetch"},
+        "kaoffline.envs.fetch": {"kaoffline.errors"},
+        "kaoffline.data.schema": {"kaoffline.errors"},
+        "kaoffline.data.convert": {"kaoffline.locks", "kaoffline.envs.fetch"},
+        "kaoffline.locks": {"kaoffline.data.schema"},
+        "kaoffline.errors": set(),
+        "kaoffline.newthing": set(),
+    }
     upward, unplaced = upward_imports(graph, LAYERS)
     assert upward == [("kaoffline.envs.replay", "kaoffline.data.schema")] and unplaced == ["kaoffline.newthing"]
     edge = ("kaoffline.envs.replay", "kaoffline.data.schema")
@@ -178,5 +193,6 @@ def test_every_import_goes_to_the_same_or_an_earlier_layer():
     assert set(EXCEPTIONS) <= {(a, b) for a, targets in graph.items() for b in targets}, "a stale exception"
     upward, unplaced = upward_imports(graph, LAYERS, set(EXCEPTIONS))
     assert not unplaced, f"modules in no layer of LAYERS: {unplaced}"
-    assert not upward, "imports of a later layer (kaoffline/__init__.py's order): " + \
-        ", ".join(f"{a} -> {b}" for a, b in upward)
+    assert not upward, "imports of a later layer (kaoffline/__init__.py's order): " + ", ".join(
+        f"{a} -> {b}" for a, b in upward
+    )

@@ -13,7 +13,9 @@ PATH = re.compile("|".join(rf"(?<![\w.~$/-]){re.escape(m)}" for m in sorted(set(
 
 
 def test_no_tracked_file_names_an_absolute_machine_path():
-    files = subprocess.run(["git", "-C", str(ROOT), "ls-files"], capture_output=True, text=True, check=True).stdout.split()
+    files = subprocess.run(
+        ["git", "-C", str(ROOT), "ls-files"], capture_output=True, text=True, check=True
+    ).stdout.split()
     hits = []
     for name in files:
         if name == "uv.lock" or name.endswith((".png", ".gif", ".mp4", ".npz", ".safetensors", ".parquet", ".mcap")):
@@ -30,4 +32,6 @@ def test_no_tracked_file_names_an_absolute_machine_path():
 
 def test_the_pattern_finds_a_machine_path():
     assert PATH.search('"out": "/work/grid/paper/push/ca1-s0"') and PATH.search("--out /tmp/x")
-    assert not PATH.search("--grid ../grid/paper") and not PATH.search("/proc/cpuinfo") and not PATH.search("$OUT/work/x")
+    assert (
+        not PATH.search("--grid ../grid/paper") and not PATH.search("/proc/cpuinfo") and not PATH.search("$OUT/work/x")
+    )

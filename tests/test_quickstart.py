@@ -11,8 +11,16 @@ ROOT = Path(__file__).resolve().parent.parent
 
 @pytest.mark.slow
 def test_quickstart_runs_the_whole_pipeline(tmp_path):
-    env = {**os.environ, "KA_SKIP_INSTALL": "1", "OUT": str(tmp_path / "qs"), "EPISODES": "8", "PRED_EPOCHS": "1",
-           "RL_EPOCHS": "1", "CYCLES": "2", "EVAL_EPISODES": "10"}
+    env = {
+        **os.environ,
+        "KA_SKIP_INSTALL": "1",
+        "OUT": str(tmp_path / "qs"),
+        "EPISODES": "8",
+        "PRED_EPOCHS": "1",
+        "RL_EPOCHS": "1",
+        "CYCLES": "2",
+        "EVAL_EPISODES": "10",
+    }
     r = subprocess.run(["bash", str(ROOT / "scripts/quickstart.sh")], env=env, capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr[-3000:]
     report = (tmp_path / "qs/report/report.md").read_text()

@@ -7,9 +7,16 @@ modules here (`continuations`, the decisive-step search) do not need.
 import importlib
 
 _WHERE = {
-    "STRATEGIES": "core", "VARIANTS": "core", "AnnotateConfig": "core", "annotate_episodes": "core",
-    "annotation_features": "core", "key_action_accuracy": "core",
-    "DecisiveConfig": "decisive", "DecisiveError": "decisive", "decisive_accuracy": "decisive", "find_decisive": "decisive",
+    "STRATEGIES": "core",
+    "VARIANTS": "core",
+    "AnnotateConfig": "core",
+    "annotate_episodes": "core",
+    "annotation_features": "core",
+    "key_action_accuracy": "core",
+    "DecisiveConfig": "decisive",
+    "DecisiveError": "decisive",
+    "decisive_accuracy": "decisive",
+    "find_decisive": "decisive",
     "annotate_dataset": "run",
 }
 

@@ -40,9 +40,9 @@ SEARCHES = ("scan", "first", "bisect")
 # when left alone). The test suite and `bench/decisive.py --study` check the early outcome
 # against the full rollout's.
 SETTLE_STEPS = 2
-LIFT_M = 5e-4           # m a step up or down: the object tips, is lifted or falls (a wobbling puck: ~1e-4)
-REST_HEIGHT_M = 5e-4    # m from the height at reset: the object lies on a face, not on an edge
-GRIPPER_REST_M = 1e-4   # m a step: a held gripper drifts ~1e-5 (it can then give the object no speed)
+LIFT_M = 5e-4  # m a step up or down: the object tips, is lifted or falls (a wobbling puck: ~1e-4)
+REST_HEIGHT_M = 5e-4  # m from the height at reset: the object lies on a face, not on an edge
+GRIPPER_REST_M = 1e-4  # m a step: a held gripper drifts ~1e-5 (it can then give the object no speed)
 SAFETY = 1.25
 GAP_MARGIN_M = 5e-3
 RADIUS_MARGIN_M = 1e-3
@@ -66,8 +66,14 @@ def rest_height(env: FetchEnv) -> float:
     return float(env.sim.initial_qpos[m.jnt_qposadr[mj.mj_name2id(m, mj.mjtObj.mjOBJ_JOINT, "object0:joint")] + 2])
 
 
-def settled(env: FetchEnv, objects: list[np.ndarray], grippers: list[np.ndarray], gaps: list[float],
-            remaining: int, rest_z: float) -> bool:
+def settled(
+    env: FetchEnv,
+    objects: list[np.ndarray],
+    grippers: list[np.ndarray],
+    gaps: list[float],
+    remaining: int,
+    rest_z: float,
+) -> bool:
     """Whether a continuation's outcome can no longer change (the constants above): object and
     gripper positions and the gripper-object gap (`_gap`) after each step so far, newest last;
     `remaining` steps to go; `rest_z`: `rest_height(env)`."""
@@ -87,8 +93,9 @@ def settled(env: FetchEnv, objects: list[np.ndarray], grippers: list[np.ndarray]
     return not env._gripper_touches_object()
 
 
-def continuation_success(env: FetchEnv, state: np.ndarray, elapsed: int, kind: str,
-                         horizon: int = EPISODE_LENGTH, early_exit: bool = True) -> tuple[bool, int]:
+def continuation_success(
+    env: FetchEnv, state: np.ndarray, elapsed: int, kind: str, horizon: int = EPISODE_LENGTH, early_exit: bool = True
+) -> tuple[bool, int]:
     """Restore `state` (after step `elapsed`), apply continuation `kind` up to step `horizon`;
     (success at the last step, steps simulated). With `early_exit` the rollout stops once
     `settled`, with the outcome the object's position then gives."""
@@ -128,14 +135,22 @@ class Continuations:
     """The outcomes of one null continuation from the steps of one episode."""
 
     kind: str
-    success_after: np.ndarray   # (T,) int8: 1 success, 0 failure, -1 not evaluated
-    step: int | None            # the search's decisive step (the earliest success; see `success_after`)
-    steps: int                  # env steps the continuations simulated (the replay not counted)
+    success_after: np.ndarray  # (T,) int8: 1 success, 0 failure, -1 not evaluated
+    step: int | None  # the search's decisive step (the earliest success; see `success_after`)
+    steps: int  # env steps the continuations simulated (the replay not counted)
 
 
-def success_after(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray, final_success: bool,
-                  kinds=tuple(CONTINUATIONS), search: str = "first", early_exit: bool = True,
-                  goal: np.ndarray | None = None, states: ReplayedStates | None = None) -> dict[str, Continuations]:
+def success_after(
+    env: FetchEnv,
+    initial_state: np.ndarray,
+    actions: np.ndarray,
+    final_success: bool,
+    kinds=tuple(CONTINUATIONS),
+    search: str = "first",
+    early_exit: bool = True,
+    goal: np.ndarray | None = None,
+    states: ReplayedStates | None = None,
+) -> dict[str, Continuations]:
     """For each null continuation kind: whether a_0..a_t then the continuation ends in success,
     for t in 0..T-1 (t = T-1 has no continuation: the recorded `final_success`).
 
@@ -189,5 +204,13 @@ def success_after(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray,
     return out
 
 
-__all__ = ["CONTINUATIONS", "SEARCHES", "Continuations", "continuation_success", "object_travel_bound", "rest_height",
-           "settled", "success_after"]
+__all__ = [
+    "CONTINUATIONS",
+    "SEARCHES",
+    "Continuations",
+    "continuation_success",
+    "object_travel_bound",
+    "rest_height",
+    "settled",
+    "success_after",
+]

@@ -11,7 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from kaoffline.credit import CREDITING_STRATEGIES, VARIANTS, CreditConfig, assign, credit_episodes, variant_goals_and_rewards
+from kaoffline.credit import (
+    CREDITING_STRATEGIES,
+    VARIANTS,
+    CreditConfig,
+    assign,
+    credit_episodes,
+    variant_goals_and_rewards,
+)
 from kaoffline.envs import contact_bounds
 
 # the names this module has always exported: the strategies `ka annotate` offers (read from the
@@ -19,8 +26,16 @@ from kaoffline.envs import contact_bounds
 STRATEGIES = CREDITING_STRATEGIES
 AnnotateConfig = CreditConfig
 
-__all__ = ["STRATEGIES", "VARIANTS", "AnnotateConfig", "annotate_episodes", "annotation_features", "assign",
-           "key_action_accuracy", "variant_goals_and_rewards"]
+__all__ = [
+    "STRATEGIES",
+    "VARIANTS",
+    "AnnotateConfig",
+    "annotate_episodes",
+    "annotation_features",
+    "assign",
+    "key_action_accuracy",
+    "variant_goals_and_rewards",
+]
 
 
 def annotation_features(horizon: int, decisive: bool = False) -> dict[str, dict]:
@@ -35,8 +50,9 @@ def annotation_features(horizon: int, decisive: bool = False) -> dict[str, dict]
     return feats
 
 
-def annotate_episodes(ep: dict[str, np.ndarray], predict_tables, cfg: CreditConfig,
-                      decisive: dict[str, np.ndarray] | None = None) -> tuple[dict[str, np.ndarray], dict]:
+def annotate_episodes(
+    ep: dict[str, np.ndarray], predict_tables, cfg: CreditConfig, decisive: dict[str, np.ndarray] | None = None
+) -> tuple[dict[str, np.ndarray], dict]:
     """Annotation columns (E, T, ...) for (E, T, ...) episode arrays, and a per-variant summary.
 
     `predict_tables(states, goals, actions) -> (E, T, p)` is the frozen predictor; `decisive[v]`
@@ -53,9 +69,14 @@ def annotate_episodes(ep: dict[str, np.ndarray], predict_tables, cfg: CreditConf
         out[f"annotation.{v}.reward"] = c["rewards"][..., None]
         if decisive is not None:
             out[f"annotation.{v}.decisive"] = (t == decisive[v][:, None])[..., None]
-        summary[v] = {"successful_episodes": int(c["successful"].sum()), "key_actions": int((keys >= 0).sum()),
-                      "keys": keys, "detected": c["detected"], "successful": c["successful"],
-                      "successful_from_start": c["r01"][:, 0] == 1}
+        summary[v] = {
+            "successful_episodes": int(c["successful"].sum()),
+            "key_actions": int((keys >= 0).sum()),
+            "keys": keys,
+            "detected": c["detected"],
+            "successful": c["successful"],
+            "successful_from_start": c["r01"][:, 0] == 1,
+        }
     return out, summary
 
 
@@ -68,7 +89,12 @@ def key_action_accuracy(keys: np.ndarray, contact: np.ndarray, successful: np.nd
     hit = eligible & (keys >= 0) & (np.abs(keys - last) <= tolerance)
     in_span = eligible & (keys >= first - tolerance) & (keys <= last + tolerance)
     n = int(eligible.sum())
-    return {"episodes": n, "within_tolerance": int(hit.sum()), "accuracy": (hit.sum() / n) if n else None,
-            "tolerance_steps": tolerance,
-            # pushes touch the object over several steps: also report keys inside the contact span
-            "within_contact_span": int(in_span.sum()), "span_accuracy": (in_span.sum() / n) if n else None}
+    return {
+        "episodes": n,
+        "within_tolerance": int(hit.sum()),
+        "accuracy": (hit.sum() / n) if n else None,
+        "tolerance_steps": tolerance,
+        # pushes touch the object over several steps: also report keys inside the contact span
+        "within_contact_span": int(in_span.sum()),
+        "span_accuracy": (in_span.sum() / n) if n else None,
+    }

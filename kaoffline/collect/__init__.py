@@ -4,5 +4,13 @@ from kaoffline.collect.collector import CollectConfig, CollectError, collect
 from kaoffline.collect.parallel import RolloutPool
 from kaoffline.collect.rollout import episode_seeds, rollout, rollout_batch, rollout_episodes
 
-__all__ = ["CollectConfig", "CollectError", "RolloutPool", "collect", "episode_seeds", "rollout", "rollout_batch",
-           "rollout_episodes"]
+__all__ = [
+    "CollectConfig",
+    "CollectError",
+    "RolloutPool",
+    "collect",
+    "episode_seeds",
+    "rollout",
+    "rollout_batch",
+    "rollout_episodes",
+]

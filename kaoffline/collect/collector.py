@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from kaoffline.errors import KaError
 from kaoffline.collect.rollout import episode_seeds, rollout
 from kaoffline.collect.sinks import Sink, open_sinks, provenance_for
+from kaoffline.errors import KaError
 from kaoffline.locks import writer_lock
 
 FORMATS = ("lerobot", "mcap", "both")
@@ -33,21 +33,34 @@ class CollectError(KaError, ValueError):
 @dataclass
 class CollectConfig:
     # metadata: the `ka collect` option of each field (kaoffline.settings)
-    env_id: str = field(metadata={"help": "the Fetch task: FetchReach-v4 | FetchPush-v4 | FetchPickAndPlace-v4 | FetchSlide-v4",
-                                  "flag": "--env"})
+    env_id: str = field(
+        metadata={
+            "help": "the Fetch task: FetchReach-v4 | FetchPush-v4 | FetchPickAndPlace-v4 | FetchSlide-v4",
+            "flag": "--env",
+        }
+    )
     out: str = field(metadata={"help": "output folder (continued if it holds the same kind of run)"})
     episodes: int = field(metadata={"help": "episodes the folder holds when done"})
-    policy: str = field(default="random", metadata={
-        "help": "random | scripted | scripted-strike | scripted-random-strike (FetchSlide) | PATH to a policy checkpoint"})
+    policy: str = field(
+        default="random",
+        metadata={
+            "help": "random | scripted | scripted-strike | scripted-random-strike (FetchSlide) | PATH to a policy checkpoint"
+        },
+    )
     zone: str = field(default="all", metadata={"help": "goal zone: all | near | far (FetchSlide-v4 only)"})
     seed: int = field(default=0, metadata={"help": "random seed (episode i is the same whatever the workers)"})
     format: str = field(default="lerobot", metadata={"help": "what to write", "choices": FORMATS})
     workers: int = field(default=1, metadata={"help": "processes stepping the envs"})
     noise_std: float = field(default=0.0, metadata={"help": "Gaussian action noise of the behaviour policy", "min": 0})
-    random_eps: float = field(default=0.0, metadata={"help": "probability of a uniform random action", "min": 0, "max": 1})
-    flush_every: int = field(default=100, metadata={"help": "episodes per written batch (one parquet / MCAP file each)",
-                                                    "min": 1})
-    repo_id: str = field(default="", metadata={"help": "the LeRobot repo id (default kaoffline/<folder name>)", "cli": False})
+    random_eps: float = field(
+        default=0.0, metadata={"help": "probability of a uniform random action", "min": 0, "max": 1}
+    )
+    flush_every: int = field(
+        default=100, metadata={"help": "episodes per written batch (one parquet / MCAP file each)", "min": 1}
+    )
+    repo_id: str = field(
+        default="", metadata={"help": "the LeRobot repo id (default kaoffline/<folder name>)", "cli": False}
+    )
 
     def validate(self) -> None:
         """Every check, for library callers as for `ka collect`: the fields' bounds and choices
@@ -79,7 +92,9 @@ def _worker_setup(cfg: dict) -> None:
     from kaoffline.policies import make_policy
 
     _WORKER["env"] = make_env(cfg["env_id"], zone=cfg["zone"])
-    _WORKER["policy"] = make_policy(cfg["policy"], cfg["env_id"], noise_std=cfg["noise_std"], random_eps=cfg["random_eps"])
+    _WORKER["policy"] = make_policy(
+        cfg["policy"], cfg["env_id"], noise_std=cfg["noise_std"], random_eps=cfg["random_eps"]
+    )
     _WORKER["seed"] = cfg["seed"]
 
 
@@ -149,7 +164,9 @@ def _write(cfg: CollectConfig, out: Path, meta: dict, obs_dim: int, pool, progre
                         s.append(buffer)
                     buffer = []
                 elapsed = time.perf_counter() - start_time
-                bar.update(task, advance=1, rate=f"{n_new / elapsed:.1f} ep/s", success=f"success {n_success / n_new:.0%}")
+                bar.update(
+                    task, advance=1, rate=f"{n_new / elapsed:.1f} ep/s", success=f"success {n_success / n_new:.0%}"
+                )
     except KeyboardInterrupt:
         for s in sinks:
             s.append(buffer)  # every completed episode stays
@@ -158,9 +175,14 @@ def _write(cfg: CollectConfig, out: Path, meta: dict, obs_dim: int, pool, progre
         s.close()
     elapsed = time.perf_counter() - start_time
     return {
-        "out": str(out), "format": cfg.format, "episodes": sinks[0].n_episodes, "new_episodes": n_new,
-        "new_success_rate": n_success / n_new if n_new else None, "seconds": elapsed,
-        "episodes_per_s": n_new / elapsed if n_new else None, "paths": [str(s.path) for s in sinks],
+        "out": str(out),
+        "format": cfg.format,
+        "episodes": sinks[0].n_episodes,
+        "new_episodes": n_new,
+        "new_success_rate": n_success / n_new if n_new else None,
+        "seconds": elapsed,
+        "episodes_per_s": n_new / elapsed if n_new else None,
+        "paths": [str(s.path) for s in sinks],
         "config": asdict(cfg),
     }
 
@@ -168,6 +190,12 @@ def _write(cfg: CollectConfig, out: Path, meta: dict, obs_dim: int, pool, progre
 def _progress(enabled: bool, cfg: CollectConfig):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    return Progress(TextColumn(f"{cfg.env_id} {cfg.policy}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[success]}"), TimeRemainingColumn(),
-                    disable=not enabled)
+    return Progress(
+        TextColumn(f"{cfg.env_id} {cfg.policy}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TextColumn("{task.fields[success]}"),
+        TimeRemainingColumn(),
+        disable=not enabled,
+    )

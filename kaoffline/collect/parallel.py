@@ -58,7 +58,9 @@ class RolloutPool:
         ctx = forkserver_context()
         self.procs = procs
         self._ready = ctx.Queue()
-        self.pool = ctx.Pool(procs, initializer=_setup, initargs=(env_id, zone, envs_per_proc, track_contact, self._ready))
+        self.pool = ctx.Pool(
+            procs, initializer=_setup, initargs=(env_id, zone, envs_per_proc, track_contact, self._ready)
+        )
         self._started = 0
 
     def wait_ready(self) -> None:
@@ -67,11 +69,21 @@ class RolloutPool:
             self._ready.get()
             self._started += 1
 
-    def rollout(self, tensors: dict[str, np.ndarray], config: dict, seed: int, first_index: int, n: int,
-                noise_std: float = 0.0, random_eps: float = 0.0) -> list[dict[str, np.ndarray]]:
+    def rollout(
+        self,
+        tensors: dict[str, np.ndarray],
+        config: dict,
+        seed: int,
+        first_index: int,
+        n: int,
+        noise_std: float = 0.0,
+        random_eps: float = 0.0,
+    ) -> list[dict[str, np.ndarray]]:
         """Episodes first_index .. first_index + n - 1 of the run seeded `seed`, in index order."""
-        tasks = [(tensors, config, noise_std, random_eps, seed, start, count)
-                 for start, count in episode_ranges(first_index, n, self.procs)]
+        tasks = [
+            (tensors, config, noise_std, random_eps, seed, start, count)
+            for start, count in episode_ranges(first_index, n, self.procs)
+        ]
         return [episode for chunk in self.pool.map(_run, tasks) for episode in chunk]
 
     def close(self) -> None:

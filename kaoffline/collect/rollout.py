@@ -18,7 +18,9 @@ def episode_seeds(seed: int, episode_index: int) -> tuple[int, np.random.Generat
     return reset_seed, np.random.default_rng([seed, episode_index, 1])
 
 
-def rollout(env: FetchEnv, policy, reset_seed: int, rng: np.random.Generator, horizon: int = EPISODE_LENGTH) -> dict[str, np.ndarray]:
+def rollout(
+    env: FetchEnv, policy, reset_seed: int, rng: np.random.Generator, horizon: int = EPISODE_LENGTH
+) -> dict[str, np.ndarray]:
     """Run one episode of `policy` (`act(obs, rng)`); return it in the dataset contract."""
     policy.reset()
     return rollout_batch([env], lambda obs, rngs: policy.act(obs[0], rngs[0])[None], [reset_seed], [rng], horizon)[0]
@@ -36,8 +38,13 @@ def _blas() -> ThreadpoolController:
     return ThreadpoolController()
 
 
-def rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs: list[np.random.Generator],
-                  horizon: int = EPISODE_LENGTH) -> list[dict[str, np.ndarray]]:
+def rollout_batch(
+    envs: list[FetchEnv],
+    act_batch,
+    reset_seeds: list[int],
+    rngs: list[np.random.Generator],
+    horizon: int = EPISODE_LENGTH,
+) -> list[dict[str, np.ndarray]]:
     """Run one episode in each env in lockstep, actions for all from one `act_batch(obs list, rngs)
     -> (n, 4)` call per step (a trained policy then does one matrix product per layer, not n);
     return the episodes in the dataset contract (float32 / bool arrays, T rows each), with the
@@ -50,8 +57,9 @@ def rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs:
         return _rollout_batch(envs, act_batch, reset_seeds, rngs, horizon)
 
 
-def _rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs: list[np.random.Generator],
-                   horizon: int) -> list[dict[str, np.ndarray]]:
+def _rollout_batch(
+    envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs: list[np.random.Generator], horizon: int
+) -> list[dict[str, np.ndarray]]:
     n, d = len(envs), envs[0].obs_dim
     obs = [env.reset(seed=s)[0] for env, s in zip(envs, reset_seeds)]
     initial = [env.get_sim_state() for env in envs]  # what replay restores (kaoffline.envs.replay)
@@ -74,16 +82,19 @@ def _rollout_batch(envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs
             rewards[i, t], success[i, t], contact[i, t] = r, info["is_success"], info["contact"]
     done = np.zeros((horizon, 1), bool)
     done[-1] = True
-    return [{
-        "observation.state": states[i, :-1],
-        "observation.achieved_goal": achieved[i, :-1],
-        "observation.desired_goal": np.repeat(env.goal[None].astype(np.float32), horizon, axis=0),
-        "action": actions[i],
-        "next.observation.state": states[i, 1:],
-        "next.observation.achieved_goal": achieved[i, 1:],
-        "next.reward": rewards[i],
-        "next.success": success[i],
-        "next.done": done.copy(),
-        "complementary_info.contact": contact[i],
-        SIM_STATE_KEY: np.repeat(initial[i][None], horizon, axis=0),
-    } for i, env in enumerate(envs)]
+    return [
+        {
+            "observation.state": states[i, :-1],
+            "observation.achieved_goal": achieved[i, :-1],
+            "observation.desired_goal": np.repeat(env.goal[None].astype(np.float32), horizon, axis=0),
+            "action": actions[i],
+            "next.observation.state": states[i, 1:],
+            "next.observation.achieved_goal": achieved[i, 1:],
+            "next.reward": rewards[i],
+            "next.success": success[i],
+            "next.done": done.copy(),
+            "complementary_info.contact": contact[i],
+            SIM_STATE_KEY: np.repeat(initial[i][None], horizon, axis=0),
+        }
+        for i, env in enumerate(envs)
+    ]

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
-from kaoffline.errors import KaError
 from kaoffline.data.layout import PROVENANCE
 from kaoffline.data.mcap_io import mcap_summary, write_mcap
 from kaoffline.data.reader import read_info, read_provenance
 from kaoffline.data.schema import SIM_STATE_KEY, collect_features, sim_state_feature
 from kaoffline.data.writer import LeRobotWriter
+from kaoffline.errors import KaError
 
 SCHEMA_VERSION = "kaoffline.collect/1"
 # provenance fields that must match for a run to continue an existing output
@@ -44,10 +44,18 @@ def provenance_for(cfg, env, policy) -> dict:
         "env_id": cfg.env_id,
         "env_version": cfg.env_id.rsplit("-", 1)[-1],
         "zone": cfg.zone,
-        "reach_threshold": {"y": REACH_Y.tolist(), "x": REACH_X_BY_Y.tolist(),
-                            "rule": "near: goal x <= reach_x(goal y), linear in y"},
+        "reach_threshold": {
+            "y": REACH_Y.tolist(),
+            "x": REACH_X_BY_Y.tolist(),
+            "rule": "near: goal x <= reach_x(goal y), linear in y",
+        },
         "distance_threshold": env.distance_threshold,
-        "behaviour_policy": {"spec": cfg.policy, "name": policy.name, "noise_std": cfg.noise_std, "random_eps": cfg.random_eps},
+        "behaviour_policy": {
+            "spec": cfg.policy,
+            "name": policy.name,
+            "noise_std": cfg.noise_std,
+            "random_eps": cfg.random_eps,
+        },
         "seed": cfg.seed,
         "observation_dim": env.obs_dim,
         "episode_length": 50,
@@ -59,9 +67,13 @@ def provenance_for(cfg, env, policy) -> dict:
 
 def sim_state_provenance(env) -> dict:
     """What SIM_STATE_KEY holds: the mj_getState bits and the name of each value."""
-    return {"feature": SIM_STATE_KEY, "mjtState": env.sim_state_spec, "names": env.sim_state_names(),
-            "what": "MuJoCo's state at reset (mj_getState of the mjtState bits), then the goal (float64); "
-                    "kaoffline.envs.replay restores it and replays the actions"}
+    return {
+        "feature": SIM_STATE_KEY,
+        "mjtState": env.sim_state_spec,
+        "names": env.sim_state_names(),
+        "what": "MuJoCo's state at reset (mj_getState of the mjtState bits), then the goal (float64); "
+        "kaoffline.envs.replay restores it and replays the actions",
+    }
 
 
 def dataset_features(meta: dict, obs_dim: int) -> dict:
@@ -76,11 +88,21 @@ def dataset_features(meta: dict, obs_dim: int) -> dict:
 def rollout_provenance(env_id: str, zone: str, seed: int, env, policy: dict) -> dict:
     """Provenance of rollouts recorded by training or evaluation (`--record`): the collection
     contract's fields, with `policy` as the behaviour policy."""
-    return {"schema": SCHEMA_VERSION, "kind": "collected", "env_id": env_id, "zone": zone,
-            "env_version": env_id.rsplit("-", 1)[-1], "distance_threshold": env.distance_threshold,
-            "behaviour_policy": policy, "seed": seed, "observation_dim": env.obs_dim, "episode_length": 50,
-            "contact": "gripper (link + fingers) / object contact in any of the 20 substeps",
-            "sim_state": sim_state_provenance(env), "packages": package_versions()}
+    return {
+        "schema": SCHEMA_VERSION,
+        "kind": "collected",
+        "env_id": env_id,
+        "zone": zone,
+        "env_version": env_id.rsplit("-", 1)[-1],
+        "distance_threshold": env.distance_threshold,
+        "behaviour_policy": policy,
+        "seed": seed,
+        "observation_dim": env.obs_dim,
+        "episode_length": 50,
+        "contact": "gripper (link + fingers) / object contact in any of the 20 substeps",
+        "sim_state": sim_state_provenance(env),
+        "packages": package_versions(),
+    }
 
 
 def open_recording(path: str | Path, meta: dict, obs_dim: int) -> "LeRobotSink":
@@ -91,8 +113,10 @@ def open_recording(path: str | Path, meta: dict, obs_dim: int) -> "LeRobotSink":
 def _check_resumable(path: Path, existing: dict, meta: dict) -> None:
     for key in RESUME_KEYS:
         if existing.get(key) != meta.get(key):
-            raise OutputError(f"{path}: holds a dataset with {key}={json.dumps(existing.get(key))}, "
-                              f"this run has {key}={json.dumps(meta.get(key))}; refusing to mix them (choose another --out)")
+            raise OutputError(
+                f"{path}: holds a dataset with {key}={json.dumps(existing.get(key))}, "
+                f"this run has {key}={json.dumps(meta.get(key))}; refusing to mix them (choose another --out)"
+            )
 
 
 def _check_writable(folder: Path) -> None:
@@ -120,11 +144,17 @@ class LeRobotSink(Sink):
         _check_writable(path)
         if path.exists() and any(path.iterdir()):
             if not (path / PROVENANCE).exists():
-                raise OutputError(f"{path}: exists and is not a kaoffline dataset (no {PROVENANCE}); refusing to overwrite")
+                raise OutputError(
+                    f"{path}: exists and is not a kaoffline dataset (no {PROVENANCE}); refusing to overwrite"
+                )
             _check_resumable(path, read_provenance(path), meta)
             info = read_info(path)
-            if {k: list(v["shape"]) for k, v in features.items()} != {k: list(info["features"].get(k, {}).get("shape", [])) for k in features}:
-                raise OutputError(f"{path / 'meta/info.json'}: features differ from the collection schema; refusing to mix")
+            if {k: list(v["shape"]) for k, v in features.items()} != {
+                k: list(info["features"].get(k, {}).get("shape", [])) for k in features
+            }:
+                raise OutputError(
+                    f"{path / 'meta/info.json'}: features differ from the collection schema; refusing to mix"
+                )
             self.writer = LeRobotWriter.open_for_append(path, features, repo_id, meta)
         else:
             self.writer = LeRobotWriter(path, features, repo_id, meta)
@@ -154,7 +184,9 @@ class McapSink(Sink):
 
     def append(self, episodes):
         if episodes:
-            write_mcap(self.path / f"episodes-{self.n_episodes:06d}.mcap", episodes, self.n_episodes, self.features, self.meta)
+            write_mcap(
+                self.path / f"episodes-{self.n_episodes:06d}.mcap", episodes, self.n_episodes, self.features, self.meta
+            )
             self.n_episodes += len(episodes)
 
 
@@ -172,9 +204,21 @@ def open_sinks(out: Path, fmt: str, meta: dict, obs_dim: int, repo_id: str) -> l
         sinks.append(McapSink(out / "mcap", meta, mcap_features))
     counts = {s.n_episodes for s in sinks}
     if len(counts) > 1:
-        raise OutputError(f"{out}: the LeRobot dataset and the MCAP recording hold different episode counts {sorted(counts)}")
+        raise OutputError(
+            f"{out}: the LeRobot dataset and the MCAP recording hold different episode counts {sorted(counts)}"
+        )
     return sinks
 
 
-__all__ = ["LeRobotSink", "McapSink", "OutputError", "Sink", "dataset_features", "open_recording", "open_sinks",
-           "provenance_for", "rollout_provenance", "sim_state_provenance"]
+__all__ = [
+    "LeRobotSink",
+    "McapSink",
+    "OutputError",
+    "Sink",
+    "dataset_features",
+    "open_recording",
+    "open_sinks",
+    "provenance_for",
+    "rollout_provenance",
+    "sim_state_provenance",
+]

@@ -24,8 +24,9 @@ def _by_reward_index(d_out: np.ndarray, t_len: int, p: int) -> np.ndarray:
     out by reward index with the inputs latest first, so argmax's first maximum is the latest t.
     Places never written (input t does not predict index i) stay -inf."""
     s = d_out.itemsize
-    return np.lib.stride_tricks.as_strided(d_out[:, t_len - 1:], (len(d_out), t_len, p),
-                                           (d_out.strides[0], (t_len - 1) * s, t_len * s))
+    return np.lib.stride_tricks.as_strided(
+        d_out[:, t_len - 1 :], (len(d_out), t_len, p), (d_out.strides[0], (t_len - 1) * s, t_len * s)
+    )
 
 
 def key_action_candidates_batch(tables: np.ndarray, rewards01: np.ndarray, chunk: int = 128) -> np.ndarray:
@@ -37,14 +38,14 @@ def key_action_candidates_batch(tables: np.ndarray, rewards01: np.ndarray, chunk
     dtype = np.result_type(tables.dtype, np.float32)
     cand = np.empty((e, t_len), dtype=np.int64)
     for lo in range(0, e, chunk):
-        tab = tables[lo:lo + chunk]
+        tab = tables[lo : lo + chunk]
         by_i = np.full((len(tab), (t_len + p) * t_len), -np.inf, dtype)
         d = _by_reward_index(by_i, t_len, p)
-        d[:, 0] = 0                      # dP = 0 where P_{t-1, i} does not exist
+        d[:, 0] = 0  # dP = 0 where P_{t-1, i} does not exist
         d[:, 1:, -1] = 0
         np.subtract(tab[:, 1:, :-1], tab[:, :-1, 1:], out=d[:, 1:, :-1])
         latest_first = by_i.reshape(len(tab), t_len + p, t_len)[:, :t_len]
-        cand[lo:lo + chunk] = t_len - 1 - np.argmax(latest_first, axis=2)   # ties: the later t
+        cand[lo : lo + chunk] = t_len - 1 - np.argmax(latest_first, axis=2)  # ties: the later t
     return np.where(rewards01 == 1, cand, -1)
 
 
@@ -59,19 +60,21 @@ def detect_key_actions(tables: np.ndarray, rewards01: np.ndarray, min_nomination
     return np.where(counts[np.arange(e), key] >= min_nominations, key, -1)
 
 
-def assign_ca1_batch(rewards: np.ndarray, keys: np.ndarray, distribution_length: int,
-                     r_s: float = R_SUCCESS, r_f: float = R_FAILURE) -> tuple[np.ndarray, np.ndarray]:
+def assign_ca1_batch(
+    rewards: np.ndarray, keys: np.ndarray, distribution_length: int, r_s: float = R_SUCCESS, r_f: float = R_FAILURE
+) -> tuple[np.ndarray, np.ndarray]:
     """eq. 2 for (E, T) rewards and (E,) keys: (rewards', credited mask). Key -1: unchanged."""
     t = np.arange(rewards.shape[1])[None, :]
-    i = keys[:, None] - t                                   # 0 at the key, 1 the step before, ...
+    i = keys[:, None] - t  # 0 at the key, 1 the step before, ...
     credited = (keys[:, None] >= 0) & (i >= 0) & (i < distribution_length)
     value = r_s + ((r_f - r_s) / distribution_length) * i
     out = np.where(credited & (rewards != r_s), value, rewards).astype(np.float32)
     return out, credited
 
 
-def assign_ca2_batch(rewards: np.ndarray, keys: np.ndarray, offset_length: int | None = None,
-                     r_s: float = R_SUCCESS) -> tuple[np.ndarray, np.ndarray]:
+def assign_ca2_batch(
+    rewards: np.ndarray, keys: np.ndarray, offset_length: int | None = None, r_s: float = R_SUCCESS
+) -> tuple[np.ndarray, np.ndarray]:
     """Fig. 8 for (E, T) rewards and (E,) keys: (rewards', credited mask). Key -1: unchanged."""
     t_len = rewards.shape[1]
     t = np.arange(t_len)[None, :]

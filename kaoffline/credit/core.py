@@ -76,7 +76,9 @@ def detect_key_action(table, rewards01, min_nominations: int = 2) -> int | None:
     return key if counts[key] >= min_nominations else None
 
 
-def assign_ca1(rewards, key: int, distribution_length: int, r_s: float = R_SUCCESS, r_f: float = R_FAILURE) -> np.ndarray:
+def assign_ca1(
+    rewards, key: int, distribution_length: int, r_s: float = R_SUCCESS, r_f: float = R_FAILURE
+) -> np.ndarray:
     """CA_1 (eq. 2, Fig. 7): R_i = r_s + ((r_f - r_s) / D) * i for i = 0..D-1, given to the
     actions k, k-1, ..., k-D+1 (stopping at the episode start). A reward already equal to r_s
     is never lowered.
@@ -106,8 +108,15 @@ def assign_ca2(rewards, key: int, offset_length: int | None = None, r_s: float =
     return out
 
 
-def assign_zone(rewards, key: int, goal, distribution_length: int, offset_length: int | None = None,
-                r_s: float = R_SUCCESS, r_f: float = R_FAILURE) -> np.ndarray:
+def assign_zone(
+    rewards,
+    key: int,
+    goal,
+    distribution_length: int,
+    offset_length: int | None = None,
+    r_s: float = R_SUCCESS,
+    r_f: float = R_FAILURE,
+) -> np.ndarray:
     """The paper's guideline as one strategy (section IV-B-5): CA_1 for a goal the arm can reach
     (near zone, `kaoffline.envs.reach_x`), CA_2 for a goal beyond its reach (far zone)."""
     if goal_zone(np.asarray(goal)) == "near":

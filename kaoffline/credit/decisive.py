@@ -22,9 +22,9 @@ from kaoffline.credit.strategies import CreditError
 
 
 class Decisive(NamedTuple):
-    step: int | None      # earliest t with success_after[t]; None: no t succeeds
-    monotone: bool        # success_after is F..F T..T (all-F and all-T included)
-    stable: int | None    # earliest t with success_after[t:] all True; None: the last t fails
+    step: int | None  # earliest t with success_after[t]; None: no t succeeds
+    monotone: bool  # success_after is F..F T..T (all-F and all-T included)
+    stable: int | None  # earliest t with success_after[t:] all True; None: the last t fails
 
 
 def _as_bool(success_after, ndim: int, name: str) -> np.ndarray:

@@ -29,8 +29,9 @@ def variant_goals_and_rewards(ep: dict[str, np.ndarray], threshold: float) -> di
     }
 
 
-def credit_episodes(ep: dict[str, np.ndarray], predict_tables, cfg, decisive: dict[str, np.ndarray] | None = None
-                    ) -> dict[str, dict[str, np.ndarray]]:
+def credit_episodes(
+    ep: dict[str, np.ndarray], predict_tables, cfg, decisive: dict[str, np.ndarray] | None = None
+) -> dict[str, dict[str, np.ndarray]]:
     """{variant: tables (E, T, p), r01, successful (E,), detected (E,) (the predictor's key action,
     -1: none), keys (E,) (the key action credited: `detected`, or the decisive step for a strategy
     whose keys are "decisive"), rewards (E, T) after credit assignment, credited (E, T)} for
@@ -41,17 +42,29 @@ def credit_episodes(ep: dict[str, np.ndarray], predict_tables, cfg, decisive: di
     under each variant's goal (-1: none), which the oracle strategies credit."""
     s = strategy(cfg.strategy)
     if s.keys == "decisive" and decisive is None:
-        raise CreditError(f"strategy {cfg.strategy!r} credits the decisive step: it needs the decisive steps of the "
-                          f"episodes (`ka annotate --strategy {cfg.strategy}` replays them)")
+        raise CreditError(
+            f"strategy {cfg.strategy!r} credits the decisive step: it needs the decisive steps of the "
+            f"episodes (`ka annotate --strategy {cfg.strategy}` replays them)"
+        )
     out = {}
     for v, (goals, rewards) in variant_goals_and_rewards(ep, cfg.threshold).items():
         r01 = converted_rewards(rewards, cfg.r_s)
         successful = r01.any(axis=1)
         tables = predict_tables(ep["observation.state"], goals, ep["action"]) if predict_tables else None
-        detected = (np.where(successful, detect_key_actions(tables, r01, cfg.min_nominations), -1) if tables is not None
-                    else np.full(len(r01), -1, np.int64))
+        detected = (
+            np.where(successful, detect_key_actions(tables, r01, cfg.min_nominations), -1)
+            if tables is not None
+            else np.full(len(r01), -1, np.int64)
+        )
         keys = np.where(successful, decisive[v], -1) if s.keys == "decisive" else detected
         new_rewards, credited = assign(rewards.astype(np.float32), keys, goals, cfg)
-        out[v] = {"tables": tables, "r01": r01, "successful": successful, "detected": detected, "keys": keys,
-                  "rewards": new_rewards, "credited": credited}
+        out[v] = {
+            "tables": tables,
+            "r01": r01,
+            "successful": successful,
+            "detected": detected,
+            "keys": keys,
+            "rewards": new_rewards,
+            "credited": credited,
+        }
     return out

@@ -22,10 +22,10 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from kaoffline.errors import KaError
 from kaoffline.credit.batched import assign_ca1_batch, assign_ca2_batch
 from kaoffline.credit.core import R_FAILURE, R_SUCCESS
 from kaoffline.envs.zones import goal_zone
+from kaoffline.errors import KaError
 from kaoffline.settings import check_fields, setting
 
 
@@ -36,8 +36,10 @@ class CreditError(KaError, ValueError):
 @dataclass(frozen=True)
 class Strategy:
     name: str
-    assign: Callable      # (rewards (E, T), keys (E,), goals (E, T, 3), cfg) -> (rewards' (E, T) float32, credited (E, T) bool)
-    params: tuple[str, ...]   # the CreditConfig settings its rewards depend on (an annotated dataset must match them)
+    assign: (
+        Callable  # (rewards (E, T), keys (E,), goals (E, T, 3), cfg) -> (rewards' (E, T) float32, credited (E, T) bool)
+    )
+    params: tuple[str, ...]  # the CreditConfig settings its rewards depend on (an annotated dataset must match them)
     help: str
     credits: bool = True  # False (`none`): the rewards stay HER's; no predictor, nothing to annotate
     # "predicted": the predictor's key action (eq. 1); "decisive": the episode's decisive step,
@@ -70,7 +72,7 @@ class _Names(Sequence):
         return repr(self._names())
 
 
-STRATEGY_NAMES = _Names(crediting_only=False)     # none, ca1, ca2, zone, ...: `--ca`
+STRATEGY_NAMES = _Names(crediting_only=False)  # none, ca1, ca2, zone, ...: `--ca`
 CREDITING_STRATEGIES = _Names(crediting_only=True)  # ca1, ca2, zone, ...: `--strategy` of `ka annotate`
 
 
@@ -88,7 +90,9 @@ def register(s: Strategy) -> Strategy:
     if s.keys not in ("predicted", "decisive"):
         raise ValueError(f"credit strategy {s.name!r}: keys {s.keys!r}, expected 'predicted' or 'decisive'")
     if not set(s.params) <= known:
-        raise ValueError(f"credit strategy {s.name!r}: params {sorted(set(s.params) - known)} are not CreditConfig settings")
+        raise ValueError(
+            f"credit strategy {s.name!r}: params {sorted(set(s.params) - known)} are not CreditConfig settings"
+        )
     _REGISTRY[s.name] = s
     return s
 
@@ -101,13 +105,22 @@ def unregister(name: str) -> None:
 @dataclass
 class CreditConfig:
     """How rewards are reassigned: the strategy and every setting a strategy may read."""
+
     strategy: str = setting("ca1", "the credit-assignment strategy", choices=lambda: tuple(CREDITING_STRATEGIES))
-    distribution_length: int = setting(5, "D of CA_1: the key action and the D - 1 actions before it are credited "
-                                          "(the paper's Push setting)", min=1)
-    offset_length: int | None = setting(None, "O of CA_2: at most O actions from the key action on are credited; "
-                                              "auto: all of them up to the first success (the paper)", none="auto", min=1,
-                                        metavar="{auto,N}")
-    min_nominations: int = setting(2, "nominations a key-action candidate needs to be the key action (the paper: 2)", min=1)
+    distribution_length: int = setting(
+        5, "D of CA_1: the key action and the D - 1 actions before it are credited (the paper's Push setting)", min=1
+    )
+    offset_length: int | None = setting(
+        None,
+        "O of CA_2: at most O actions from the key action on are credited; "
+        "auto: all of them up to the first success (the paper)",
+        none="auto",
+        min=1,
+        metavar="{auto,N}",
+    )
+    min_nominations: int = setting(
+        2, "nominations a key-action candidate needs to be the key action (the paper: 2)", min=1
+    )
     r_s: float = setting(R_SUCCESS, "the success reward", cli=False)
     r_f: float = setting(R_FAILURE, "the failure reward", cli=False)
     threshold: float = setting(0.05, "the Fetch distance threshold, for the hindsight goal's rewards", cli=False)
@@ -148,14 +161,46 @@ def credit_zone(rewards, keys, goals, cfg):
 
 
 register(Strategy("none", credit_none, (), "no credit assignment: HER's rewards", credits=False))
-register(Strategy("ca1", credit_ca1, ("distribution_length", "min_nominations"),
-                  "CA_1 (eq. 2): decreasing rewards to the key action and the D - 1 before it"))
-register(Strategy("ca2", credit_ca2, ("offset_length", "min_nominations"),
-                  "CA_2 (Fig. 8): r_s from the key action up to the first success, at most O actions"))
-register(Strategy("zone", credit_zone, ("distribution_length", "offset_length", "min_nominations"),
-                  "CA_1 for goals the arm reaches (near zone), CA_2 beyond (far zone)"))
+register(
+    Strategy(
+        "ca1",
+        credit_ca1,
+        ("distribution_length", "min_nominations"),
+        "CA_1 (eq. 2): decreasing rewards to the key action and the D - 1 before it",
+    )
+)
+register(
+    Strategy(
+        "ca2",
+        credit_ca2,
+        ("offset_length", "min_nominations"),
+        "CA_2 (Fig. 8): r_s from the key action up to the first success, at most O actions",
+    )
+)
+register(
+    Strategy(
+        "zone",
+        credit_zone,
+        ("distribution_length", "offset_length", "min_nominations"),
+        "CA_1 for goals the arm reaches (near zone), CA_2 beyond (far zone)",
+    )
+)
 # the upper bound of the method: CA_1 / CA_2 around the step the simulator says decided the episode
-register(Strategy("oracle-ca1", credit_ca1, ("distribution_length",),
-                  "CA_1 around the decisive step (found by replay) instead of the predicted key action", keys="decisive"))
-register(Strategy("oracle-ca2", credit_ca2, ("offset_length",),
-                  "CA_2 from the decisive step (found by replay) instead of the predicted key action", keys="decisive"))
+register(
+    Strategy(
+        "oracle-ca1",
+        credit_ca1,
+        ("distribution_length",),
+        "CA_1 around the decisive step (found by replay) instead of the predicted key action",
+        keys="decisive",
+    )
+)
+register(
+    Strategy(
+        "oracle-ca2",
+        credit_ca2,
+        ("offset_length",),
+        "CA_2 from the decisive step (found by replay) instead of the predicted key action",
+        keys="decisive",
+    )
+)

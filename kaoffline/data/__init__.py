@@ -8,7 +8,20 @@ from kaoffline.data.schema import CONTRACT_KEYS, FPS, DataError, check_episode, 
 from kaoffline.data.writer import LeRobotWriter
 
 __all__ = [
-    "CONTRACT_KEYS", "FPS", "DataError", "LeRobotWriter", "check_episode", "collect_features", "convert",
-    "frames_to_episodes", "load_episodes", "load_frames", "read_frames", "read_info", "read_mcap",
-    "read_provenance", "stack_episodes", "write_mcap",
+    "CONTRACT_KEYS",
+    "FPS",
+    "DataError",
+    "LeRobotWriter",
+    "check_episode",
+    "collect_features",
+    "convert",
+    "frames_to_episodes",
+    "load_episodes",
+    "load_frames",
+    "read_frames",
+    "read_info",
+    "read_mcap",
+    "read_provenance",
+    "stack_episodes",
+    "write_mcap",
 ]

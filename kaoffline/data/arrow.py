@@ -13,8 +13,15 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-_NUMPY_TYPES = {pa.float32(): np.float32, pa.float64(): np.float64, pa.int64(): np.int64, pa.int32(): np.int32,
-                pa.int16(): np.int16, pa.int8(): np.int8, pa.uint8(): np.uint8}
+_NUMPY_TYPES = {
+    pa.float32(): np.float32,
+    pa.float64(): np.float64,
+    pa.int64(): np.int64,
+    pa.int32(): np.int32,
+    pa.int16(): np.int16,
+    pa.int8(): np.int8,
+    pa.uint8(): np.uint8,
+}
 
 
 def is_list(t: pa.DataType) -> bool:
@@ -32,7 +39,9 @@ def to_arrow(values: np.ndarray) -> pa.Array:
     """A flat numeric or bool numpy array as an Arrow array over the same bytes."""
     values = np.ascontiguousarray(values).reshape(-1)
     if values.dtype == np.bool_:
-        return pa.Array.from_buffers(pa.bool_(), len(values), [None, pa.py_buffer(np.packbits(values, bitorder="little"))])
+        return pa.Array.from_buffers(
+            pa.bool_(), len(values), [None, pa.py_buffer(np.packbits(values, bitorder="little"))]
+        )
     return pa.Array.from_buffers(pa.from_numpy_dtype(values.dtype), len(values), [None, pa.py_buffer(values)])
 
 
@@ -46,7 +55,7 @@ def to_numpy(col: pa.Array | pa.ChunkedArray) -> np.ndarray:
         return col.to_numpy(zero_copy_only=False)
     if pa.types.is_boolean(col.type):
         bits = np.frombuffer(col.buffers()[1], np.uint8)
-        return np.unpackbits(bits, count=col.offset + len(col), bitorder="little")[col.offset:].astype(bool)
+        return np.unpackbits(bits, count=col.offset + len(col), bitorder="little")[col.offset :].astype(bool)
     dtype = np.dtype(_NUMPY_TYPES[col.type])
     return np.frombuffer(col.buffers()[1], dtype, count=len(col), offset=col.offset * dtype.itemsize)
 

@@ -19,8 +19,16 @@ def dataset_counts(root: Path) -> dict:
     """Episodes, frames and success counts (last step / any step), per goal variant for annotations."""
     info = read_info(root)
     names = set(info["features"])
-    cols = [c for c in ("next.success", "annotation.orig.key_action", "annotation.final.key_action",
-                        "complementary_info.contact") if c in names]
+    cols = [
+        c
+        for c in (
+            "next.success",
+            "annotation.orig.key_action",
+            "annotation.final.key_action",
+            "complementary_info.contact",
+        )
+        if c in names
+    ]
     frames = read_frames(root, columns=cols)
     ep = frames["episode_index"]
     n = int(info["total_episodes"])
@@ -50,19 +58,25 @@ def accuracy_phrases(summary: dict, continuation: str | None = None) -> tuple[st
     acc, dec = summary.get("key_action_accuracy"), summary.get("decisive_accuracy")
     contact = decisive = None
     if acc and acc.get("accuracy") is not None:
-        contact = (f"of {acc['episodes']} successful episodes that touch the object, key action within "
-                   f"+-{acc['tolerance_steps']} step of the last contact in {acc['within_tolerance']} "
-                   f"({acc['accuracy']:.1%}), inside the contact span in {acc['within_contact_span']} "
-                   f"({acc['span_accuracy']:.1%})")
+        contact = (
+            f"of {acc['episodes']} successful episodes that touch the object, key action within "
+            f"+-{acc['tolerance_steps']} step of the last contact in {acc['within_tolerance']} "
+            f"({acc['accuracy']:.1%}), inside the contact span in {acc['within_contact_span']} "
+            f"({acc['span_accuracy']:.1%})"
+        )
     if dec and dec.get("accuracy") is not None:
         how = f"`{continuation}` continuation, " if continuation else ""
-        decisive = (f"against the decisive step ({how}{dec['episodes']} episodes, {dec['with_key_action']} with a key "
-                    f"action): exactly on it {dec['exact']} ({dec['exact_share']:.1%}), within "
-                    f"+-{dec['tolerance_steps']} {dec['within_tolerance']} ({dec['accuracy']:.1%})")
+        decisive = (
+            f"against the decisive step ({how}{dec['episodes']} episodes, {dec['with_key_action']} with a key "
+            f"action): exactly on it {dec['exact']} ({dec['exact_share']:.1%}), within "
+            f"+-{dec['tolerance_steps']} {dec['within_tolerance']} ({dec['accuracy']:.1%})"
+        )
         c = dec.get("contact") or {}
         if c.get("agreement") is not None:
-            decisive += (f"; decisive step within +-{dec['tolerance_steps']} of the last contact in "
-                         f"{c['decisive_within_last_contact']}/{c['episodes']} ({c['agreement']:.1%})")
+            decisive += (
+                f"; decisive step within +-{dec['tolerance_steps']} of the last contact in "
+                f"{c['decisive_within_last_contact']}/{c['episodes']} ({c['agreement']:.1%})"
+            )
     return contact, decisive
 
 
@@ -77,14 +91,18 @@ def dataset_card(root: Path, repo_id: str | None = None, strict: bool = True) ->
     kind = meta.get("kind", "collected")
     policy = meta.get("behaviour_policy", {})
     lines = [
-        f"# {repo_id}", "",
+        f"# {repo_id}",
+        "",
         f"A kaoffline {kind} dataset of **{meta.get('env_id', '?')}** transitions in the LeRobot v3.0 format "
-        f"(one frame = one transition (s_t, g, a_t, r_t, s_t+1), {info.get('fps')} fps, sparse rewards -1 / 0).", "",
+        f"(one frame = one transition (s_t, g, a_t, r_t, s_t+1), {info.get('fps')} fps, sparse rewards -1 / 0).",
+        "",
         "```python",
         "from lerobot.datasets.lerobot_dataset import LeRobotDataset",
         f"ds = LeRobotDataset({repo_id!r})   # or LeRobotDataset({repo_id!r}, root=PATH) for a local copy",
-        "```", "",
-        "## Contents", "",
+        "```",
+        "",
+        "## Contents",
+        "",
         f"- env: `{meta.get('env_id', '?')}`, goal zone: `{meta.get('zone', 'all')}`, distance threshold "
         f"{meta.get('distance_threshold', '?')} m",
         f"- behaviour policy: `{policy.get('spec', '?')}` ({policy.get('name', '?')}), Gaussian noise "
@@ -92,26 +110,34 @@ def dataset_card(root: Path, repo_id: str | None = None, strict: bool = True) ->
         f"- episodes: {n}, frames: {counts['frames']}",
     ]
     if "success_last_step" in counts:
-        lines += [f"- successful at the last step: {_pct(counts['success_last_step'], n)}; "
-                  f"reaching the goal at some step: {_pct(counts['success_any_step'], n)}"]
+        lines += [
+            f"- successful at the last step: {_pct(counts['success_last_step'], n)}; "
+            f"reaching the goal at some step: {_pct(counts['success_any_step'], n)}"
+        ]
     if "episodes_with_contact" in counts:
         lines += [f"- episodes with gripper-object contact: {_pct(counts['episodes_with_contact'], n)}"]
     ann = meta.get("annotation")
     if ann:
         pred = ann.get("predictor", {})
-        lines += ["", "## Annotation (rewards-prediction credit assignment)", "",
-                  f"- predictor: `{pred.get('path', '?')}` (sha256 `{pred.get('sha256', '?')[:16]}...`), "
-                  f"prediction length p = {ann.get('horizon')}",
-                  f"- strategy: `{ann.get('strategy')}`, distribution length D = {ann.get('distribution_length')}, "
-                  f"offset length O = {ann.get('offset_length') or 'auto (up to the first success)'}, "
-                  f"minimum nominations = {ann.get('min_nominations')}, r_s = {ann.get('r_s')}, r_f = {ann.get('r_f')}",
-                  f"- source dataset fingerprint: `{ann.get('source', {}).get('fingerprint', '?')[:16]}...`"]
+        lines += [
+            "",
+            "## Annotation (rewards-prediction credit assignment)",
+            "",
+            f"- predictor: `{pred.get('path', '?')}` (sha256 `{pred.get('sha256', '?')[:16]}...`), "
+            f"prediction length p = {ann.get('horizon')}",
+            f"- strategy: `{ann.get('strategy')}`, distribution length D = {ann.get('distribution_length')}, "
+            f"offset length O = {ann.get('offset_length') or 'auto (up to the first success)'}, "
+            f"minimum nominations = {ann.get('min_nominations')}, r_s = {ann.get('r_s')}, r_f = {ann.get('r_f')}",
+            f"- source dataset fingerprint: `{ann.get('source', {}).get('fingerprint', '?')[:16]}...`",
+        ]
         for v in ("orig", "final"):
             s = ann.get("summary", {}).get(v)
             if not s:
                 continue
-            line = (f"- goal variant `{v}`: {s['successful_episodes']} successful episodes, "
-                    f"{counts.get(f'key_actions_{v}', s['key_actions'])} key actions")
+            line = (
+                f"- goal variant `{v}`: {s['successful_episodes']} successful episodes, "
+                f"{counts.get(f'key_actions_{v}', s['key_actions'])} key actions"
+            )
             phrases = accuracy_phrases(s, ann.get("decisive", {}).get("continuation", "?"))
             line += "".join(f"; {phrase}" for phrase in phrases if phrase)
             lines.append(line)

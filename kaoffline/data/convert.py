@@ -18,7 +18,9 @@ from kaoffline.locks import writer_lock
 
 def is_mcap(path: Path) -> bool:
     path = Path(path)
-    return path.suffix == ".mcap" or (path.is_dir() and any(path.glob("*.mcap")) and not (path / "meta/info.json").exists())
+    return path.suffix == ".mcap" or (
+        path.is_dir() and any(path.glob("*.mcap")) and not (path / "meta/info.json").exists()
+    )
 
 
 def _check_exists(src: Path) -> Path:
@@ -71,7 +73,7 @@ def _check_new(dst: Path) -> None:
 
 def _write(src: Path, dst: Path, episodes: list[dict], meta: dict, features: dict, batch: int) -> dict:
     if dst.suffix == ".mcap" and not is_mcap(src):
-        write_mcap(dst, episodes, 0, features, meta)   # one file, itself written under a temporary name
+        write_mcap(dst, episodes, 0, features, meta)  # one file, itself written under a temporary name
         return {"from": "lerobot", "to": "mcap", "episodes": len(episodes), "out": str(dst)}
     # a folder: built beside and renamed onto DST, so a killed conversion leaves no half output
     tmp = dst.with_name(f".{dst.name}.converting")
@@ -79,12 +81,12 @@ def _write(src: Path, dst: Path, episodes: list[dict], meta: dict, features: dic
     if is_mcap(src):
         writer = LeRobotWriter(tmp, features, repo_id=f"kaoffline/{dst.name}", meta=meta)
         for i in range(0, len(episodes), batch):
-            writer.append(episodes[i:i + batch])
+            writer.append(episodes[i : i + batch])
     else:
         for i in range(0, len(episodes), batch):
-            write_mcap(tmp / f"episodes-{i:06d}.mcap", episodes[i:i + batch], i, features, meta)
+            write_mcap(tmp / f"episodes-{i:06d}.mcap", episodes[i : i + batch], i, features, meta)
     if dst.exists():
-        dst.rmdir()   # empty (_check_new): the rename needs it gone
+        dst.rmdir()  # empty (_check_new): the rename needs it gone
     tmp.rename(dst)
     kind = ("mcap", "lerobot") if is_mcap(src) else ("lerobot", "mcap")
     return {"from": kind[0], "to": kind[1], "episodes": len(episodes), "out": str(dst)}

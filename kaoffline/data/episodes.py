@@ -11,8 +11,10 @@ def frames_to_episodes(frames: dict[str, np.ndarray], keys) -> list[dict[str, np
     """Frames (N, ...) sorted by `episode_index` -> one dict of the arrays `keys` per episode."""
     ep = frames["episode_index"]
     if len(ep) and (np.diff(ep) < 0).any():
-        raise DataError(f"frames: episode_index decreases at row {int(np.argmax(np.diff(ep) < 0)) + 1}; expected frames "
-                        f"sorted by episode (as read_frames returns them)")
+        raise DataError(
+            f"frames: episode_index decreases at row {int(np.argmax(np.diff(ep) < 0)) + 1}; expected frames "
+            f"sorted by episode (as read_frames returns them)"
+        )
     bounds = np.flatnonzero(np.diff(ep)) + 1
     idx = np.split(np.arange(len(ep)), bounds)
     return [{k: frames[k][i] for k in keys} for i in idx]

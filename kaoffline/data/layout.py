@@ -62,10 +62,21 @@ def arrow_schema(features: dict[str, dict]) -> pa.Schema:
 
 def empty_info(features: dict[str, dict], robot_type: str | None = None) -> dict:
     """LeRobot 0.6's `create_empty_dataset_info("v3.0", FPS, features, use_videos=False)`."""
-    return {"codebase_version": "v3.0", "fps": FPS, "features": json_features(features), "total_episodes": 0,
-            "total_frames": 0, "total_tasks": 0, "chunks_size": 1000, "data_files_size_in_mb": 100,
-            "video_files_size_in_mb": 200, "data_path": DATA_PATH, "video_path": None, "robot_type": robot_type,
-            "splits": {}}
+    return {
+        "codebase_version": "v3.0",
+        "fps": FPS,
+        "features": json_features(features),
+        "total_episodes": 0,
+        "total_frames": 0,
+        "total_tasks": 0,
+        "chunks_size": 1000,
+        "data_files_size_in_mb": 100,
+        "video_files_size_in_mb": 200,
+        "data_path": DATA_PATH,
+        "video_path": None,
+        "robot_type": robot_type,
+        "splits": {},
+    }
 
 
 def _pandas_version() -> str:
@@ -82,11 +93,23 @@ def tasks_metadata() -> dict[str, str]:
     `task` is 0; merging fails with KeyError on the task string; split and delete write task 0)."""
     meta = {
         "index_columns": ["task"],
-        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
-                            "metadata": {"encoding": "UTF-8"}}],
+        "column_indexes": [
+            {
+                "name": None,
+                "field_name": None,
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": {"encoding": "UTF-8"},
+            }
+        ],
         "columns": [
-            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64",
-             "metadata": None},
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
             {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
         ],
         "attributes": {},
@@ -98,5 +121,7 @@ def tasks_metadata() -> dict[str, str]:
 
 def tasks_table(tasks: list[str]) -> pa.Table:
     """meta/tasks.parquet: task_index 0..n-1 and the task strings (the pandas index)."""
-    return table({"task_index": to_arrow(np.arange(len(tasks), dtype=np.int64)), "task": strings(tasks)},
-                 metadata=tasks_metadata())
+    return table(
+        {"task_index": to_arrow(np.arange(len(tasks), dtype=np.int64)), "task": strings(tasks)},
+        metadata=tasks_metadata(),
+    )

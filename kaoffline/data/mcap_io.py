@@ -37,16 +37,24 @@ FRAME_NS = 1_000_000_000 // FPS
 BATCH_RECORD = "kaoffline.batch"  # metadata: which episodes a file holds, so counting reads no messages
 
 # The scene's geometry is read from the env's own MuJoCo XML in gymnasium-robotics (assets/fetch/).
-_FETCH_XML = {"FetchReach": "reach.xml", "FetchPush": "push.xml", "FetchPickAndPlace": "pick_and_place.xml",
-              "FetchSlide": "slide.xml"}
+_FETCH_XML = {
+    "FetchReach": "reach.xml",
+    "FetchPush": "push.xml",
+    "FetchPickAndPlace": "pick_and_place.xml",
+    "FetchSlide": "slide.xml",
+}
 DEFAULT_DISTANCE_THRESHOLD = 0.05  # every Fetch env's success radius (gymnasium-robotics fetch_env.py)
 # Fingers, measured on the MuJoCo model (robot.xml has them only as body/geom offsets in the gripper's
 # frame): each finger box's centre sits at the grip site + (0, +-(_FINGER_Y + its joint position), _FINGER_Z),
 # world-axis-aligned with these full extents (the mocap weld holds the gripper pointing down); the right
 # finger, first of the observation's pair of finger joints, is on +y.
 _FINGER_Y, _FINGER_Z, _FINGER_SIZE = 0.0079, 0.02, (0.027, 0.014, 0.077)
-_COLORS = {"table": (0.55, 0.45, 0.35, 1.0), "object": (0.15, 0.35, 0.85, 1.0), "goal": (0.9, 0.1, 0.1, 0.35),
-           "gripper": (0.3, 0.3, 0.3, 1.0)}
+_COLORS = {
+    "table": (0.55, 0.45, 0.35, 1.0),
+    "object": (0.15, 0.35, 0.85, 1.0),
+    "goal": (0.9, 0.1, 0.1, 0.35),
+    "gripper": (0.3, 0.3, 0.3, 1.0),
+}
 
 
 def _transition_schema(features: dict) -> dict:
@@ -58,7 +66,7 @@ def _transition_schema(features: dict) -> dict:
 
 
 def _task(meta: dict, features: dict) -> str:
-    """"FetchPush" etc. from the provenance's env id; without one, Reach is told by its 10-long observation."""
+    """ "FetchPush" etc. from the provenance's env id; without one, Reach is told by its 10-long observation."""
     task = str(meta.get("env_id", "")).split("-")[0]
     if task in _FETCH_XML:
         return task
@@ -113,8 +121,10 @@ class _Scene:
         self.has_object = self.task != "FetchReach" and features["observation.state"]["shape"][0] >= 14
         threshold = meta.get("distance_threshold", DEFAULT_DISTANCE_THRESHOLD)
         if not isinstance(threshold, (int, float)) or isinstance(threshold, bool) or not threshold > 0:
-            raise DataError(f"{where}: provenance field 'distance_threshold' (the goal sphere's radius): "
-                            f"expected a positive number, got {threshold!r}")
+            raise DataError(
+                f"{where}: provenance field 'distance_threshold' (the goal sphere's radius): "
+                f"expected a positive number, got {threshold!r}"
+            )
         self.goal_size = 2 * float(threshold)
         self.colors = {k: fm.Color(r=r, g=g, b=b, a=a) for k, (r, g, b, a) in _COLORS.items()}
 
@@ -140,26 +150,56 @@ class _Scene:
         entities = []
         if "table" in self.geometry:
             centre, size = self.geometry["table"]
-            entities.append(entity("table", cubes=[fm.CubePrimitive(pose=self._pose(centre), size=self._vec(size), color=c["table"])]))
+            entities.append(
+                entity(
+                    "table", cubes=[fm.CubePrimitive(pose=self._pose(centre), size=self._vec(size), color=c["table"])]
+                )
+            )
         if self.has_object:
             kind, size = self.geometry.get("object", ("box", (0.05, 0.05, 0.05)))
-            prim = dict(pose=self._pose(state[3:6], _euler_to_quat(state[11:14])), size=self._vec(size), color=c["object"])
-            shape = {"cylinders": [fm.CylinderPrimitive(**prim, bottom_scale=1.0, top_scale=1.0)]} if kind == "cylinder" \
+            prim = dict(
+                pose=self._pose(state[3:6], _euler_to_quat(state[11:14])), size=self._vec(size), color=c["object"]
+            )
+            shape = (
+                {"cylinders": [fm.CylinderPrimitive(**prim, bottom_scale=1.0, top_scale=1.0)]}
+                if kind == "cylinder"
                 else {"cubes": [fm.CubePrimitive(**prim)]}
+            )
             entities.append(entity("object", **shape))
-        entities.append(entity("goal", spheres=[fm.SpherePrimitive(pose=self._pose(goal), size=self._vec([self.goal_size] * 3),
-                                                                   color=c["goal"])]))
+        entities.append(
+            entity(
+                "goal",
+                spheres=[
+                    fm.SpherePrimitive(pose=self._pose(goal), size=self._vec([self.goal_size] * 3), color=c["goal"])
+                ],
+            )
+        )
         if len(state) >= 3:  # every Fetch observation starts with the grip site's position
             grip = [float(v) for v in state[:3]]
             fingers = state[9:11] if self.has_object else state[3:5]
-            cubes = [fm.CubePrimitive(pose=self._pose([grip[0], grip[1] + side * (_FINGER_Y + float(q)), grip[2] + _FINGER_Z]),
-                                      size=self._vec(_FINGER_SIZE), color=c["gripper"]) for side, q in zip((1, -1), fingers)]
-            entities.append(entity("gripper", cubes=cubes, spheres=[
-                fm.SpherePrimitive(pose=self._pose(grip), size=self._vec([0.015] * 3), color=c["gripper"])]))
+            cubes = [
+                fm.CubePrimitive(
+                    pose=self._pose([grip[0], grip[1] + side * (_FINGER_Y + float(q)), grip[2] + _FINGER_Z]),
+                    size=self._vec(_FINGER_SIZE),
+                    color=c["gripper"],
+                )
+                for side, q in zip((1, -1), fingers)
+            ]
+            entities.append(
+                entity(
+                    "gripper",
+                    cubes=cubes,
+                    spheres=[
+                        fm.SpherePrimitive(pose=self._pose(grip), size=self._vec([0.015] * 3), color=c["gripper"])
+                    ],
+                )
+            )
         return fm.SceneUpdate(entities=entities).encode()
 
 
-def write_mcap(path: Path, episodes: list[dict[str, np.ndarray]], first_episode: int, features: dict, meta: dict) -> None:
+def write_mcap(
+    path: Path, episodes: list[dict[str, np.ndarray]], first_episode: int, features: dict, meta: dict
+) -> None:
     """Write `episodes` (numbered from `first_episode`) to one MCAP file, atomically."""
     from mcap.writer import Writer
 
@@ -170,7 +210,9 @@ def write_mcap(path: Path, episodes: list[dict[str, np.ndarray]], first_episode:
     with open(tmp, "wb") as f:
         w = Writer(f)
         w.start(profile="", library="kaoffline")
-        tschema = w.register_schema("kaoffline.Transition", "jsonschema", json.dumps(_transition_schema(features)).encode())
+        tschema = w.register_schema(
+            "kaoffline.Transition", "jsonschema", json.dumps(_transition_schema(features)).encode()
+        )
         official = {name: getattr(scene.fm, name).get_schema() for name in ("SceneUpdate", "PoseInFrame")}
         fschema = {name: w.register_schema(s.name, s.encoding, s.data) for name, s in official.items()}
         tchan = w.register_channel(TRANSITION_TOPIC, "json", tschema)
@@ -185,12 +227,20 @@ def write_mcap(path: Path, episodes: list[dict[str, np.ndarray]], first_episode:
                 msg = {"episode_index": index, "frame_index": t, **{k: columns[k][t] for k in keys}}
                 w.add_message(tchan, log_time=ns, publish_time=ns, data=json.dumps(msg).encode())
                 state = columns["observation.state"][t]
-                w.add_message(schan, log_time=ns, publish_time=ns,
-                              data=scene.update(ns, state, columns["observation.desired_goal"][t]))
+                w.add_message(
+                    schan,
+                    log_time=ns,
+                    publish_time=ns,
+                    data=scene.update(ns, state, columns["observation.desired_goal"][t]),
+                )
                 for topic, key in SCENE_TOPICS.items():
-                    w.add_message(pchans[topic], log_time=ns, publish_time=ns, data=scene.pose_in_frame(ns, columns[key][t]))
+                    w.add_message(
+                        pchans[topic], log_time=ns, publish_time=ns, data=scene.pose_in_frame(ns, columns[key][t])
+                    )
                 if len(state) >= 3:
-                    w.add_message(pchans[GRIPPER_TOPIC], log_time=ns, publish_time=ns, data=scene.pose_in_frame(ns, state[:3]))
+                    w.add_message(
+                        pchans[GRIPPER_TOPIC], log_time=ns, publish_time=ns, data=scene.pose_in_frame(ns, state[:3])
+                    )
         w.add_metadata("kaoffline", {k: json.dumps(v) for k, v in meta.items()})
         w.add_metadata(BATCH_RECORD, {"first_episode": str(first_episode), "episodes": str(len(episodes))})
         w.finish()
@@ -236,7 +286,7 @@ def mcap_summary(src: Path) -> tuple[dict, int]:
     return meta, n
 
 
-def read_mcap(src: Path) -> tuple[list[dict[str, np.ndarray]], dict, dict]:
+def read_mcap(src: Path) -> tuple[list[dict[str, np.ndarray]], dict, dict]:  # noqa: C901 (one pass over the messages, a branch per topic and per check)
     """Episodes, provenance and features of an MCAP recording (a file or a folder of them),
     checked: the chunks' CRCs, every message holds every field of the schema, each episode's
     frames are 0..T-1 once and in one file, and the values are in the data contract's ranges."""
@@ -249,17 +299,21 @@ def read_mcap(src: Path) -> tuple[list[dict[str, np.ndarray]], dict, dict]:
     for path in mcap_files(src):
         try:
             with open(path, "rb") as f:
-                reader = make_reader(f, validate_crcs=True)   # a flipped byte in a chunk: refused, not another value
+                reader = make_reader(f, validate_crcs=True)  # a flipped byte in a chunk: refused, not another value
                 for schema, _channel, message in reader.iter_messages(topics=[TRANSITION_TOPIC]):
                     if features is None:
                         features = _features_from_schema(json.loads(schema.data), path)
                     m = json.loads(message.data)
                     index = m["episode_index"] if isinstance(m, dict) else None
                     if not isinstance(index, int) or isinstance(index, bool) or index < 0:
-                        raise DataError(f"{path}: a {TRANSITION_TOPIC} message's field 'episode_index' is "
-                                        f"{one_line(json.dumps(index), 40)}, expected an episode number")
+                        raise DataError(
+                            f"{path}: a {TRANSITION_TOPIC} message's field 'episode_index' is "
+                            f"{one_line(json.dumps(index), 40)}, expected an episode number"
+                        )
                     if origin.setdefault(index, path) != path:
-                        raise DataError(f"{path}: holds frames of episode {index}, which {origin[index].name} holds too")
+                        raise DataError(
+                            f"{path}: holds frames of episode {index}, which {origin[index].name} holds too"
+                        )
                     rows.setdefault(index, []).append(m)
                 for record in reader.iter_metadata():
                     if record.name == "kaoffline":
@@ -280,15 +334,19 @@ def read_mcap(src: Path) -> tuple[list[dict[str, np.ndarray]], dict, dict]:
             raise DataError(f"{path}: episode {index}: a message without an integer field 'frame_index'") from None
         if frames != list(range(len(msgs))):
             missing = sorted(set(range(len(msgs))) - set(frames))
-            raise DataError(f"{path}: episode {index} has frame_index {missing[0] if missing else frames[-1]} "
-                            f"{'missing' if missing else 'out of place'}; expected each of 0..{len(msgs) - 1} once")
+            raise DataError(
+                f"{path}: episode {index} has frame_index {missing[0] if missing else frames[-1]} "
+                f"{'missing' if missing else 'out of place'}; expected each of 0..{len(msgs) - 1} once"
+            )
         ep = {}
         for k, spec in features.items():
             try:
                 ep[k] = np.array([m[k] for m in msgs], dtype=spec["dtype"]).reshape(len(msgs), *spec["shape"])
             except (KeyError, ValueError, TypeError) as e:
-                raise DataError(f"{path}: episode {index} field {k!r} unreadable ({type(e).__name__}: {one_line(e, 80)}); "
-                                f"expected {spec['dtype']} lists of {spec['shape'][0]}") from None
+                raise DataError(
+                    f"{path}: episode {index} field {k!r} unreadable ({type(e).__name__}: {one_line(e, 80)}); "
+                    f"expected {spec['dtype']} lists of {spec['shape'][0]}"
+                ) from None
         episodes.append(ep)
     if sorted(rows) != list(range(len(rows))):
         raise DataError(f"{src}: episode indices are not 0..{len(rows) - 1} (a recording file is missing)")
@@ -321,17 +379,25 @@ def _features_from_schema(schema: dict, path: Path) -> dict:
         if k in ("episode_index", "frame_index"):
             continue
         size = prop.get("maxItems") if isinstance(prop, dict) else None
-        kind = prop.get("items", {}).get("type") if isinstance(prop, dict) and isinstance(prop.get("items"), dict) else None
+        kind = (
+            prop.get("items", {}).get("type")
+            if isinstance(prop, dict) and isinstance(prop.get("items"), dict)
+            else None
+        )
         if not isinstance(size, int) or isinstance(size, bool) or size < 1 or kind not in ("number", "boolean"):
-            raise DataError(f"{path}: transition schema field {k!r} is {one_line(json.dumps(prop), 80)}, expected an "
-                            f"array of numbers or booleans with maxItems >= 1")
+            raise DataError(
+                f"{path}: transition schema field {k!r} is {one_line(json.dumps(prop), 80)}, expected an "
+                f"array of numbers or booleans with maxItems >= 1"
+            )
     features = collect_features(props["observation.state"]["maxItems"])
     for k in features:
         if k not in props:
             raise DataError(f"{path}: transition schema has no {k!r} field (expected the kaoffline data contract)")
         if props[k]["maxItems"] != features[k]["shape"][0]:
-            raise DataError(f"{path}: transition schema field {k!r} has maxItems {props[k]['maxItems']}, expected "
-                            f"{features[k]['shape'][0]}")
+            raise DataError(
+                f"{path}: transition schema field {k!r} has maxItems {props[k]['maxItems']}, expected "
+                f"{features[k]['shape'][0]}"
+            )
     extra = [k for k in props if k not in features and k not in ("episode_index", "frame_index")]
     for k in extra:  # annotation columns and other float/bool arrays carried along
         # the simulator state is float64 (replay restores it bit for bit); the rest float32

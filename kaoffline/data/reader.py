@@ -37,19 +37,54 @@ DTYPES = ("float32", "float64", "int64", "int32", "int16", "int8", "uint8", "boo
 EPISODE_COLUMNS = ("episode_index", "length", "dataset_from_index", "dataset_to_index")
 # meta/kaoffline.json: the types of the fields its readers use, where present (a dataset written
 # with `LeRobotWriter(meta={...})` holds only what its writer put there)
-PROVENANCE_FIELDS = {"schema": str, "kind": str, "env_id": str, "env_version": str, "zone": str, "seed": int,
-                     "observation_dim": int, "episode_length": int, "behaviour_policy": dict, "packages": dict,
-                     "reach_threshold": dict, "annotation": dict}
-ANNOTATION_FIELDS = {"strategy": str, "variants": list, "horizon": int, "r_s": float, "r_f": float, "threshold": float,
-                     "distribution_length": int, "offset_length": (int, type(None)), "min_nominations": int,
-                     "predictor": dict, "source": dict, "summary": dict}
+PROVENANCE_FIELDS = {
+    "schema": str,
+    "kind": str,
+    "env_id": str,
+    "env_version": str,
+    "zone": str,
+    "seed": int,
+    "observation_dim": int,
+    "episode_length": int,
+    "behaviour_policy": dict,
+    "packages": dict,
+    "reach_threshold": dict,
+    "annotation": dict,
+}
+ANNOTATION_FIELDS = {
+    "strategy": str,
+    "variants": list,
+    "horizon": int,
+    "r_s": float,
+    "r_f": float,
+    "threshold": float,
+    "distribution_length": int,
+    "offset_length": (int, type(None)),
+    "min_nominations": int,
+    "predictor": dict,
+    "source": dict,
+    "summary": dict,
+}
 # the nested fields the dataset card shows (kaoffline.data.card), where present
-NESTED_FIELDS = {"behaviour_policy": {"spec": str, "name": str, "noise_std": float, "random_eps": float},
-                 "annotation.predictor": {"path": str, "sha256": str},
-                 "annotation.source": {"path": str, "fingerprint": str}}
-SUMMARY_FIELDS = {"successful_episodes": int, "key_actions": int, "successful_from_start": int, "key_action_accuracy": dict}
-ACCURACY_FIELDS = {"episodes": int, "tolerance_steps": int, "within_tolerance": int, "within_contact_span": int,
-                   "accuracy": (float, type(None)), "span_accuracy": (float, type(None))}
+NESTED_FIELDS = {
+    "behaviour_policy": {"spec": str, "name": str, "noise_std": float, "random_eps": float},
+    "annotation.predictor": {"path": str, "sha256": str},
+    "annotation.source": {"path": str, "fingerprint": str},
+}
+SUMMARY_FIELDS = {
+    "successful_episodes": int,
+    "key_actions": int,
+    "successful_from_start": int,
+    "key_action_accuracy": dict,
+}
+ACCURACY_FIELDS = {
+    "episodes": int,
+    "tolerance_steps": int,
+    "within_tolerance": int,
+    "within_contact_span": int,
+    "accuracy": (float, type(None)),
+    "span_accuracy": (float, type(None)),
+}
 
 
 def read_info(root: Path) -> dict:
@@ -80,12 +115,16 @@ def check_info(info: dict, path: Path) -> None:
         if name not in features:
             raise DataError(f"{path}: no feature {name!r} (every LeRobot dataset has {', '.join(DEFAULT_FEATURES)})")
         if features[name]["dtype"] != spec["dtype"] or tuple(features[name]["shape"]) != spec["shape"]:
-            raise DataError(f"{path}: feature {name!r} is {features[name]['dtype']} {features[name]['shape']}, "
-                            f"expected {spec['dtype']} {list(spec['shape'])}")
+            raise DataError(
+                f"{path}: feature {name!r} is {features[name]['dtype']} {features[name]['shape']}, "
+                f"expected {spec['dtype']} {list(spec['shape'])}"
+            )
     episodes = field(info, "total_episodes", int, path, minimum=0)
     frames = field(info, "total_frames", int, path, minimum=0)
     if frames < episodes:
-        raise DataError(f"{path}: total_frames is {frames}, fewer than total_episodes {episodes} (an episode has at least one frame)")
+        raise DataError(
+            f"{path}: total_frames is {frames}, fewer than total_episodes {episodes} (an episode has at least one frame)"
+        )
     fps = field(info, "fps", float, path)
     if not fps > 0:
         raise DataError(f"{path}: field 'fps' is {fps}, expected a positive number")
@@ -114,7 +153,9 @@ def _check_shown(meta: dict, path: Path) -> None:
     field(meta, "repo_id", str, path, optional=True)
     threshold = meta.get("distance_threshold", 1.0)
     if not is_type(threshold, float) or not threshold > 0:
-        raise DataError(f"{path}: field 'distance_threshold' (the success radius) is {threshold!r}, expected a positive number")
+        raise DataError(
+            f"{path}: field 'distance_threshold' (the success radius) is {threshold!r}, expected a positive number"
+        )
     for where, spec in NESTED_FIELDS.items():
         obj = meta
         for key in where.split("."):
@@ -125,8 +166,10 @@ def _check_shown(meta: dict, path: Path) -> None:
         field({name: s}, name, dict, path)
         _check_fields(s, SUMMARY_FIELDS, path, name, required=("successful_episodes", "key_actions"))
         acc = s.get("key_action_accuracy")
-        if acc:   # the card shows the rates with the counts behind them
-            rates = ("episodes", "tolerance_steps", "accuracy", "span_accuracy") if acc.get("accuracy") is not None else ()
+        if acc:  # the card shows the rates with the counts behind them
+            rates = (
+                ("episodes", "tolerance_steps", "accuracy", "span_accuracy") if acc.get("accuracy") is not None else ()
+            )
             _check_fields(acc, ACCURACY_FIELDS, path, f"{name}.key_action_accuracy", required=rates)
             if rates and acc["span_accuracy"] is None:
                 field(acc, "span_accuracy", float, path, name=f"{name}.key_action_accuracy.span_accuracy")
@@ -168,8 +211,10 @@ def read_episode_index(root: Path, info: dict) -> dict[str, np.ndarray]:
     files = sorted((root / "meta/episodes").glob("*/*.parquet"))
     if not files:
         if n:
-            raise DataError(f"{root / 'meta/episodes'}: no parquet files (expected meta/episodes/chunk-*/file-*.parquet "
-                            f"indexing the {n} episodes of {INFO})")
+            raise DataError(
+                f"{root / 'meta/episodes'}: no parquet files (expected meta/episodes/chunk-*/file-*.parquet "
+                f"indexing the {n} episodes of {INFO})"
+            )
         return {k: np.zeros(0, np.int64) for k in EPISODE_COLUMNS} | {"file": np.zeros(0, np.int64)}
     cols = {k: [] for k in EPISODE_COLUMNS}
     file_of = []
@@ -186,13 +231,16 @@ def read_episode_index(root: Path, info: dict) -> dict[str, np.ndarray]:
     ids = ep["episode_index"][keep]
     where = root / "meta/episodes"
     if (ids < 0).any():
-        raise DataError(f"{files[file_of[keep][np.argmax(ids < 0)]]}: column 'episode_index' holds {ids.min()}, "
-                        f"expected 0..{n - 1}")
+        raise DataError(
+            f"{files[file_of[keep][np.argmax(ids < 0)]]}: column 'episode_index' holds {ids.min()}, expected 0..{n - 1}"
+        )
     counts = np.bincount(ids, minlength=n)
     if (counts != 1).any():
         e = int(np.argmax(counts != 1))
-        raise DataError(f"{where}: column 'episode_index' holds episode {e} {counts[e]} times, expected each of "
-                        f"0..{n - 1} ({INFO} total_episodes {n}) once")
+        raise DataError(
+            f"{where}: column 'episode_index' holds episode {e} {counts[e]} times, expected each of "
+            f"0..{n - 1} ({INFO} total_episodes {n}) once"
+        )
     order = np.argsort(ids, kind="stable")
     out = {k: v[keep][order] for k, v in ep.items()}
     out["file"] = file_of[keep][order]
@@ -210,8 +258,12 @@ def read_episode_index(root: Path, info: dict) -> dict[str, np.ndarray]:
     expected_start = np.concatenate([[0], stop[:-1]])
     if (start != expected_start).any():
         e = int(np.argmax(start != expected_start))
-        fail(e, f"starts at dataset_from_index {start[e]}, expected {expected_start[e]} (where episode {e - 1} ends)"
-             if e else f"starts at dataset_from_index {start[e]}, expected 0")
+        fail(
+            e,
+            f"starts at dataset_from_index {start[e]}, expected {expected_start[e]} (where episode {e - 1} ends)"
+            if e
+            else f"starts at dataset_from_index {start[e]}, expected 0",
+        )
     if n and stop[-1] != total:
         raise DataError(f"{where}: the episodes end at dataset_to_index {stop[-1]}, but {INFO} total_frames is {total}")
     return out
@@ -222,12 +274,14 @@ def _vectors(col: pa.Array, spec: dict | None, where: Path, name: str) -> np.nda
     lengths = list_lengths(col)
     width = int(np.prod(spec["shape"])) if spec else int(lengths[0]) if len(lengths) else 0
     if col.null_count or (lengths != width).any():
-        raise DataError(f"{where}: column {name!r} holds lists of lengths {sorted(set(lengths.tolist()))}"
-                        f"{' and nulls' if col.null_count else ''}; expected {width} values in each")
+        raise DataError(
+            f"{where}: column {name!r} holds lists of lengths {sorted(set(lengths.tolist()))}"
+            f"{' and nulls' if col.null_count else ''}; expected {width} values in each"
+        )
     return to_numpy(col).reshape(len(col), width)
 
 
-def read_frames(root: Path, columns: list[str] | None = None) -> dict[str, np.ndarray]:
+def read_frames(root: Path, columns: list[str] | None = None) -> dict[str, np.ndarray]:  # noqa: C901 (one pass over the files, each check a branch with its own message)
     """Every frame of the episodes info.json counts, as numpy arrays (N, ...), in index order;
     `columns`: those features only (index and episode_index always come along)."""
     root = Path(root)
@@ -253,7 +307,7 @@ def read_frames(root: Path, columns: list[str] | None = None) -> dict[str, np.nd
         extra = [c for c in pf.schema_arrow.names if c not in features]
         if extra:
             raise DataError(f"{f}: column {extra[0]!r} is not a feature of {INFO}")
-        check_columns(f, pf.schema_arrow, types)   # every feature, from the footer: no data read
+        check_columns(f, pf.schema_arrow, types)  # every feature, from the footer: no data read
         tables.append(read_table(pf, f, names))
     try:
         table = pa.concat_tables(tables)
@@ -301,34 +355,53 @@ def _check_rows(root: Path, out: dict, episodes: dict, info: dict, files: list[P
     index, ep = out["index"], out["episode_index"]
     n_frames, data = info["total_frames"], root / "data"
     if len(index) != n_frames:
-        raise DataError(f"{data}: holds {len(index)} frames of episodes 0..{info['total_episodes'] - 1}, but {INFO} "
-                        f"total_frames is {n_frames}")
+        raise DataError(
+            f"{data}: holds {len(index)} frames of episodes 0..{info['total_episodes'] - 1}, but {INFO} "
+            f"total_frames is {n_frames}"
+        )
     if (index != np.arange(n_frames)).any():
         row = int(np.argmax(index != np.arange(n_frames)))
-        raise DataError(f"{files[file_of[row]]}: column 'index' holds {index[row]} where {row} belongs; expected "
-                        f"each of 0..{n_frames - 1} once")
+        raise DataError(
+            f"{files[file_of[row]]}: column 'index' holds {index[row]} where {row} belongs; expected "
+            f"each of 0..{n_frames - 1} once"
+        )
     if len(ep) and ep.min() < 0:
         row = int(np.argmax(ep < 0))
-        raise DataError(f"{files[file_of[row]]}: column 'episode_index' holds {ep[row]}, expected 0..{info['total_episodes'] - 1}")
+        raise DataError(
+            f"{files[file_of[row]]}: column 'episode_index' holds {ep[row]}, expected 0..{info['total_episodes'] - 1}"
+        )
     counts = np.bincount(ep, minlength=info["total_episodes"])
     if (counts != episodes["length"]).any():
         e = int(np.argmax(counts != episodes["length"]))
-        raise DataError(f"{data}: holds {counts[e]} frames of episode {e}, but its length in meta/episodes is "
-                        f"{episodes['length'][e]}")
+        raise DataError(
+            f"{data}: holds {counts[e]} frames of episode {e}, but its length in meta/episodes is "
+            f"{episodes['length'][e]}"
+        )
     start, stop = episodes["dataset_from_index"], episodes["dataset_to_index"]
     if len(ep) and ((index < start[ep]) | (index >= stop[ep])).any():
         row = int(np.argmax((index < start[ep]) | (index >= stop[ep])))
-        raise DataError(f"{files[file_of[row]]}: frame {index[row]} belongs to episode {ep[row]}, whose rows in "
-                        f"meta/episodes are {start[ep[row]]}..{stop[ep[row]] - 1}")
+        raise DataError(
+            f"{files[file_of[row]]}: frame {index[row]} belongs to episode {ep[row]}, whose rows in "
+            f"meta/episodes are {start[ep[row]]}..{stop[ep[row]] - 1}"
+        )
     if "frame_index" in out and (out["frame_index"] != index - start[ep]).any():
         row = int(np.argmax(out["frame_index"] != index - start[ep]))
-        raise DataError(f"{files[file_of[row]]}: column 'frame_index' holds {out['frame_index'][row]} at frame "
-                        f"{index[row] - start[ep[row]]} of episode {ep[row]}")
+        raise DataError(
+            f"{files[file_of[row]]}: column 'frame_index' holds {out['frame_index'][row]} at frame "
+            f"{index[row] - start[ep[row]]} of episode {ep[row]}"
+        )
     tasks = info.get("total_tasks")
-    if "task_index" in out and tasks is not None and len(ep) and not 0 <= out["task_index"].min() <= out["task_index"].max() < tasks:
+    if (
+        "task_index" in out
+        and tasks is not None
+        and len(ep)
+        and not 0 <= out["task_index"].min() <= out["task_index"].max() < tasks
+    ):
         row = int(np.argmax((out["task_index"] < 0) | (out["task_index"] >= tasks)))
-        raise DataError(f"{files[file_of[row]]}: column 'task_index' holds {out['task_index'][row]}, expected "
-                        f"0..{tasks - 1} ({INFO} total_tasks {tasks})")
+        raise DataError(
+            f"{files[file_of[row]]}: column 'task_index' holds {out['task_index'][row]}, expected "
+            f"0..{tasks - 1} ({INFO} total_tasks {tasks})"
+        )
 
 
 def dataset_fingerprint(root: Path) -> str:
@@ -338,7 +411,10 @@ def dataset_fingerprint(root: Path) -> str:
     if root.is_file():
         files, base = [root], root.parent
     elif (root / "meta").exists():
-        files, base = [f for f in sorted(root.rglob("*")) if f.suffix in (".parquet", ".json") and "mcap" not in f.parts], root
+        files, base = (
+            [f for f in sorted(root.rglob("*")) if f.suffix in (".parquet", ".json") and "mcap" not in f.parts],
+            root,
+        )
     else:
         files, base = sorted(root.glob("*.mcap")), root
     h = hashlib.sha256()

@@ -33,11 +33,11 @@ class ReplayData:
     root: Path
     env_id: str
     zone: str
-    initial_states: np.ndarray   # (E, D) float64
-    actions: np.ndarray          # (E, T, 4) float32
-    success: np.ndarray          # (E, T) recorded next.success
-    observation: np.ndarray      # (E, T, obs_dim) recorded observation.state (float32)
-    episode_index: np.ndarray    # (E,)
+    initial_states: np.ndarray  # (E, D) float64
+    actions: np.ndarray  # (E, T, 4) float32
+    success: np.ndarray  # (E, T) recorded next.success
+    observation: np.ndarray  # (E, T, obs_dim) recorded observation.state (float32)
+    episode_index: np.ndarray  # (E,)
 
 
 def collect_command(meta: dict, episodes: int | None = None) -> str:
@@ -60,19 +60,25 @@ def check_replayable(root: Path, features: dict, meta: dict, names: list[str], e
     at reset in `names`' layout; `episodes`: its episode count, for the `ka collect` command."""
     feature = features.get(SIM_STATE_KEY)
     if feature is None:
-        raise ReplayError(f"{Path(root) / 'meta/info.json'}: no {SIM_STATE_KEY!r} feature (the simulator state "
-                          f"at reset that replay starts from; collected before kaoffline recorded it); "
-                          f"record it with `{collect_command(meta, episodes)}`")
+        raise ReplayError(
+            f"{Path(root) / 'meta/info.json'}: no {SIM_STATE_KEY!r} feature (the simulator state "
+            f"at reset that replay starts from; collected before kaoffline recorded it); "
+            f"record it with `{collect_command(meta, episodes)}`"
+        )
     if feature.get("dtype") != "float64" or list(feature.get("shape", [])) != [len(names)]:
-        raise ReplayError(f"{Path(root) / 'meta/info.json'}: feature {SIM_STATE_KEY!r} is "
-                          f"{feature.get('dtype')}{tuple(feature.get('shape', []))}, expected float64({len(names)},) "
-                          f"for {meta.get('env_id')} (a conversion lost precision?); "
-                          f"record it with `{collect_command(meta, episodes)}`")
+        raise ReplayError(
+            f"{Path(root) / 'meta/info.json'}: feature {SIM_STATE_KEY!r} is "
+            f"{feature.get('dtype')}{tuple(feature.get('shape', []))}, expected float64({len(names)},) "
+            f"for {meta.get('env_id')} (a conversion lost precision?); "
+            f"record it with `{collect_command(meta, episodes)}`"
+        )
     if feature.get("names") not in (None, names):
         recorded = (meta.get("packages") or {}).get("mujoco", "unknown")
-        raise ReplayError(f"{Path(root) / 'meta/info.json'}: feature {SIM_STATE_KEY!r} has another value layout "
-                          f"than this MuJoCo's for {meta.get('env_id')} (recorded with mujoco {recorded}); "
-                          f"replay with that version, or record again with `{collect_command(meta, episodes)}`")
+        raise ReplayError(
+            f"{Path(root) / 'meta/info.json'}: feature {SIM_STATE_KEY!r} has another value layout "
+            f"than this MuJoCo's for {meta.get('env_id')} (recorded with mujoco {recorded}); "
+            f"replay with that version, or record again with `{collect_command(meta, episodes)}`"
+        )
 
 
 def load_replayable_episodes(root: str | Path, env: FetchEnv | None = None) -> ReplayData:
@@ -99,8 +105,9 @@ def replay_env(root: str | Path, meta: dict) -> FetchEnv:
     return make_env(_env_id(Path(root), meta), zone=meta.get("zone", "all"))
 
 
-def replayable_env(root: str | Path, features: dict, meta: dict, episodes: int | None = None,
-                   env: FetchEnv | None = None) -> FetchEnv:
+def replayable_env(
+    root: str | Path, features: dict, meta: dict, episodes: int | None = None, env: FetchEnv | None = None
+) -> FetchEnv:
     """`replay_env` (or `env`), once `check_replayable` has accepted the dataset for it."""
     env = env if env is not None else replay_env(root, meta)
     check_replayable(Path(root), features, meta, env.sim_state_names(), episodes)
@@ -114,12 +121,22 @@ def replay_data(root: str | Path, meta: dict, ep: dict[str, np.ndarray]) -> Repl
     root = Path(root)
     states = ep[SIM_STATE_KEY]
     if not (states == states[:, :1]).all():
-        raise ReplayError(f"{root}: {SIM_STATE_KEY!r} differs between frames of one episode (expected the state "
-                          "at reset on every frame)")
+        raise ReplayError(
+            f"{root}: {SIM_STATE_KEY!r} differs between frames of one episode (expected the state "
+            "at reset on every frame)"
+        )
     if not (ep["frame_index"] == np.arange(ep["frame_index"].shape[1])).all():
         raise ReplayError(f"{root}: episodes do not start at frame 0 (replay starts from the state at reset)")
-    return ReplayData(root, _env_id(root, meta), meta.get("zone", "all"), states[:, 0], ep["action"],
-                      ep["next.success"][..., 0].astype(bool), ep["observation.state"], ep["episode_index"][:, 0])
+    return ReplayData(
+        root,
+        _env_id(root, meta),
+        meta.get("zone", "all"),
+        states[:, 0],
+        ep["action"],
+        ep["next.success"][..., 0].astype(bool),
+        ep["observation.state"],
+        ep["episode_index"][:, 0],
+    )
 
 
 def check_replay(data: ReplayData, episode: int, replayed: dict[str, np.ndarray]) -> None:
@@ -130,9 +147,20 @@ def check_replay(data: ReplayData, episode: int, replayed: dict[str, np.ndarray]
     bad = np.flatnonzero((got != rec).any(axis=1))
     if len(bad) or (replayed["success"] != data.success[episode]).any():
         t = int(bad[0]) if len(bad) else int(np.flatnonzero(replayed["success"] != data.success[episode])[0])
-        raise ReplayError(f"{data.root}: episode {int(data.episode_index[episode])} replays differently from step {t} "
-                          "(another MuJoCo or gymnasium-robotics than recorded it? see meta/kaoffline.json 'packages')")
+        raise ReplayError(
+            f"{data.root}: episode {int(data.episode_index[episode])} replays differently from step {t} "
+            "(another MuJoCo or gymnasium-robotics than recorded it? see meta/kaoffline.json 'packages')"
+        )
 
 
-__all__ = ["ReplayData", "ReplayError", "check_replay", "check_replayable", "collect_command",
-           "load_replayable_episodes", "replay_data", "replay_env", "replayable_env"]
+__all__ = [
+    "ReplayData",
+    "ReplayError",
+    "check_replay",
+    "check_replayable",
+    "collect_command",
+    "load_replayable_episodes",
+    "replay_data",
+    "replay_env",
+    "replayable_env",
+]

@@ -5,8 +5,9 @@ An episode in memory is a dict of numpy arrays, one row per frame, keyed by the 
 
 from __future__ import annotations
 
-from kaoffline.errors import KaError
 import numpy as np
+
+from kaoffline.errors import KaError
 
 FPS = 25  # env dt = 20 substeps x 2 ms = 0.04 s
 TASK = "reach the desired goal"

@@ -19,8 +19,13 @@ def episode_stats(values: np.ndarray) -> dict[str, np.ndarray]:
     """LeRobot-style stats per episode for values (E, T, D): each (E, D), count (E, 1)."""
     v = np.sort(values.astype(np.float64), axis=1)
     t_len = v.shape[1]
-    stats = {"min": v[:, 0], "max": v[:, -1], "mean": v.mean(axis=1), "std": v.std(axis=1),
-             "count": np.full((len(v), 1), t_len, dtype=np.int64)}
+    stats = {
+        "min": v[:, 0],
+        "max": v[:, -1],
+        "mean": v.mean(axis=1),
+        "std": v.std(axis=1),
+        "count": np.full((len(v), 1), t_len, dtype=np.int64),
+    }
     for q in QUANTILES:  # numpy's default ("linear") quantile, on the sorted values
         pos = q * (t_len - 1)
         lo = int(np.floor(pos))
@@ -48,8 +53,13 @@ def aggregate_rows(per_ep: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     w = counts.reshape(counts.shape + (1,) * (means.ndim - counts.ndim))
     mean = (means * w).sum(axis=0) / total
     var = ((per_ep["std"] ** 2 + (means - mean) ** 2) * w).sum(axis=0) / total
-    out = {"min": per_ep["min"].min(axis=0), "max": per_ep["max"].max(axis=0), "mean": mean, "std": np.sqrt(var),
-           "count": per_ep["count"].sum(axis=0)}
+    out = {
+        "min": per_ep["min"].min(axis=0),
+        "max": per_ep["max"].max(axis=0),
+        "mean": mean,
+        "std": np.sqrt(var),
+        "count": per_ep["count"].sum(axis=0),
+    }
     for q in (k for k in per_ep if k.startswith("q") and k[1:].isdigit()):
         out[q] = (per_ep[q] * w).sum(axis=0) / total
     return out

@@ -23,18 +23,26 @@ import pyarrow as pa
 from kaoffline.data.schema import DataError
 
 # what a JSON value is called in messages
-_JSON_NAMES = {dict: "an object", list: "a list", str: "a string", int: "an integer", float: "a number",
-               bool: "true or false", type(None): "null"}
+_JSON_NAMES = {
+    dict: "an object",
+    list: "a list",
+    str: "a string",
+    int: "an integer",
+    float: "a number",
+    bool: "true or false",
+    type(None): "null",
+}
 
 
 def one_line(text: object, limit: int = 160) -> str:
     """A library's error text as one short line (some span lines, some are long)."""
     s = " ".join(str(text).split())
-    return s if len(s) <= limit else s[:limit - 3] + "..."
+    return s if len(s) <= limit else s[: limit - 3] + "..."
 
 
-def read_plain_npz(path: Path, names, expected, error: type[DataError] = DataError,
-                   what: str = "array") -> dict[str, np.ndarray]:
+def read_plain_npz(
+    path: Path, names, expected, error: type[DataError] = DataError, what: str = "array"
+) -> dict[str, np.ndarray]:
     """The arrays `names` an .npz holds (a missing one is left out), never unpickled: an object
     array is `error` naming the file, the array and `expected(name)`; a file numpy cannot read,
     `error` naming the file."""
@@ -42,13 +50,15 @@ def read_plain_npz(path: Path, names, expected, error: type[DataError] = DataErr
 
     out, k = {}, None
     try:
-        with np.load(path, allow_pickle=False) as z:   # never unpickle what is read from disk
+        with np.load(path, allow_pickle=False) as z:  # never unpickle what is read from disk
             for k in names:
                 if k in z.files:
                     out[k] = z[k]
     except ValueError as e:
         if k is not None and "allow_pickle" in str(e):
-            raise error(f"{path}: {what} {k!r} is an object array (it would need unpickling), expected {expected(k)}") from None
+            raise error(
+                f"{path}: {what} {k!r} is an object array (it would need unpickling), expected {expected(k)}"
+            ) from None
         raise error(f"{path}: not a readable .npz of plain arrays ({one_line(e)})") from None
     except (OSError, KeyError, EOFError, zipfile.BadZipFile) as e:
         raise error(f"{path}: not a readable .npz of plain arrays ({type(e).__name__}: {one_line(e)})") from None
@@ -76,7 +86,9 @@ def is_type(value, types) -> bool:
     return isinstance(value, types)
 
 
-def field(obj: dict, key: str, types, where, optional: bool = False, default=None, minimum=None, name: str | None = None):
+def field(
+    obj: dict, key: str, types, where, optional: bool = False, default=None, minimum=None, name: str | None = None
+):
     """`obj[key]` after checking its JSON type (and `minimum`); `default` when optional and absent."""
     label = name or key
     if key not in obj:
@@ -85,15 +97,18 @@ def field(obj: dict, key: str, types, where, optional: bool = False, default=Non
         raise DataError(f"{where}: no field {label!r} (expected {_expected(types)})")
     value = obj[key]
     if not is_type(value, types):
-        raise DataError(f"{where}: field {label!r} is {_json_name(value)} ({one_line(json.dumps(value), 60)}), "
-                        f"expected {_expected(types)}")
+        raise DataError(
+            f"{where}: field {label!r} is {_json_name(value)} ({one_line(json.dumps(value), 60)}), "
+            f"expected {_expected(types)}"
+        )
     if minimum is not None and value < minimum:
         raise DataError(f"{where}: field {label!r} is {value}, expected at least {minimum}")
     return value
 
 
-def read_json(path: Path, expect=dict, required: dict | None = None, optional: dict | None = None,
-              missing: str = "") -> object:
+def read_json(
+    path: Path, expect=dict, required: dict | None = None, optional: dict | None = None, missing: str = ""
+) -> object:
     """Parse the JSON file `path`; it must be of type `expect`, hold every field of `required`
     ({name: type or tuple of types}) and the fields of `optional` that it holds of their types."""
     path = Path(path)
@@ -199,13 +214,26 @@ def feature_type(spec: dict) -> ArrowTypeTest:
 
 
 # -- safetensors ---------------------------------------------------------------------------------
-_ST_DTYPES = {"F64": "float64", "F32": "float32", "F16": "float16", "BF16": "bfloat16", "I64": "int64", "U64": "uint64",
-              "I32": "int32", "U32": "uint32", "I16": "int16", "U16": "uint16", "I8": "int8", "U8": "uint8",
-              "BOOL": "bool"}
+_ST_DTYPES = {
+    "F64": "float64",
+    "F32": "float32",
+    "F16": "float16",
+    "BF16": "bfloat16",
+    "I64": "int64",
+    "U64": "uint64",
+    "I32": "int32",
+    "U32": "uint32",
+    "I16": "int16",
+    "U16": "uint16",
+    "I8": "int8",
+    "U8": "uint8",
+    "BOOL": "bool",
+}
 
 
-def read_safetensors(path: Path, expected: dict[str, tuple[tuple, str]] | None = None, finite: bool = False,
-                     source: str = "") -> dict[str, np.ndarray]:
+def read_safetensors(
+    path: Path, expected: dict[str, tuple[tuple, str]] | None = None, finite: bool = False, source: str = ""
+) -> dict[str, np.ndarray]:
     """The tensors of a safetensors file as numpy arrays.
 
     `expected` = {name: (shape, numpy dtype name)}: the file must hold exactly these, checked from
@@ -219,15 +247,20 @@ def read_safetensors(path: Path, expected: dict[str, tuple[tuple, str]] | None =
     because = f" ({source})" if source else ""
     try:
         with safe_open(str(path), framework="np") as f:
-            header = {k: (tuple(f.get_slice(k).get_shape()), _ST_DTYPES.get(f.get_slice(k).get_dtype(), "?")) for k in f.keys()}
+            header = {
+                k: (tuple(f.get_slice(k).get_shape()), _ST_DTYPES.get(f.get_slice(k).get_dtype(), "?"))
+                for k in f.keys()
+            }
             if expected is not None:
                 for name, (shape, dtype) in expected.items():
                     if name not in header:
                         raise DataError(f"{path}: no tensor {name!r} (expected {dtype}{tuple(shape)}{because})")
                     if header[name] != (tuple(shape), dtype):
                         got_shape, got_dtype = header[name]
-                        raise DataError(f"{path}: tensor {name!r} is {got_dtype}{got_shape}, expected "
-                                        f"{dtype}{tuple(shape)}{because}")
+                        raise DataError(
+                            f"{path}: tensor {name!r} is {got_dtype}{got_shape}, expected "
+                            f"{dtype}{tuple(shape)}{because}"
+                        )
                 extra = sorted(set(header) - set(expected))
                 if extra:
                     raise DataError(f"{path}: unexpected tensor {extra[0]!r}{because}")
@@ -280,13 +313,21 @@ def _fine(values: np.ndarray, rule: str) -> bool:
 # The data contract's values (README, "A frame is one transition"): observations finite, actions
 # in Fetch's action box [-1, 1], the sparse reward -1 / 0, predicted rewards probabilities.
 VALUE_RULES = {
-    "observation.state": "finite", "observation.achieved_goal": "finite", "observation.desired_goal": "finite",
-    "next.observation.state": "finite", "next.observation.achieved_goal": "finite",
-    "action": "unit", "next.reward": "reward",
+    "observation.state": "finite",
+    "observation.achieved_goal": "finite",
+    "observation.desired_goal": "finite",
+    "next.observation.state": "finite",
+    "next.observation.achieved_goal": "finite",
+    "action": "unit",
+    "next.reward": "reward",
 }
 ANNOTATION_RULES = {"predicted_reward": "probability", "reward": "finite"}
-_EXPECTED = {"finite": "finite values", "unit": "finite values in [-1, 1] (the Fetch action space)",
-             "reward": "the two values -1 and 0 (the sparse reward)", "probability": "probabilities in [0, 1]"}
+_EXPECTED = {
+    "finite": "finite values",
+    "unit": "finite values in [-1, 1] (the Fetch action space)",
+    "reward": "the two values -1 and 0 (the sparse reward)",
+    "probability": "probabilities in [0, 1]",
+}
 
 
 def value_rule(key: str) -> str | None:
@@ -351,6 +392,7 @@ def read_eval_episodes(folder: Path, n_episodes: int | None = None) -> dict[str,
     npz = Path(folder) / "episodes.npz"
     if not npz.is_file():
         raise DataError(f"{npz}: no such file (expected a `ka eval --out` folder with eval.json and episodes.npz)")
+
     def expected(k: str) -> str:
         kind, ndim = EVAL_ARRAYS[k]
         return f"{'float' if kind == 'f' else 'bool'} with {ndim} dimension(s)"
@@ -360,13 +402,17 @@ def read_eval_episodes(folder: Path, n_episodes: int | None = None) -> dict[str,
         if k not in arrays:
             raise DataError(f"{npz}: no array {k!r} (expected goal (n, 3), success (n,), final_distance (n,))")
         if arrays[k].dtype.kind != kind or arrays[k].ndim != ndim:
-            raise DataError(f"{npz}: array {k!r} is {arrays[k].dtype}{arrays[k].shape}, expected "
-                            f"{'float' if kind == 'f' else 'bool'} with {ndim} dimension(s)")
+            raise DataError(
+                f"{npz}: array {k!r} is {arrays[k].dtype}{arrays[k].shape}, expected "
+                f"{'float' if kind == 'f' else 'bool'} with {ndim} dimension(s)"
+            )
     goal, success, dist = arrays["goal"], arrays["success"], arrays["final_distance"]
     n = len(success)
     if goal.shape != (n, 3) or dist.shape != (n,):
-        raise DataError(f"{npz}: goal {goal.shape}, success {success.shape}, final_distance {dist.shape}; "
-                        f"expected ({n}, 3), ({n},), ({n},)")
+        raise DataError(
+            f"{npz}: goal {goal.shape}, success {success.shape}, final_distance {dist.shape}; "
+            f"expected ({n}, 3), ({n},), ({n},)"
+        )
     for k in ("goal", "final_distance"):
         if not all_finite(arrays[k]):
             raise DataError(f"{npz}: array {k!r} holds NaN or inf values, expected finite values")

@@ -111,8 +111,9 @@ class LeRobotWriter:
         cols["episode_index"] = ep_index.astype(np.int64)
         cols["index"] = np.arange(self.total_frames, self.total_frames + n, dtype=np.int64)
         cols["task_index"] = np.zeros(n, dtype=np.int64)
-        data = pa.Table.from_arrays([feature_column(cols[k], self.features[k]) for k in self.schema.names],
-                                    schema=self.schema)
+        data = pa.Table.from_arrays(
+            [feature_column(cols[k], self.features[k]) for k in self.schema.names], schema=self.schema
+        )
 
         file_index = self.next_file
         first_write = not (self.root / INFO).exists()
@@ -162,6 +163,10 @@ class LeRobotWriter:
 
     def _info(self) -> dict:
         info = empty_info(self.features, self.robot_type)
-        info.update(total_episodes=self.total_episodes, total_frames=self.total_frames, total_tasks=1,
-                    splits={"train": f"0:{self.total_episodes}"})
+        info.update(
+            total_episodes=self.total_episodes,
+            total_frames=self.total_frames,
+            total_tasks=1,
+            splits={"train": f"0:{self.total_episodes}"},
+        )
         return info

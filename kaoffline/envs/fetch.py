@@ -34,8 +34,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from kaoffline.errors import KaError
 from kaoffline.envs.zones import ZONES, goal_in_zone
+from kaoffline.errors import KaError
 
 FETCH_ENV_IDS = ("FetchReach-v4", "FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4")
 ZONED_ENV_IDS = ("FetchSlide-v4",)
@@ -104,8 +104,12 @@ def register_gymnasium_ids() -> None:
     """Register GYMNASIUM_IDS with gymnasium (once; a second import does not re-register)."""
     for gym_id, (env_id, zone) in GYMNASIUM_IDS.items():
         if gym_id not in gym.registry:
-            gym.register(gym_id, entry_point="kaoffline.envs.fetch:FetchEnv", max_episode_steps=EPISODE_LENGTH,
-                         kwargs={"env_id": env_id, "zone": zone, "max_episode_steps": None})
+            gym.register(
+                gym_id,
+                entry_point="kaoffline.envs.fetch:FetchEnv",
+                max_episode_steps=EPISODE_LENGTH,
+                kwargs={"env_id": env_id, "zone": zone, "max_episode_steps": None},
+            )
 
 
 def _gym_env(env_id: str, render_mode: str | None = None):
@@ -138,11 +142,19 @@ class FetchEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
 
-    def __init__(self, env_id: str, zone: str = "all", seed: int | None = None,
-                 max_episode_steps: int | None = EPISODE_LENGTH, render_mode: str | None = None):
+    def __init__(
+        self,
+        env_id: str,
+        zone: str = "all",
+        seed: int | None = None,
+        max_episode_steps: int | None = EPISODE_LENGTH,
+        render_mode: str | None = None,
+    ):
         check_env_zone(env_id, zone)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise EnvError(f"render_mode {render_mode!r}: expected None or one of {', '.join(self.metadata['render_modes'])}")
+            raise EnvError(
+                f"render_mode {render_mode!r}: expected None or one of {', '.join(self.metadata['render_modes'])}"
+            )
         if max_episode_steps is not None and max_episode_steps < 1:
             raise EnvError(f"max_episode_steps {max_episode_steps}: expected None or a positive step count")
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering, whichever way the env is built
@@ -161,15 +173,22 @@ class FetchEnv(gym.Env):
         self.obs_dim = 25 if self.has_object else 10
         # the spaces of gymnasium-robotics' env, own objects (seeding ours leaves theirs alone)
         box = lambda n: spaces.Box(-np.inf, np.inf, shape=(n,), dtype="float64")  # noqa: E731
-        self.observation_space = spaces.Dict(dict(desired_goal=box(3), achieved_goal=box(3), observation=box(self.obs_dim)))
+        self.observation_space = spaces.Dict(
+            dict(desired_goal=box(3), achieved_goal=box(3), observation=box(self.obs_dim))
+        )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype="float32")
 
         name2id = mujoco.mj_name2id
         self._grip_site = name2id(m, mujoco.mjtObj.mjOBJ_SITE, "robot0:grip")
         weld = int(np.flatnonzero(m.eq_type == mujoco.mjtEq.mjEQ_WELD)[0])
         a, b = int(m.eq_obj1id[weld]), int(m.eq_obj2id[weld])
-        self._mocap_id, self._welded_body = (m.body_mocapid[a], b) if m.body_mocapid[a] != -1 else (m.body_mocapid[b], a)
-        fingers = [name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in ("robot0:r_gripper_finger_joint", "robot0:l_gripper_finger_joint")]
+        self._mocap_id, self._welded_body = (
+            (m.body_mocapid[a], b) if m.body_mocapid[a] != -1 else (m.body_mocapid[b], a)
+        )
+        fingers = [
+            name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)
+            for j in ("robot0:r_gripper_finger_joint", "robot0:l_gripper_finger_joint")
+        ]
         self._finger_qpos = np.array([m.jnt_qposadr[j] for j in fingers])
         self._finger_qvel = np.array([m.jnt_dofadr[j] for j in fingers])
         self._act_qposadr = np.array([m.jnt_qposadr[m.actuator_trnid[i, 0]] for i in range(m.nu)], dtype=int)
@@ -193,7 +212,7 @@ class FetchEnv(gym.Env):
         self._obj_velp = np.zeros(3)  # object-vs-gripper velocity * dt of the last observation (contact gate)
         self._elapsed = 0
         self.exact_contact = False  # True: scan every substep, no distance gate (tests compare the two)
-        self.track_contact = True   # False: no contact scan at all (`contact` is always False); faster steps
+        self.track_contact = True  # False: no contact scan at all (`contact` is always False); faster steps
         if seed is not None:
             self.reset(seed=seed)
 
@@ -249,8 +268,13 @@ class FetchEnv(gym.Env):
         dist = float(np.linalg.norm(obs["achieved_goal"] - self.goal))  # the same expression as gymnasium-robotics
         self._elapsed += 1
         truncated = self.max_episode_steps is not None and self._elapsed >= self.max_episode_steps
-        return (obs, 0.0 if dist <= self.distance_threshold else -1.0, False, truncated,
-                {"is_success": dist < self.distance_threshold, "contact": contact})
+        return (
+            obs,
+            0.0 if dist <= self.distance_threshold else -1.0,
+            False,
+            truncated,
+            {"is_success": dist < self.distance_threshold, "contact": contact},
+        )
 
     def advance(self, action: np.ndarray) -> None:
         """`step`'s physics alone, for rollouts that read the state themselves (continuations in
@@ -293,9 +317,19 @@ class FetchEnv(gym.Env):
     def sim_state_names(self) -> list[str]:
         """The name of each value of `get_sim_state()`, in order (MuJoCo's order of mjtState bits)."""
         m = self.model
-        sizes = [("time", 1), ("qpos", m.nq), ("qvel", m.nv), ("act", m.na), ("qacc_warmstart", m.nv), ("ctrl", m.nu),
-                 ("eq_active", m.neq), ("mocap_pos", 3 * m.nmocap), ("mocap_quat", 4 * m.nmocap),
-                 ("userdata", m.nuserdata), ("plugin_state", m.npluginstate)]
+        sizes = [
+            ("time", 1),
+            ("qpos", m.nq),
+            ("qvel", m.nv),
+            ("act", m.na),
+            ("qacc_warmstart", m.nv),
+            ("ctrl", m.nu),
+            ("eq_active", m.neq),
+            ("mocap_pos", 3 * m.nmocap),
+            ("mocap_quat", 4 * m.nmocap),
+            ("userdata", m.nuserdata),
+            ("plugin_state", m.npluginstate),
+        ]
         names = [name if n == 1 and name == "time" else f"{name}.{i}" for name, n in sizes for i in range(n)]
         return names + ["goal.x", "goal.y", "goal.z"]
 
@@ -322,10 +356,14 @@ class FetchEnv(gym.Env):
         m, d, mj = self.model, self.data, self._mj
         state = np.asarray(state, dtype=np.float64)
         if state.shape != (self.sim_state_dim,):
-            raise EnvError(f"simulator state of shape {state.shape}: expected ({self.sim_state_dim},) for {self.env_id}")
+            raise EnvError(
+                f"simulator state of shape {state.shape}: expected ({self.sim_state_dim},) for {self.env_id}"
+            )
         if elapsed and not self.restores_mid_episode:
-            raise EnvError(f"{self.env_id}: a state after step {elapsed} is not restorable exactly "
-                           "(its step does not end in mj_forward); restore the state at reset and replay")
+            raise EnvError(
+                f"{self.env_id}: a state after step {elapsed} is not restorable exactly "
+                "(its step does not end in mj_forward); restore the state at reset and replay"
+            )
         mj.mj_resetData(m, d)
         mj.mj_setState(m, d, state[:-3], self.sim_state_spec)
         self.sim.goal = self.goal = state[-3:].copy()
@@ -373,8 +411,19 @@ class FetchEnv(gym.Env):
         mj.mj_jacSite(m, d, self._jacp_obj, self._jacr_obj, self._obj_site)
         object_velp = self._obj_velp = (self._jacp_obj @ d.qvel) * dt - grip_velp
         object_velr = (self._jacr_obj @ d.qvel) * dt
-        obs = np.concatenate([grip_pos, object_pos, object_pos - grip_pos, gripper_state, object_rot,
-                              object_velp, object_velr, grip_velp, gripper_vel])
+        obs = np.concatenate(
+            [
+                grip_pos,
+                object_pos,
+                object_pos - grip_pos,
+                gripper_state,
+                object_rot,
+                object_velp,
+                object_velr,
+                grip_velp,
+                gripper_vel,
+            ]
+        )
         return {"observation": obs, "achieved_goal": object_pos, "desired_goal": self.goal.copy()}
 
     # -- helpers ----------------------------------------------------------------------------

@@ -21,8 +21,9 @@ import numpy as np
 from kaoffline.envs.fetch import EnvError, FetchEnv, make_env
 
 
-def replay_episode(env_id: str, zone: str, initial_state: np.ndarray, actions: np.ndarray,
-                   env: FetchEnv | None = None) -> dict[str, np.ndarray]:
+def replay_episode(
+    env_id: str, zone: str, initial_state: np.ndarray, actions: np.ndarray, env: FetchEnv | None = None
+) -> dict[str, np.ndarray]:
     """Restore `initial_state`, step `actions` (T, 4) as recorded (float32); the episode as the
     env gave it: observation / achieved_goal (T + 1, ...) float64 (row t: before step t),
     reward (T,), success (T,), contact (T,). `env`: an env of `env_id` to reuse (else one is made)."""
@@ -40,14 +41,21 @@ def replay_episode(env_id: str, zone: str, initial_state: np.ndarray, actions: n
         o, reward[t], _, _, info = env.step(actions[t])
         observation[t + 1], achieved[t + 1] = o["observation"], o["achieved_goal"]
         success[t], contact[t] = info["is_success"], info["contact"]
-    return {"observation": observation, "achieved_goal": achieved, "reward": reward, "success": success,
-            "contact": contact}
+    return {
+        "observation": observation,
+        "achieved_goal": achieved,
+        "reward": reward,
+        "success": success,
+        "contact": contact,
+    }
 
 
 def _require_mid_episode(env: FetchEnv) -> None:
     if not env.restores_mid_episode:
-        raise EnvError(f"{env.env_id}: continuations restore the state after a step, exact only in Reach, Push "
-                       "and Slide (FetchEnv.restores_mid_episode)")
+        raise EnvError(
+            f"{env.env_id}: continuations restore the state after a step, exact only in Reach, Push "
+            "and Slide (FetchEnv.restores_mid_episode)"
+        )
 
 
 def episode_states(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray) -> list[np.ndarray]:
@@ -67,8 +75,14 @@ class ReplayedStates:
     `recorded` (T, obs_dim) float32 observations: each replayed step is checked against them
     (`on_diverge(t)` is called on the first difference), which costs nothing but a comparison."""
 
-    def __init__(self, env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray,
-                 recorded: np.ndarray | None = None, on_diverge=None):
+    def __init__(
+        self,
+        env: FetchEnv,
+        initial_state: np.ndarray,
+        actions: np.ndarray,
+        recorded: np.ndarray | None = None,
+        on_diverge=None,
+    ):
         _require_mid_episode(env)
         self.env, self.actions = env, np.asarray(actions, dtype=np.float32)
         self.states = [np.asarray(initial_state, dtype=np.float64)]  # states[t]: before step t
@@ -79,8 +93,12 @@ class ReplayedStates:
             k = len(self.states) - 1
             self.env.set_sim_state(self.states[k], k)
             o = self.env.step(self.actions[k])[0]
-            if self.recorded is not None and not self.diverged and k + 1 < len(self.recorded) and \
-                    (o["observation"].astype(np.float32) != self.recorded[k + 1]).any():
+            if (
+                self.recorded is not None
+                and not self.diverged
+                and k + 1 < len(self.recorded)
+                and (o["observation"].astype(np.float32) != self.recorded[k + 1]).any()
+            ):
                 self.diverged = True
                 self.on_diverge(k + 1)
             self.states.append(self.env.get_sim_state())

@@ -45,13 +45,23 @@ def success_summary(success: np.ndarray, goals: np.ndarray, final_distance: np.n
     for z in ("near", "far"):
         m = zones == z
         kz = int(success[m].sum())
-        per_zone[z] = {"n_episodes": int(m.sum()), "success_rate": kz / m.sum() if m.any() else None,
-                       "ci95": list(wilson_interval(kz, int(m.sum()))) if m.any() else None}
+        per_zone[z] = {
+            "n_episodes": int(m.sum()),
+            "success_rate": kz / m.sum() if m.any() else None,
+            "ci95": list(wilson_interval(kz, int(m.sum()))) if m.any() else None,
+        }
     fail_d = final_distance[~success]
-    return {"n_episodes": n, "successes": k, "success_rate": k / n if n else None, "ci95": list(wilson_interval(k, n)),
-            "zones": per_zone,
-            "failure_final_distance": {"median": float(np.median(fail_d)) if len(fail_d) else None,
-                                       "share_below_0.2m": float(np.mean(fail_d < 0.2)) if len(fail_d) else None}}
+    return {
+        "n_episodes": n,
+        "successes": k,
+        "success_rate": k / n if n else None,
+        "ci95": list(wilson_interval(k, n)),
+        "zones": per_zone,
+        "failure_final_distance": {
+            "median": float(np.median(fail_d)) if len(fail_d) else None,
+            "share_below_0.2m": float(np.mean(fail_d < 0.2)) if len(fail_d) else None,
+        },
+    }
 
 
 def episode_outcomes(episodes: list[dict[str, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -23,7 +23,7 @@ from kaoffline.plotting import pyplot as _plt
 
 # -- annotated datasets -------------------------------------------------------------------------
 
-DECISIVE = "decisive step (replay)"   # the label every figure gives the decisive step's mark
+DECISIVE = "decisive step (replay)"  # the label every figure gives the decisive step's mark
 _DECISIVE_STYLE = {"color": "tab:green", "ls": "--", "lw": 1.2}
 
 
@@ -38,12 +38,20 @@ def load_annotated(root: str | Path) -> dict:
     if "annotation" not in meta:
         from kaoffline.data.schema import DataError
 
-        raise DataError(f"{root / 'meta/kaoffline.json'}: no 'annotation' (expected a dataset written by `ka annotate`)")
+        raise DataError(
+            f"{root / 'meta/kaoffline.json'}: no 'annotation' (expected a dataset written by `ka annotate`)"
+        )
     episodes = episodes_array(read_frames(root), str(root))
-    decisive = tuple(v for v in meta["annotation"].get("variants", ("orig", "final"))
-                     if f"annotation.{v}.decisive" in episodes)
-    return {"episodes": episodes, "annotation": meta["annotation"], "meta": meta, "root": str(root),
-            "decisive": decisive}
+    decisive = tuple(
+        v for v in meta["annotation"].get("variants", ("orig", "final")) if f"annotation.{v}.decisive" in episodes
+    )
+    return {
+        "episodes": episodes,
+        "annotation": meta["annotation"],
+        "meta": meta,
+        "root": str(root),
+        "decisive": decisive,
+    }
 
 
 def successful_episodes(ds: dict, variant: str = "orig") -> np.ndarray:
@@ -77,13 +85,33 @@ def episode_view(ds: dict, e: int, variant: str = "orig") -> dict:
     candidates = key_action_candidates(table, r01)
     keys = np.flatnonzero(ep[f"annotation.{variant}.key_action"][e, :, 0])
     key = int(keys[0]) if len(keys) else None
-    nominations = np.bincount(list(candidates.values()), minlength=len(rewards)) if candidates else np.zeros(len(rewards), int)
-    contact = ep["complementary_info.contact"][e, :, 0] if "complementary_info.contact" in ep else np.zeros(len(rewards), bool)
-    view = {"episode": e, "variant": variant, "table": table, "diff": differential_table(table), "rewards": rewards,
-            "rewards01": r01, "candidates": candidates, "nominations": nominations, "key": key, "contact": contact,
-            "reassigned": ep[f"annotation.{variant}.reward"][e, :, 0], "strategy": ann.get("strategy"),
-            "gripper": ep["observation.state"][e, :, 0:3], "object": ep["observation.achieved_goal"][e],
-            "goal": ep["observation.desired_goal"][e, 0] if variant == "orig" else ep["next.observation.achieved_goal"][e, -1]}
+    nominations = (
+        np.bincount(list(candidates.values()), minlength=len(rewards)) if candidates else np.zeros(len(rewards), int)
+    )
+    contact = (
+        ep["complementary_info.contact"][e, :, 0]
+        if "complementary_info.contact" in ep
+        else np.zeros(len(rewards), bool)
+    )
+    view = {
+        "episode": e,
+        "variant": variant,
+        "table": table,
+        "diff": differential_table(table),
+        "rewards": rewards,
+        "rewards01": r01,
+        "candidates": candidates,
+        "nominations": nominations,
+        "key": key,
+        "contact": contact,
+        "reassigned": ep[f"annotation.{variant}.reward"][e, :, 0],
+        "strategy": ann.get("strategy"),
+        "gripper": ep["observation.state"][e, :, 0:3],
+        "object": ep["observation.achieved_goal"][e],
+        "goal": ep["observation.desired_goal"][e, 0]
+        if variant == "orig"
+        else ep["next.observation.achieved_goal"][e, -1],
+    }
     steps = decisive_steps(ds, variant)
     view["decisive"] = int(steps[e]) if steps is not None and steps[e] >= 0 else None
     view["continuation"] = (ds["annotation"].get("decisive") or {}).get("continuation")
@@ -99,7 +127,7 @@ def by_reward_index(table: np.ndarray) -> np.ndarray:
     out = np.full((t_len, t_len), np.nan, np.float32)
     for t in range(t_len):
         n = min(p, t_len - t)
-        out[t, t:t + n] = table[t, :n]
+        out[t, t : t + n] = table[t, :n]
     return out
 
 
@@ -116,7 +144,9 @@ def plot_tables(view: dict, axes=None):
     im = axes[1].imshow(D, origin="lower", aspect="auto", cmap="coolwarm", vmin=-lim, vmax=lim)
     plt.colorbar(im, ax=axes[1], label="dP (eq. 1)")
     for ax, title in zip(axes, ("predicted-reward table P (Fig. 5)", "differential table dP (Fig. 6)")):
-        ax.set(xlabel="predicted reward index i", ylabel="input timestep t", title=f"episode {view['episode']}: {title}")
+        ax.set(
+            xlabel="predicted reward index i", ylabel="input timestep t", title=f"episode {view['episode']}: {title}"
+        )
         if view["candidates"]:
             i, t = zip(*view["candidates"].items())
             ax.scatter(i, t, s=8, c="white", edgecolors="k", linewidths=0.3, label="candidate c_i")
@@ -181,10 +211,28 @@ def plot_trajectory(view: dict, ax=None):
         ax.scatter([g[k, 0]], [g[k, 1]], s=90, marker="*", c="red", label=f"key action t={k}", zorder=4)
     if view.get("decisive") is not None:
         d = view["decisive"]
-        ax.scatter([g[d, 0]], [g[d, 1]], s=55, marker="D", facecolors="none", edgecolors="tab:green", linewidths=1.5,
-                   label=f"{_decisive_label(view)}: gripper", zorder=5)
-        ax.scatter([o[d, 0]], [o[d, 1]], s=55, marker="s", facecolors="none", edgecolors="tab:green", linewidths=1.5,
-                   label=f"{_decisive_label(view)}: object", zorder=5)
+        ax.scatter(
+            [g[d, 0]],
+            [g[d, 1]],
+            s=55,
+            marker="D",
+            facecolors="none",
+            edgecolors="tab:green",
+            linewidths=1.5,
+            label=f"{_decisive_label(view)}: gripper",
+            zorder=5,
+        )
+        ax.scatter(
+            [o[d, 0]],
+            [o[d, 1]],
+            s=55,
+            marker="s",
+            facecolors="none",
+            edgecolors="tab:green",
+            linewidths=1.5,
+            label=f"{_decisive_label(view)}: object",
+            zorder=5,
+        )
     ax.scatter([view["goal"][0]], [view["goal"][1]], s=60, marker="x", c="k", label="goal")
     ax.set(xlabel="x (m)", ylabel="y (m)", aspect="equal", title=f"episode {view['episode']} on the table")
     ax.legend(fontsize=7)
@@ -207,8 +255,11 @@ def plot_key_contact_histogram(ds: dict, variant: str = "orig", ax=None):
     if len(d):
         ax.hist(d, bins=np.arange(d.min() - 0.5, d.max() + 1.5), color="tab:purple")
     ax.axvspan(-1.5, 1.5, color="tab:green", alpha=0.15, label="within +-1 step")
-    ax.set(xlabel="key action - last contact (steps)", ylabel="episodes",
-           title=f"{len(d)} episodes, {np.mean(np.abs(d) <= 1):.0%} within +-1" if len(d) else "no episodes")
+    ax.set(
+        xlabel="key action - last contact (steps)",
+        ylabel="episodes",
+        title=f"{len(d)} episodes, {np.mean(np.abs(d) <= 1):.0%} within +-1" if len(d) else "no episodes",
+    )
     ax.legend(fontsize=7)
     return ax
 
@@ -296,8 +347,14 @@ def zone_table(evals: list[dict]) -> list[dict]:
         zones = goal_zone(e["goal"])
         for z in ("near", "far"):
             m = zones == z
-            rows.append({"run": e["name"], "zone": z, "episodes": int(m.sum()),
-                         "success_rate": float(e["success"][m].mean()) if m.any() else None})
+            rows.append(
+                {
+                    "run": e["name"],
+                    "zone": z,
+                    "episodes": int(m.sum()),
+                    "success_rate": float(e["success"][m].mean()) if m.any() else None,
+                }
+            )
     for z in ("near", "far"):
         scored = [r for r in rows if r["zone"] == z and r["success_rate"] is not None and r["episodes"] >= 20]
         best = max(scored, key=lambda r: r["success_rate"]) if scored else None

@@ -28,7 +28,9 @@ def describe(path: str | Path) -> str:
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: no such file or folder")
-    return {"dataset": _dataset, "mcap": _mcap, "run": _run, "eval": _eval, "predictor": _predictor}[kind_of(path)](path)
+    return {"dataset": _dataset, "mcap": _mcap, "run": _run, "eval": _eval, "predictor": _predictor}[kind_of(path)](
+        path
+    )
 
 
 def _dataset(path: Path) -> str:
@@ -41,12 +43,24 @@ def _mcap(path: Path) -> str:
     from kaoffline.data.mcap_io import mcap_summary
 
     meta, n = mcap_summary(path)
-    return f"{path}: MCAP recording of {n} episodes, env {meta.get('env_id')}, behaviour policy {meta.get('behaviour_policy', {}).get('spec')}"
+    spec = meta.get("behaviour_policy", {}).get("spec")
+    return f"{path}: MCAP recording of {n} episodes, env {meta.get('env_id')}, behaviour policy {spec}"
 
 
 # config.json's fields `ka info` shows, where present
-RUN_FIELDS = {"env_id": str, "zone": str, "ca": str, "her": str, "mode": str, "workers": int, "seed": int,
-              "precision": str, "datasets": list, "predictor": (str, type(None)), "epochs": int}
+RUN_FIELDS = {
+    "env_id": str,
+    "zone": str,
+    "ca": str,
+    "her": str,
+    "mode": str,
+    "workers": int,
+    "seed": int,
+    "precision": str,
+    "datasets": list,
+    "predictor": (str, type(None)),
+    "epochs": int,
+}
 
 
 def _run(path: Path) -> str:
@@ -61,19 +75,23 @@ def _run(path: Path) -> str:
         cfg = {}
     for i, d in enumerate(cfg.get("datasets") or []):
         field({f"datasets.{i}": d}, f"datasets.{i}", str, where)
-    lines = [f"{path}: `ka train policy` run directory",
-             f"  env {cfg.get('env_id')} zone {cfg.get('zone')}  ca {cfg.get('ca')}  her {cfg.get('her')}  mode {cfg.get('mode')}  "
-             f"workers {cfg.get('workers')}  seed {cfg.get('seed')}  precision {cfg.get('precision')}",
-             f"  datasets: {', '.join(map(str, cfg.get('datasets') or [])) or 'none'}  predictor: {cfg.get('predictor') or 'none'}"]
+    lines = [
+        f"{path}: `ka train policy` run directory",
+        f"  env {cfg.get('env_id')} zone {cfg.get('zone')}  ca {cfg.get('ca')}  her {cfg.get('her')}  mode {cfg.get('mode')}  "
+        f"workers {cfg.get('workers')}  seed {cfg.get('seed')}  precision {cfg.get('precision')}",
+        f"  datasets: {', '.join(map(str, cfg.get('datasets') or [])) or 'none'}  predictor: {cfg.get('predictor') or 'none'}",
+    ]
     lines += _cpus(path / "cpus.json", cfg.get("precision"))
     rows = read_progress(path / "progress.csv", missing_ok=True)
     if rows:
         best = max(rows, key=lambda r: r["test_success_rate"])
         last = rows[-1]
-        lines += [f"  epochs done: {last['epoch']:.0f} of {cfg.get('epochs')}  env steps {last['env_steps']:.0f}  "
-                  f"wall {last['wall_time_s']:.0f} s",
-                  f"  last test success {last['test_success_rate']:.0%}  mean Q {last['mean_q']:.2f}  "
-                  f"best {best['test_success_rate']:.0%} (epoch {best['epoch']:.0f})"]
+        lines += [
+            f"  epochs done: {last['epoch']:.0f} of {cfg.get('epochs')}  env steps {last['env_steps']:.0f}  "
+            f"wall {last['wall_time_s']:.0f} s",
+            f"  last test success {last['test_success_rate']:.0%}  mean Q {last['mean_q']:.2f}  "
+            f"best {best['test_success_rate']:.0%} (epoch {best['epoch']:.0f})",
+        ]
     for name in ("best", "last"):
         if (path / "checkpoints" / name).is_dir():
             lines.append(f"  checkpoint {name}: {path / 'checkpoints' / name}")
@@ -93,8 +111,11 @@ def _cpus(where: Path, precision) -> list[str]:
         e = field({f"[{i}]": e}, f"[{i}]", dict, where)
         flags = field(e, "flags", dict, where)
         arith = f"precision {precision}" + (f" ({field(e, 'kernels', str, where)})" if precision == "bf16" else "")
-        lines.append(f"  cpu from epoch {field(e, 'from_epoch', int, where)}: {field(e, 'cpu', str, where)}; "
-                     + ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in flags.items()) + f"; {arith}")
+        lines.append(
+            f"  cpu from epoch {field(e, 'from_epoch', int, where)}: {field(e, 'cpu', str, where)}; "
+            + ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in flags.items())
+            + f"; {arith}"
+        )
     return lines
 
 
@@ -104,8 +125,10 @@ def _eval(path: Path) -> str:
     e = read_eval_summary(path)
     lo, hi = e["ci95"]
     rate = f"{e['success_rate']:.1%} (95% CI {lo:.1%}-{hi:.1%})" if e["success_rate"] is not None else "none"
-    lines = [f"{path}: `ka eval` of {e.get('policy')} on {e.get('env_id')} (zone {e.get('zone')})",
-             f"  {e['n_episodes']} episodes: success {rate}"]
+    lines = [
+        f"{path}: `ka eval` of {e.get('policy')} on {e.get('env_id')} (zone {e.get('zone')})",
+        f"  {e['n_episodes']} episodes: success {rate}",
+    ]
     for z, v in e.get("zones", {}).items():
         if v["n_episodes"] and v.get("success_rate") is not None:
             lines.append(f"  {z}: {v['success_rate']:.1%} of {v['n_episodes']}")
@@ -116,16 +139,24 @@ def _predictor(path: Path) -> str:
     from kaoffline.data.validate import field, read_json
 
     where = path / "config.json"
-    cfg = read_json(where, dict, optional={"env_id": str, "horizon": int, "layers": int, "hidden": int, "obs_dim": int,
-                                           "source": dict})
-    lines = [f"{path}: rewards predictor for {cfg.get('env_id')} (p = {cfg.get('horizon')}, {cfg.get('layers')} x "
-             f"{cfg.get('hidden')} tanh, obs {cfg.get('obs_dim')})"]
-    for i, d in enumerate(field(cfg.get("source", {}), "datasets", list, where, optional=True, default=[],
-                                name="source.datasets")):
+    cfg = read_json(
+        where,
+        dict,
+        optional={"env_id": str, "horizon": int, "layers": int, "hidden": int, "obs_dim": int, "source": dict},
+    )
+    lines = [
+        f"{path}: rewards predictor for {cfg.get('env_id')} (p = {cfg.get('horizon')}, {cfg.get('layers')} x "
+        f"{cfg.get('hidden')} tanh, obs {cfg.get('obs_dim')})"
+    ]
+    for i, d in enumerate(
+        field(cfg.get("source", {}), "datasets", list, where, optional=True, default=[], name="source.datasets")
+    ):
         name = f"source.datasets.{i}"
         entry = field({name: d}, name, dict, where)
-        lines.append(f"  trained on {field(entry, 'path', str, where, name=name + '.path')} "
-                     f"({field(entry, 'episodes', int, where, name=name + '.episodes')} episodes)")
+        lines.append(
+            f"  trained on {field(entry, 'path', str, where, name=name + '.path')} "
+            f"({field(entry, 'episodes', int, where, name=name + '.episodes')} episodes)"
+        )
     if (path / "metrics.json").exists():
         metrics = path / "metrics.json"
         m = field(read_json(metrics, dict), "held_out", dict, metrics, optional=True, default={})

@@ -29,8 +29,10 @@ def dot_map(ax, goals: np.ndarray, mask: np.ndarray, color: str, title: str, xli
 
 def _limits(goals: np.ndarray):
     pad = 0.05
-    return ((min(goals[:, 0].min(), reach_x(0.75) - 0.1) - pad, goals[:, 0].max() + pad),
-            (goals[:, 1].min() - pad, goals[:, 1].max() + pad))
+    return (
+        (min(goals[:, 0].min(), reach_x(0.75) - 0.1) - pad, goals[:, 0].max() + pad),
+        (goals[:, 1].min() - pad, goals[:, 1].max() + pad),
+    )
 
 
 def save_dot_maps(goals: np.ndarray, success: np.ndarray, path: Path, title: str = "") -> None:
@@ -51,9 +53,15 @@ def save_distance_histogram(final_distance: np.ndarray, success: np.ndarray, pat
     d = final_distance[~success]
     fig, ax = plt.subplots(figsize=(5, 3.4))
     if len(d):
-        ax.hist(d, bins=np.linspace(0, max(0.6, float(d.max())), 31), weights=np.full(len(d), 1 / len(d)), color="tab:red")
+        ax.hist(
+            d, bins=np.linspace(0, max(0.6, float(d.max())), 31), weights=np.full(len(d), 1 / len(d)), color="tab:red"
+        )
     ax.axvline(0.05, color="k", ls=":", lw=1, label="success threshold 5 cm")
-    ax.set(xlabel="final object-goal distance (m)", ylabel="relative frequency", title=f"{title} failures ({len(d)})".strip())
+    ax.set(
+        xlabel="final object-goal distance (m)",
+        ylabel="relative frequency",
+        title=f"{title} failures ({len(d)})".strip(),
+    )
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -22,8 +22,9 @@ def _progress(run: Path) -> list[dict]:
     return rows
 
 
-def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], dataset: str | None = None,
-                 budget: str = "") -> Path:
+def write_report(
+    out: str | Path, runs: dict[str, str], evals: dict[str, str], dataset: str | None = None, budget: str = ""
+) -> Path:
     # every evaluation and run read (and refused, if bad) before anything is written
     summaries = {name: read_eval_summary(Path(path)) for name, path in evals.items()}
     paired = paired_lines(evals, summaries) if len(evals) > 1 else []
@@ -40,9 +41,13 @@ def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], d
 
         ds = figures.load_annotated(dataset)
         counts = dataset_counts(Path(dataset))
-        lines += ["## Annotated dataset", "", f"`{dataset}`: {counts['episodes']} episodes, strategy "
-                  f"`{ds['annotation']['strategy']}`, key actions: {counts.get('key_actions_orig', 0)} (episode goal), "
-                  f"{counts.get('key_actions_final', 0)} (final goal)."]
+        lines += [
+            "## Annotated dataset",
+            "",
+            f"`{dataset}`: {counts['episodes']} episodes, strategy "
+            f"`{ds['annotation']['strategy']}`, key actions: {counts.get('key_actions_orig', 0)} (episode goal), "
+            f"{counts.get('key_actions_final', 0)} (final goal).",
+        ]
         contact, _ = accuracy_phrases(ds["annotation"].get("summary", {}).get("orig", {}))
         if contact:
             lines += [f"Key actions, episode goal: {contact}."]
@@ -55,26 +60,49 @@ def write_report(out: str | Path, runs: dict[str, str], evals: dict[str, str], d
             fig.tight_layout()
             fig.savefig(out / "predicted_rewards.png", dpi=100)
             plt.close(fig)
-            lines += ["", f"Predicted-reward table and differential table of episode {int(keyed[0])}:", "",
-                      "![predicted rewards](predicted_rewards.png)"]
+            lines += [
+                "",
+                f"Predicted-reward table and differential table of episode {int(keyed[0])}:",
+                "",
+                "![predicted rewards](predicted_rewards.png)",
+            ]
         lines.append("")
     if runs_p:
         plot_curves(histories, out / "curves.png", "test success per epoch")
-        lines += ["## Training (DDPG+HER)", "", "| run | epochs | best test success | last test success | last mean Q | wall s |",
-                  "| --- | --- | --- | --- | --- | --- |"]
+        lines += [
+            "## Training (DDPG+HER)",
+            "",
+            "| run | epochs | best test success | last test success | last mean Q | wall s |",
+            "| --- | --- | --- | --- | --- | --- |",
+        ]
         tests = set()
         for name, run in runs_p.items():
             h = histories[name]
             cfg = read_json(run / "config.json", required={"ca": str, "her": str, "test_episodes": int, "workers": int})
             tests.add(cfg["test_episodes"] * cfg["workers"])
-            lines.append(f"| {name} (ca={cfg['ca']}, her={cfg['her']}) | {len(h)} | {max(r['test_success_rate'] for r in h):.0%} | "
-                         f"{h[-1]['test_success_rate']:.0%} | {h[-1]['mean_q']:.2f} | {h[-1]['wall_time_s']:.0f} |")
-        lines += ["", f"Test success is over {' / '.join(map(str, sorted(tests)))} deterministic episodes per epoch.", "", "![curves](curves.png)", ""]
+            lines.append(
+                f"| {name} (ca={cfg['ca']}, her={cfg['her']}) | {len(h)} | {max(r['test_success_rate'] for r in h):.0%} | "
+                f"{h[-1]['test_success_rate']:.0%} | {h[-1]['mean_q']:.2f} | {h[-1]['wall_time_s']:.0f} |"
+            )
+        lines += [
+            "",
+            f"Test success is over {' / '.join(map(str, sorted(tests)))} deterministic episodes per epoch.",
+            "",
+            "![curves](curves.png)",
+            "",
+        ]
     if evals:
-        lines += ["## Evaluation of the best policies", "", "| run | episodes | success | 95% CI |", "| --- | --- | --- | --- |"]
+        lines += [
+            "## Evaluation of the best policies",
+            "",
+            "| run | episodes | success | 95% CI |",
+            "| --- | --- | --- | --- |",
+        ]
         for name, path in evals.items():
             e = summaries[name]
-            lines.append(f"| {name} | {e['n_episodes']} | {e['success_rate']:.1%} | {e['ci95'][0]:.1%} - {e['ci95'][1]:.1%} |")
+            lines.append(
+                f"| {name} | {e['n_episodes']} | {e['success_rate']:.1%} | {e['ci95'][0]:.1%} - {e['ci95'][1]:.1%} |"
+            )
             shutil.copy(Path(path) / "dot_maps.png", out / f"dot_maps_{name}.png")
         lines.append("")
         if paired:
@@ -95,15 +123,17 @@ def paired_lines(evals: dict[str, str], summaries: dict[str, dict]) -> list[str]
     from kaoffline.data.validate import read_eval_episodes
     from kaoffline.evaluate.core import paired_difference
 
-    episodes = {name: read_eval_episodes(Path(path), summaries[name]["n_episodes"])
-                for name, path in evals.items()}
-    lines = ["Paired by goal (episode i of each evaluation had the same goal; only the pairs where one "
-             "succeeded and the other failed tell them apart):", "",
-             "| pair | paired episodes | only the first / only the second succeeded | difference, points [95% interval] | verdict |",
-             "| --- | --- | --- | --- | --- |"]
+    episodes = {name: read_eval_episodes(Path(path), summaries[name]["n_episodes"]) for name, path in evals.items()}
+    lines = [
+        "Paired by goal (episode i of each evaluation had the same goal; only the pairs where one "
+        "succeeded and the other failed tell them apart):",
+        "",
+        "| pair | paired episodes | only the first / only the second succeeded | difference, points [95% interval] | verdict |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     names = list(episodes)
     for i, a in enumerate(names):
-        for b in names[i + 1:]:
+        for b in names[i + 1 :]:
             ea, eb = episodes[a], episodes[b]
             if ea["goal"].shape != eb["goal"].shape or not np.array_equal(ea["goal"], eb["goal"]):
                 lines.append(f"| {a} - {b} | - | - | - | not paired: evaluated on different goals |")
@@ -111,8 +141,10 @@ def paired_lines(evals: dict[str, str], summaries: dict[str, dict]) -> list[str]
             sa, sb = ea["success"], eb["success"]
             d, lo, hi = (100 * v for v in paired_difference(sa, sb))
             verdict = f"{a} ahead" if lo > 0 else f"{b} ahead" if hi < 0 else "not separated"
-            lines.append(f"| {a} - {b} | {len(sa)} | {int((sa & ~sb).sum())} / {int((sb & ~sa).sum())} | "
-                         f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}] | {verdict} |")
+            lines.append(
+                f"| {a} - {b} | {len(sa)} | {int((sa & ~sb).sum())} / {int((sb & ~sa).sum())} | "
+                f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}] | {verdict} |"
+            )
     return lines
 
 

@@ -27,9 +27,20 @@ from kaoffline.policies.trained import policy_checkpoint, read_policy
 EVAL_STREAM = 2_000_003  # seed offset: evaluation goals differ from training and test goals of the same seed
 
 
-def evaluate_policy(policy: str, env_id: str, out: str, episodes: int = 1000, zone: str = "all", seed: int = 0,
-                    record: str | None = None, batch: int = 25, progress=None, video: int = 0,
-                    video_size: int = 480, video_progress=None) -> dict:
+def evaluate_policy(
+    policy: str,
+    env_id: str,
+    out: str,
+    episodes: int = 1000,
+    zone: str = "all",
+    seed: int = 0,
+    record: str | None = None,
+    batch: int = 25,
+    progress=None,
+    video: int = 0,
+    video_size: int = 480,
+    video_progress=None,
+) -> dict:
     """`progress(episodes done, success rate so far)`; `video_progress(videos done, videos)`."""
     if not (isinstance(video, int) and 0 <= video):
         from kaoffline.data.schema import DataError
@@ -42,37 +53,73 @@ def evaluate_policy(policy: str, env_id: str, out: str, episodes: int = 1000, zo
         if video:
             from kaoffline.render import close_render_env, open_render_env
 
-            render_env = open_render_env(env_id, zone, video_size)   # no GL backend: refused here, before any episode
+            render_env = open_render_env(env_id, zone, video_size)  # no GL backend: refused here, before any episode
             held.callback(close_render_env, render_env)
         held.enter_context(writer_lock(out, "--out"))
         if record:
             held.enter_context(writer_lock(record, "--record"))
-        return _evaluate(pi, policy, envs, env_id, Path(out), episodes, zone, seed, record, progress,
-                         render_env if video else None, video, video_progress)
+        return _evaluate(
+            pi,
+            policy,
+            envs,
+            env_id,
+            Path(out),
+            episodes,
+            zone,
+            seed,
+            record,
+            progress,
+            render_env if video else None,
+            video,
+            video_progress,
+        )
 
 
-def _evaluate(pi, policy: str, envs: list, env_id: str, out_path: Path, episodes: int, zone: str, seed: int,
-              record: str | None, progress, render_env=None, video: int = 0, video_progress=None) -> dict:
-    if out_path.exists() and (not out_path.is_dir() or (any(out_path.iterdir()) and not (out_path / "eval.json").exists())):
+def _evaluate(
+    pi,
+    policy: str,
+    envs: list,
+    env_id: str,
+    out_path: Path,
+    episodes: int,
+    zone: str,
+    seed: int,
+    record: str | None,
+    progress,
+    render_env=None,
+    video: int = 0,
+    video_progress=None,
+) -> dict:
+    if out_path.exists() and (
+        not out_path.is_dir() or (any(out_path.iterdir()) and not (out_path / "eval.json").exists())
+    ):
         # --out is replaced as a whole when the evaluation is done: never a folder of something else
         from kaoffline.data.schema import DataError
 
         raise DataError(f"{out_path}: exists and is not a `ka eval` output (no eval.json); choose another --out")
-    recorder = _recorder(record, env_id, zone, seed, envs[0], policy) if record else None   # may refuse: first
+    recorder = _recorder(record, env_id, zone, seed, envs[0], policy) if record else None  # may refuse: first
     done: list[dict] = []
-    filmed: list[dict] = []   # the first `video` episodes, whole (the state at reset and actions replay them)
+    filmed: list[dict] = []  # the first `video` episodes, whole (the state at reset and actions replay them)
     while len(done) < episodes:
         n = min(len(envs), episodes - len(done))
         eps = rollout_episodes(envs[:n], pi.act_batch, seed + EVAL_STREAM, len(done))
         if recorder is not None:
             recorder.append(eps)
-        filmed += eps[:max(0, video - len(filmed))]
-        done += [{k: e[k] for k in ("next.success", "observation.desired_goal", "next.observation.achieved_goal")} for e in eps]
+        filmed += eps[: max(0, video - len(filmed))]
+        done += [
+            {k: e[k] for k in ("next.success", "observation.desired_goal", "next.observation.achieved_goal")}
+            for e in eps
+        ]
         if progress:
             progress(len(done), float(np.mean([e["next.success"][-1, 0] for e in done])))
     success, goals, final_distance = episode_outcomes(done)
-    summary = {"policy": str(policy_checkpoint(policy)), "env_id": env_id, "zone": zone, "seed": seed,
-               **success_summary(success, goals, final_distance)}
+    summary = {
+        "policy": str(policy_checkpoint(policy)),
+        "env_id": env_id,
+        "zone": zone,
+        "seed": seed,
+        **success_summary(success, goals, final_distance),
+    }
     title = f"{env_id}"
     videos: list[str] = []
 
@@ -84,11 +131,17 @@ def _evaluate(pi, policy: str, envs: list, env_id: str, out_path: Path, episodes
         if filmed:
             from kaoffline.render import render_recorded
 
-            written = render_recorded(render_env, filmed, folder, int(envs[0].metadata["render_fps"]), f"{env_id} eval episode",
-                                      progress=video_progress)
+            written = render_recorded(
+                render_env,
+                filmed,
+                folder,
+                int(envs[0].metadata["render_fps"]),
+                f"{env_id} eval episode",
+                progress=video_progress,
+            )
             videos.extend(str(out_path / Path(f).name) for f in written)
 
-    atomic_dir(out_path, write)   # a killed evaluation leaves no half folder; a finished one replaces the old
+    atomic_dir(out_path, write)  # a killed evaluation leaves no half folder; a finished one replaces the old
     return {**summary, "out": str(out_path), **({"videos": videos} if videos else {})}
 
 

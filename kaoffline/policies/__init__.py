@@ -9,6 +9,13 @@ from kaoffline.policies.factory import load_policy, make_policy
 from kaoffline.policies.scripted import PushExpert, SlideExpert, scripted_policy
 
 __all__ = [
-    "ExplorationWrapper", "Policy", "PolicyError", "PushExpert", "RandomPolicy", "SlideExpert", "load_policy",
-    "make_policy", "scripted_policy",
+    "ExplorationWrapper",
+    "Policy",
+    "PolicyError",
+    "PushExpert",
+    "RandomPolicy",
+    "SlideExpert",
+    "load_policy",
+    "make_policy",
+    "scripted_policy",
 ]

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from kaoffline.errors import KaError
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+
+from kaoffline.errors import KaError
 
 
 class PolicyError(KaError, ValueError):

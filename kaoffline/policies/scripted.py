@@ -28,9 +28,9 @@ class PushExpert:
     """Get behind the object (seen from the goal), come down beside it, push it to the goal."""
 
     name = "scripted-push"
-    behind_m = 0.07      # gripper-to-object-centre distance when lined up behind it
-    hover_m = 0.08       # height above the object centre while moving around it
-    push_dz_m = -0.01    # push a little below the object's centre, so it slides instead of tipping
+    behind_m = 0.07  # gripper-to-object-centre distance when lined up behind it
+    hover_m = 0.08  # height above the object centre while moving around it
+    push_dz_m = -0.01  # push a little below the object's centre, so it slides instead of tipping
 
     def reset(self) -> None:
         pass
@@ -41,21 +41,21 @@ class PushExpert:
         u, dist = _unit(goal[:2] - obj[:2])
         behind = obj[:2] - u * self.behind_m
         rel = grip[:2] - obj[:2]
-        along = float(rel @ u)                                   # < 0: gripper is behind the object
+        along = float(rel @ u)  # < 0: gripper is behind the object
         lateral = float(abs(rel[0] * u[1] - rel[1] * u[0]))
         push_z = obj[2] + self.push_dz_m
         action = np.zeros(4)
-        if along < -0.04 and lateral < 0.015 and grip[2] < push_z + 0.015:       # push
+        if along < -0.04 and lateral < 0.015 and grip[2] < push_z + 0.015:  # push
             step = min(dist, 0.03)
             target = obj[:2] - u * (self.behind_m - 0.02) + u * step
             action[:3] = _toward([target[0], target[1], push_z], grip, gain=1.5)
             if dist < 0.01:
                 action[:3] = 0.0
-        elif np.linalg.norm(grip[:2] - behind) < 0.012:                           # descend
+        elif np.linalg.norm(grip[:2] - behind) < 0.012:  # descend
             action[:3] = _toward([behind[0], behind[1], push_z], grip)
         elif grip[2] < obj[2] + self.hover_m - 0.02 and np.linalg.norm(rel) < 0.12:  # lift clear
             action[:3] = _toward([grip[0] - u[0] * 0.02, grip[1] - u[1] * 0.02, obj[2] + self.hover_m], grip)
-        else:                                                                     # fly behind
+        else:  # fly behind
             action[:3] = _toward([behind[0], behind[1], obj[2] + self.hover_m], grip)
         return action.astype(np.float32)
 
@@ -77,16 +77,16 @@ class SlideExpert:
     COAST_A, COAST_B = 315.0, 1.25
     GRIPPER_M_PER_ACTION = 0.033
     PUCK_RADIUS_M = 0.025
-    START_M = 0.05          # grip site to puck centre where a push starts (fingers ~1 cm away)
-    ACCEL = 0.004           # m/step^2 ramp of the push speed
-    REACH_MARGIN_M = 0.03   # release before the arm runs out of reach
+    START_M = 0.05  # grip site to puck centre where a push starts (fingers ~1 cm away)
+    ACCEL = 0.004  # m/step^2 ramp of the push speed
+    REACH_MARGIN_M = 0.03  # release before the arm runs out of reach
     BOUNCE = 1.3
-    START_TOL_M = 0.0015    # the puck's heading is set at first contact: line up to ~1 mm
-    START_SPEED_M = 0.003   # ... with the gripper nearly at rest (m/step)
+    START_TOL_M = 0.0015  # the puck's heading is set at first contact: line up to ~1 mm
+    START_SPEED_M = 0.003  # ... with the gripper nearly at rest (m/step)
     RELEASE_FRACTION = 0.95
-    STRIKE = False          # SlideStriker: one hit from a run-up instead of a steady push
-    RETREAT = 0.5           # action magnitude backing away after the release
-    STEER_GAIN = 0.01       # contact offset (m) per unit heading error (sine) per step
+    STRIKE = False  # SlideStriker: one hit from a run-up instead of a steady push
+    RETREAT = 0.5  # action magnitude backing away after the release
+    STEER_GAIN = 0.01  # contact offset (m) per unit heading error (sine) per step
     # push direction (deg from +x) -> sideways contact offset (m, toward the right-hand normal)
     # at which the puck leaves straight along the push, measured
     ANGLES = (-45.0, -30.0, -15.0, 0.0, 15.0, 30.0, 45.0)
@@ -129,13 +129,16 @@ class SlideExpert:
             if along > -0.03 or abs(cross - self.offset) > 0.02:
                 # the puck slipped off or bounced ahead: let it coast if it is moving, else re-align
                 self.phase = "coast" if np.linalg.norm(puck_v) > 0.005 else "approach"
-            elif (speed > 0.003 and (self.STRIKE or speed >= self.RELEASE_FRACTION * self.coast_speed(dist))) \
-                    or grip[0] > reach_x(grip[1]) - self.REACH_MARGIN_M:
+            elif (speed > 0.003 and (self.STRIKE or speed >= self.RELEASE_FRACTION * self.coast_speed(dist))) or grip[
+                0
+            ] > reach_x(grip[1]) - self.REACH_MARGIN_M:
                 self.phase, self.v_cmd = "coast", 0.0
                 action[:2] = -u * self.RETREAT
             else:
                 # the fingers bounce the puck ahead of them: it leaves ~BOUNCE x the gripper's speed
-                self.v_cmd = min(self.v_cmd + self.ACCEL, self.coast_speed(dist) / self.BOUNCE, self.GRIPPER_M_PER_ACTION)
+                self.v_cmd = min(
+                    self.v_cmd + self.ACCEL, self.coast_speed(dist) / self.BOUNCE, self.GRIPPER_M_PER_ACTION
+                )
                 if np.linalg.norm(puck_v) > 0.004:
                     to_goal = _unit(goal[:2] - obj[:2])[0]
                     heading_err = float(_unit(puck_v)[0] @ np.array([to_goal[1], -to_goal[0]]))
@@ -167,7 +170,7 @@ class SlideStriker(SlideExpert):
 
     name = "scripted-slide-strike"
     STRIKE = True
-    RETREAT = 1.0           # back off at full speed: a second touch would blur the hit
+    RETREAT = 1.0  # back off at full speed: a second touch would blur the hit
     START_M = 0.09
     ACCEL = 1.0
 
@@ -181,9 +184,9 @@ class SlideRandomStriker(SlideExpert):
     contact steps, the striker in its run-up, whose speed the predictor reads off the state."""
 
     name = "scripted-slide-random-strike"
-    START_TOL_M = START_SPEED_M = 0.004   # the action noise of a dataset (0.1) jitters the gripper ~3 mm a step
+    START_TOL_M = START_SPEED_M = 0.004  # the action noise of a dataset (0.1) jitters the gripper ~3 mm a step
     STRENGTH = (0.6, 1.4)
-    MIN_HIT_M = 0.012       # m/step: closes the ~1 cm gap within the hit's own step
+    MIN_HIT_M = 0.012  # m/step: closes the ~1 cm gap within the hit's own step
     RETREAT = 1.0
 
     def reset(self) -> None:
@@ -191,7 +194,7 @@ class SlideRandomStriker(SlideExpert):
         self.hit_done = False
 
     def act(self, obs, rng=None) -> np.ndarray:
-        if self.hit_done:   # one hit per episode: back off and lift clear, so nothing touches the puck again
+        if self.hit_done:  # one hit per episode: back off and lift clear, so nothing touches the puck again
             action = np.zeros(4, np.float32)
             action[:2], action[2] = -self.push_dir * self.RETREAT, 1.0
             return action
@@ -209,10 +212,16 @@ class SlideRandomStriker(SlideExpert):
 
 
 def scripted_policy(env_id: str, variant: str = "scripted"):
-    experts = {("FetchPush", "scripted"): PushExpert, ("FetchSlide", "scripted"): SlideExpert,
-               ("FetchSlide", "scripted-strike"): SlideStriker, ("FetchSlide", "scripted-random-strike"): SlideRandomStriker}
+    experts = {
+        ("FetchPush", "scripted"): PushExpert,
+        ("FetchSlide", "scripted"): SlideExpert,
+        ("FetchSlide", "scripted-strike"): SlideStriker,
+        ("FetchSlide", "scripted-random-strike"): SlideRandomStriker,
+    }
     expert = experts.get((env_id.split("-")[0], variant))
     if expert is not None:
         return expert()
-    raise PolicyError(f"no {variant} expert for {env_id}: scripted exists for FetchPush-v4 and FetchSlide-v4, "
-                      "scripted-strike and scripted-random-strike for FetchSlide-v4")
+    raise PolicyError(
+        f"no {variant} expert for {env_id}: scripted exists for FetchPush-v4 and FetchSlide-v4, "
+        "scripted-strike and scripted-random-strike for FetchSlide-v4"
+    )

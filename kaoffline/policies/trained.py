@@ -27,8 +27,14 @@ class TrainedPolicy:
     """pi(o, g): ReLU hidden layers, tanh output, in numpy; `act` adds the exploration of the run
     only when `noise_std` / `random_eps` are set (deterministic by default)."""
 
-    def __init__(self, tensors: dict[str, np.ndarray], config: dict, name: str = "trained", noise_std: float = 0.0,
-                 random_eps: float = 0.0):
+    def __init__(
+        self,
+        tensors: dict[str, np.ndarray],
+        config: dict,
+        name: str = "trained",
+        noise_std: float = 0.0,
+        random_eps: float = 0.0,
+    ):
         self.name = name
         self.config = config
         n_layers = sum(1 for k in tensors if k.startswith("actor.") and k.endswith(".weight"))
@@ -44,8 +50,13 @@ class TrainedPolicy:
 
     def actions(self, o: np.ndarray, g: np.ndarray) -> np.ndarray:
         """Deterministic actions (n, 4) for observations (n, d) and goals (n, 3)."""
-        x = np.concatenate([normalise(o, self.o_mean, self.o_std, self.clip_obs, self.clip_norm),
-                            normalise(g, self.g_mean, self.g_std, self.clip_obs, self.clip_norm)], axis=-1)
+        x = np.concatenate(
+            [
+                normalise(o, self.o_mean, self.o_std, self.clip_obs, self.clip_norm),
+                normalise(g, self.g_mean, self.g_std, self.clip_obs, self.clip_norm),
+            ],
+            axis=-1,
+        )
         # one (1, k) @ (k, m) product per row: BLAS picks its kernel, and so the order of the sums,
         # by the number of rows, so a batched product would round a row differently beside other
         # rows; row by row, an episode's actions do not depend on how many envs share the call
@@ -59,7 +70,9 @@ class TrainedPolicy:
         uniform action. One generator per episode, so episodes do not depend on their batch-mates."""
         out = u.copy()
         for i, rng in enumerate(rngs):
-            noisy = np.clip(u[i] + self.noise_std * self.max_u * rng.standard_normal(u.shape[1]), -self.max_u, self.max_u)
+            noisy = np.clip(
+                u[i] + self.noise_std * self.max_u * rng.standard_normal(u.shape[1]), -self.max_u, self.max_u
+            )
             uniform = rng.uniform(-self.max_u, self.max_u, u.shape[1])
             out[i] = uniform if rng.random() < self.random_eps else noisy
         return out.astype(np.float32)
@@ -84,15 +97,28 @@ def policy_checkpoint(path: str | Path) -> Path:
             return candidate
         # a checkpoint is written whole (atomic_dir): one without its weights is damaged, never passed over
         if candidate != path and candidate.is_dir():
-            raise PolicyError(f"{candidate}: no {POLICY_WEIGHTS} (a damaged checkpoint; expected the policy weights "
-                              f"beside its config.json)")
-    raise PolicyError(f"{path}: no {POLICY_WEIGHTS} here or under checkpoints/best (expected a `ka train policy` run "
-                      f"directory or checkpoint)")
+            raise PolicyError(
+                f"{candidate}: no {POLICY_WEIGHTS} (a damaged checkpoint; expected the policy weights "
+                f"beside its config.json)"
+            )
+    raise PolicyError(
+        f"{path}: no {POLICY_WEIGHTS} here or under checkpoints/best (expected a `ka train policy` run "
+        f"directory or checkpoint)"
+    )
 
 
 # config.json's fields the policy reads or that fix its shapes, where present
-CONFIG_FIELDS = {"env_id": str, "obs_dim": int, "goal_dim": int, "action_dim": int, "hidden": int, "layers": int,
-                 "max_u": float, "clip_obs": float, "clip_norm": float}
+CONFIG_FIELDS = {
+    "env_id": str,
+    "obs_dim": int,
+    "goal_dim": int,
+    "action_dim": int,
+    "hidden": int,
+    "layers": int,
+    "max_u": float,
+    "clip_obs": float,
+    "clip_norm": float,
+}
 
 
 def read_policy(path: str | Path, env_id: str | None = None) -> TrainedPolicy:
@@ -127,8 +153,10 @@ def check_policy_tensors(tensors: dict[str, np.ndarray], config: dict, where: Pa
         if name not in tensors:
             raise DataError(f"{where}: no tensor {name!r} (expected the input normaliser o_mean, o_std, g_mean, g_std)")
         if tensors[name].ndim != 1 or (dims[dim] is not None and len(tensors[name]) != dims[dim]):
-            raise DataError(f"{where}: tensor {name!r} has shape {tensors[name].shape}, expected "
-                            f"({dims[dim] if dims[dim] is not None else 'n'},)")
+            raise DataError(
+                f"{where}: tensor {name!r} has shape {tensors[name].shape}, expected "
+                f"({dims[dim] if dims[dim] is not None else 'n'},)"
+            )
     if tensors["o_mean"].shape != tensors["o_std"].shape or tensors["g_mean"].shape != tensors["g_std"].shape:
         raise DataError(f"{where}: tensors 'o_mean'/'o_std' or 'g_mean'/'g_std' differ in shape")
     for name in ("o_std", "g_std"):
@@ -137,8 +165,10 @@ def check_policy_tensors(tensors: dict[str, np.ndarray], config: dict, where: Pa
     if n_layers < 1:
         raise DataError(f"{where}: no tensor 'actor.0.weight' (expected the actor's layers actor.{{i}}.weight/bias)")
     if config.get("layers") is not None and n_layers != config["layers"] + 1:
-        raise DataError(f"{where}: holds {n_layers} actor layers, config.json layers {config['layers']} gives "
-                        f"{config['layers'] + 1}")
+        raise DataError(
+            f"{where}: holds {n_layers} actor layers, config.json layers {config['layers']} gives "
+            f"{config['layers'] + 1}"
+        )
     width = len(tensors["o_mean"]) + len(tensors["g_mean"])
     for i in range(n_layers):
         w, b = f"actor.{i}.weight", f"actor.{i}.bias"
@@ -148,8 +178,10 @@ def check_policy_tensors(tensors: dict[str, np.ndarray], config: dict, where: Pa
         out = dims["action_dim"] if i == n_layers - 1 else dims["hidden"]
         want = (out if out is not None else tensors[w].shape[0] if tensors[w].ndim == 2 else "n", width)
         if tensors[w].shape != want:
-            raise DataError(f"{where}: tensor {w!r} has shape {tensors[w].shape}, expected {want} "
-                            f"({'obs + goal inputs' if i == 0 else f'after layer {i - 1}'})")
+            raise DataError(
+                f"{where}: tensor {w!r} has shape {tensors[w].shape}, expected {want} "
+                f"({'obs + goal inputs' if i == 0 else f'after layer {i - 1}'})"
+            )
         if tensors[b].shape != (want[0],):
             raise DataError(f"{where}: tensor {b!r} has shape {tensors[b].shape}, expected ({want[0]},)")
         width = want[0]

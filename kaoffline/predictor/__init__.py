@@ -4,6 +4,14 @@ from kaoffline.predictor.model import PredictorConfig, RewardPredictor, load_pre
 from kaoffline.predictor.train import TrainConfig, episodes_by_index, fit, offset_metrics, training_examples
 
 __all__ = [
-    "PredictorConfig", "RewardPredictor", "TrainConfig", "episodes_by_index", "fit", "load_predictor", "model_inputs",
-    "offset_metrics", "save_predictor", "training_examples",
+    "PredictorConfig",
+    "RewardPredictor",
+    "TrainConfig",
+    "episodes_by_index",
+    "fit",
+    "load_predictor",
+    "model_inputs",
+    "offset_metrics",
+    "save_predictor",
+    "training_examples",
 ]

@@ -22,7 +22,7 @@ class PredictorConfig:
     obs_dim: int = 25
     goal_dim: int = 3
     action_dim: int = 4
-    horizon: int = 50          # p, the prediction length (the paper: 50 = episode length)
+    horizon: int = 50  # p, the prediction length (the paper: 50 = episode length)
     hidden: int = 64
     layers: int = 4
     env_id: str = ""
@@ -64,10 +64,10 @@ class RewardPredictor(nn.Module):
         weights = [(m.weight.T, m.bias) for m in linears]
         out = torch.empty(len(flat), self.cfg.horizon)
         for lo in range(0, len(flat), batch):
-            h = (flat[lo:lo + batch] - self.in_mean) / self.in_std
+            h = (flat[lo : lo + batch] - self.in_mean) / self.in_std
             for w, b in weights[:-1]:
                 h = torch.addmm(b, h, w).tanh_()
-            torch.addmm(weights[-1][1], h, weights[-1][0], out=out[lo:lo + batch])
+            torch.addmm(weights[-1][1], h, weights[-1][0], out=out[lo : lo + batch])
         return out.sigmoid_().reshape(*x.shape[:-1], self.cfg.horizon).numpy()
 
 
@@ -95,17 +95,21 @@ def load_predictor(path: Path) -> RewardPredictor:
     where = path / "config.json"
     raw = read_json(where, dict, missing="expected a predictor folder from `ka train predictor`")
     fields = PredictorConfig.__dataclass_fields__
-    for name, f in fields.items():   # a field may be absent (its default), never of another type
+    for name, f in fields.items():  # a field may be absent (its default), never of another type
         kind = type(f.default)
         if kind in (int, float, str, bool):
             sizes = ("obs_dim", "goal_dim", "action_dim", "horizon", "hidden", "layers")
             field(raw, name, kind, where, optional=True, minimum=1 if name in sizes else None)
     model = RewardPredictor(PredictorConfig(**{k: v for k, v in raw.items() if k in fields}))
     expected = {k: (tuple(v.shape), str(v.dtype).removeprefix("torch.")) for k, v in model.state_dict().items()}
-    tensors = read_safetensors(path / "model.safetensors", expected, finite=True, source=f"the model {where.name} describes")
+    tensors = read_safetensors(
+        path / "model.safetensors", expected, finite=True, source=f"the model {where.name} describes"
+    )
     if not (tensors["in_std"] > 0).all():
-        raise DataError(f"{path / 'model.safetensors'}: tensor 'in_std' holds {tensors['in_std'].min()}, expected "
-                        f"positive input scales")
+        raise DataError(
+            f"{path / 'model.safetensors'}: tensor 'in_std' holds {tensors['in_std'].min()}, expected "
+            f"positive input scales"
+        )
     model.load_state_dict({k: torch.from_numpy(v) for k, v in tensors.items()})
     model.eval()
     return model

@@ -1,7 +1,7 @@
 """`ka train predictor`: datasets in, a predictor folder out (weights, config, metrics, loss curve).
 
-    from kaoffline.predictor.run import train_predictor
-    summary = train_predictor(["datasets/slide"], "runs/predictor", TrainConfig(epochs=20))
+from kaoffline.predictor.run import train_predictor
+summary = train_predictor(["datasets/slide"], "runs/predictor", TrainConfig(epochs=20))
 """
 
 from __future__ import annotations
@@ -16,7 +16,15 @@ import numpy as np
 from kaoffline.data.reader import dataset_fingerprint, read_frames, read_info, read_provenance
 from kaoffline.data.schema import DataError
 from kaoffline.predictor.model import PredictorConfig, save_predictor
-from kaoffline.predictor.train import NEEDED, TrainConfig, episodes_by_index, fit, offset_metrics, train_val_split, training_examples
+from kaoffline.predictor.train import (
+    NEEDED,
+    TrainConfig,
+    episodes_by_index,
+    fit,
+    offset_metrics,
+    train_val_split,
+    training_examples,
+)
 
 
 def load_training_episodes(datasets: list[str]) -> tuple[dict[str, np.ndarray], dict]:
@@ -30,13 +38,18 @@ def load_training_episodes(datasets: list[str]) -> tuple[dict[str, np.ndarray], 
         frames = read_frames(root, columns=[k for k in NEEDED if k != "episode_index"])
         ep = episodes_by_index(frames, where=str(root))
         if parts and ep["observation.state"].shape[2] != parts[0]["observation.state"].shape[2]:
-            raise DataError(f"{root}: field 'observation.state' has size {ep['observation.state'].shape[2]}, "
-                            f"the first dataset's has {parts[0]['observation.state'].shape[2]}")
+            raise DataError(
+                f"{root}: field 'observation.state' has size {ep['observation.state'].shape[2]}, "
+                f"the first dataset's has {parts[0]['observation.state'].shape[2]}"
+            )
         if meta and prov.get("env_id") != meta["env_id"]:
-            raise DataError(f"{root / 'meta/kaoffline.json'}: env_id {prov.get('env_id')!r} differs from the first dataset's {meta['env_id']!r}")
+            raise DataError(
+                f"{root / 'meta/kaoffline.json'}: env_id {prov.get('env_id')!r} differs from the first dataset's {meta['env_id']!r}"
+            )
         meta.setdefault("env_id", prov.get("env_id"))
-        meta.setdefault("datasets", []).append({"path": str(root), "episodes": info["total_episodes"],
-                                                "fingerprint": dataset_fingerprint(root)})
+        meta.setdefault("datasets", []).append(
+            {"path": str(root), "episodes": info["total_episodes"], "fingerprint": dataset_fingerprint(root)}
+        )
         parts.append(ep)
     episodes = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     return episodes, meta
@@ -71,11 +84,26 @@ def train_predictor(datasets: list[str], out: str, tcfg: TrainConfig, progress=N
     tmp = out_path.with_name(f".{out_path.name}.partial")
     shutil.rmtree(tmp, ignore_errors=True)
     save_predictor(model, tmp, extra={"training": asdict(tcfg), "source": meta})
-    (tmp / "metrics.json").write_text(json.dumps({"history": history, "held_out": metrics,
-                                                  "train_examples": len(x_train), "held_out_episodes": len(val_idx)}, indent=2))
+    (tmp / "metrics.json").write_text(
+        json.dumps(
+            {
+                "history": history,
+                "held_out": metrics,
+                "train_examples": len(x_train),
+                "held_out_episodes": len(val_idx),
+            },
+            indent=2,
+        )
+    )
     plot_losses(history, tmp / "loss.png")
     if out_path.exists():
         out_path.rmdir()
     tmp.rename(out_path)
-    return {"out": str(out_path), "episodes": len(episodes["action"]), "train_examples": len(x_train),
-            "held_out_episodes": len(val_idx), "final_val_loss": history["val_loss"][-1], "metrics": metrics}
+    return {
+        "out": str(out_path),
+        "episodes": len(episodes["action"]),
+        "train_examples": len(x_train),
+        "held_out_episodes": len(val_idx),
+        "final_val_loss": history["val_loss"][-1],
+        "metrics": metrics,
+    }

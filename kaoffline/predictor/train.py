@@ -18,22 +18,38 @@ from kaoffline.data.schema import DataError
 from kaoffline.envs import compute_reward
 from kaoffline.predictor.model import PredictorConfig, RewardPredictor, model_inputs
 
-NEEDED = ("observation.state", "observation.desired_goal", "action", "next.observation.achieved_goal", "next.reward",
-          "episode_index")
+NEEDED = (
+    "observation.state",
+    "observation.desired_goal",
+    "action",
+    "next.observation.achieved_goal",
+    "next.reward",
+    "episode_index",
+)
 
 
 @dataclass
 class TrainConfig:
     # metadata: the `ka train predictor` option of each field (kaoffline.settings)
-    horizon: int = field(default=50, metadata={"help": "prediction length p (the paper: 50 = the episode length)", "min": 1})
+    horizon: int = field(
+        default=50, metadata={"help": "prediction length p (the paper: 50 = the episode length)", "min": 1}
+    )
     epochs: int = field(default=20, metadata={"help": "training epochs", "min": 1})
-    batch_size: int = field(default=128, metadata={"help": "examples per minibatch (the paper's section IV-A)", "min": 1})
+    batch_size: int = field(
+        default=128, metadata={"help": "examples per minibatch (the paper's section IV-A)", "min": 1}
+    )
     lr: float = field(default=1e-4, metadata={"help": "Adam learning rate (the paper's section IV-A)", "above": 0})
     seed: int = field(default=0, metadata={"help": "random seed (weights, held-out split, minibatch order)", "min": 0})
-    hindsight: bool = field(default=True, metadata={"help": "no hindsight relabelling of goals (no copy of each episode "
-                                                            "under its final achieved goal)"})
-    val_fraction: float = field(default=0.1, metadata={"help": "held-out share of episodes", "min": 0, "max": 1, "cli": False})
-    threshold: float = field(default=0.05, metadata={"help": "Fetch distance threshold, for the hindsight rewards", "cli": False})
+    hindsight: bool = field(
+        default=True,
+        metadata={"help": "no hindsight relabelling of goals (no copy of each episode under its final achieved goal)"},
+    )
+    val_fraction: float = field(
+        default=0.1, metadata={"help": "held-out share of episodes", "min": 0, "max": 1, "cli": False}
+    )
+    threshold: float = field(
+        default=0.05, metadata={"help": "Fetch distance threshold, for the hindsight rewards", "cli": False}
+    )
 
 
 def episodes_by_index(frames: dict[str, np.ndarray], where: str = "dataset") -> dict[str, np.ndarray]:
@@ -44,7 +60,9 @@ def episodes_by_index(frames: dict[str, np.ndarray], where: str = "dataset") -> 
     out = episodes_array(frames, where)
     rewards = np.unique(out["next.reward"])
     if not set(rewards.tolist()) <= {0.0, -1.0}:
-        raise DataError(f"{where}: field 'next.reward' holds {rewards[:5].tolist()}..., expected the two values -1 and 0")
+        raise DataError(
+            f"{where}: field 'next.reward' holds {rewards[:5].tolist()}..., expected the two values -1 and 0"
+        )
     for key in ("observation.state", "observation.desired_goal", "action"):
         if not np.isfinite(out[key]).all():
             raise DataError(f"{where}: field {key!r} holds NaN or inf values")
@@ -88,8 +106,11 @@ def offset_metrics(model: RewardPredictor, x: np.ndarray, y: np.ndarray) -> dict
     """Held-out Brier score and AUROC for every prediction offset j = 0..p-1."""
     p = model.predict_table(x)
     brier = ((p - y) ** 2).mean(axis=0)
-    return {"brier": brier.tolist(), "auroc": [auroc(p[:, j], y[:, j]) for j in range(y.shape[1])],
-            "positive_rate": y.mean(axis=0).tolist()}
+    return {
+        "brier": brier.tolist(),
+        "auroc": [auroc(p[:, j], y[:, j]) for j in range(y.shape[1])],
+        "positive_rate": y.mean(axis=0).tolist(),
+    }
 
 
 def fit(x_train, y_train, x_val, y_val, pcfg: PredictorConfig, tcfg: TrainConfig, progress=None):
@@ -108,7 +129,7 @@ def fit(x_train, y_train, x_val, y_val, pcfg: PredictorConfig, tcfg: TrainConfig
         perm = torch.randperm(len(xt), generator=gen)
         total, n = 0.0, 0
         for i in range(0, len(perm), tcfg.batch_size):
-            idx = perm[i:i + tcfg.batch_size]
+            idx = perm[i : i + tcfg.batch_size]
             loss = loss_fn(model(xt[idx]), yt[idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()

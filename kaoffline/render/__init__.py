@@ -13,6 +13,25 @@ from kaoffline.render.run import RenderConfig, filmstrip, render_dataset, render
 from kaoffline.render.scene import CAMERAS, RenderError, close_render_env, open_render_env, replay_pictures
 from kaoffline.render.video import GifWriter, Mp4Writer, read_mp4
 
-__all__ = ["CAMERAS", "MARKS", "EpisodeMarks", "GifWriter", "Mp4Writer", "Painter", "RenderConfig", "RenderError",
-           "close_render_env", "draw_strip", "episode_marks", "filmstrip", "open_render_env", "read_mp4", "render_dataset",
-           "render_episode", "render_recorded", "replay_pictures", "tracked_reward", "video_name"]
+__all__ = [
+    "CAMERAS",
+    "MARKS",
+    "EpisodeMarks",
+    "GifWriter",
+    "Mp4Writer",
+    "Painter",
+    "RenderConfig",
+    "RenderError",
+    "close_render_env",
+    "draw_strip",
+    "episode_marks",
+    "filmstrip",
+    "open_render_env",
+    "read_mp4",
+    "render_dataset",
+    "render_episode",
+    "render_recorded",
+    "replay_pictures",
+    "tracked_reward",
+    "video_name",
+]

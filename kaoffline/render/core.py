@@ -24,8 +24,8 @@ from kaoffline.envs import compute_reward
 
 # the marks, in drawing order (the first is drawn outermost): label, RGB
 MARKS = {"key action": (220, 30, 30), "decisive step": (20, 160, 60), "last contact": (150, 60, 200)}
-BORDER = 6            # px of each mark's border on a frame (at 480 px; scaled with the size)
-EDGE = 2              # px of black inside each border
+BORDER = 6  # px of each mark's border on a frame (at 480 px; scaled with the size)
+EDGE = 2  # px of black inside each border
 CURSOR = (20, 20, 20)
 
 
@@ -35,13 +35,13 @@ class EpisodeMarks:
 
     episode: int
     variant: str
-    goal: np.ndarray                           # (3,) the variant's goal
-    success: np.ndarray                        # (T,) bool: reward t is a success under that goal
-    steps: dict[str, int] = field(default_factory=dict)   # mark label -> step (absent: no such step)
-    p: np.ndarray | None = None                # (T,) P(t) along `reward_index`; None: not annotated
-    dp: np.ndarray | None = None               # (T,) dP(t)
-    reward_index: int | None = None            # i*
-    note: str = "not annotated"                # why there is no P, when there is none
+    goal: np.ndarray  # (3,) the variant's goal
+    success: np.ndarray  # (T,) bool: reward t is a success under that goal
+    steps: dict[str, int] = field(default_factory=dict)  # mark label -> step (absent: no such step)
+    p: np.ndarray | None = None  # (T,) P(t) along `reward_index`; None: not annotated
+    dp: np.ndarray | None = None  # (T,) dP(t)
+    reward_index: int | None = None  # i*
+    note: str = "not annotated"  # why there is no P, when there is none
 
     @property
     def length(self) -> int:
@@ -73,8 +73,9 @@ def _first(flags: np.ndarray) -> int | None:
     return int(hits[0]) if len(hits) else None
 
 
-def episode_marks(ep: dict[str, np.ndarray], episode: int, variant: str = "orig", threshold: float = 0.05,
-                  r_s: float = 0.0) -> EpisodeMarks:
+def episode_marks(
+    ep: dict[str, np.ndarray], episode: int, variant: str = "orig", threshold: float = 0.05, r_s: float = 0.0
+) -> EpisodeMarks:
     """The marks of one episode from its (T, ...) arrays in the dataset contract, with the
     annotation columns where `ka annotate` wrote them (annotation.<variant>.predicted_reward,
     .key_action, .decisive); `threshold`: the success radius of the `final` variant's rewards."""
@@ -94,8 +95,9 @@ def episode_marks(ep: dict[str, np.ndarray], episode: int, variant: str = "orig"
         if len(hits):
             marks.steps["last contact"] = int(hits[-1])
     if prefix + "predicted_reward" in ep:
-        marks.p, marks.dp, marks.reward_index = tracked_reward(ep[prefix + "predicted_reward"].astype(np.float64),
-                                                               marks.success)
+        marks.p, marks.dp, marks.reward_index = tracked_reward(
+            ep[prefix + "predicted_reward"].astype(np.float64), marks.success
+        )
     return marks
 
 
@@ -150,16 +152,18 @@ def draw_strip(marks: EpisodeMarks, width: int, height: int) -> tuple[np.ndarray
     ax.fill_between(t, -1.05, -0.85, where=marks.success, step="mid", color="tab:green", alpha=0.35, lw=0)
     if marks.p is not None:
         dp = np.nan_to_num(marks.dp)
-        scale = 1 / max(float(np.abs(dp).max()), 1e-6)   # dP is small beside P: drawn to its own scale
+        scale = 1 / max(float(np.abs(dp).max()), 1e-6)  # dP is small beside P: drawn to its own scale
         bar_pt = 0.8 * 0.96 * width / (t_len + 1) * 72 / dpi
-        ax.vlines(t, 0, dp * scale, lw=bar_pt, color="tab:orange", alpha=0.85)   # one collection: bar() is 50 patches
-        ax.plot(t, 2 * marks.p - 1, color="tab:blue", lw=1.2)   # P on [0, 1] drawn over the axis' [-1, 1]
+        ax.vlines(t, 0, dp * scale, lw=bar_pt, color="tab:orange", alpha=0.85)  # one collection: bar() is 50 patches
+        ax.plot(t, 2 * marks.p - 1, color="tab:blue", lw=1.2)  # P on [0, 1] drawn over the axis' [-1, 1]
         title = f"P(t) blue, ΔP(t) x{scale:.2g} orange, of reward {marks.reward_index}"
     else:
         title = f"no P / ΔP ({marks.note})"
     for name, colour in MARKS.items():
         if name in marks.steps:
-            ax.axvline(marks.steps[name], color=np.array(colour) / 255, lw=1.5, ls="--" if name == "decisive step" else "-")
+            ax.axvline(
+                marks.steps[name], color=np.array(colour) / 255, lw=1.5, ls="--" if name == "decisive step" else "-"
+            )
     ax.set_xticks([]), ax.set_yticks([])
     for s in ax.spines.values():
         s.set_linewidth(0.5)
@@ -169,9 +173,17 @@ def draw_strip(marks: EpisodeMarks, width: int, height: int) -> tuple[np.ndarray
     x0 = round(0.02 * width)
     _write(image, (x0, 1), _fitting(font, width - 2 * x0, title + "; green band: success", title), font)
     legend = "  ".join(f"{name} t={marks.steps[name]}" for name in MARKS if name in marks.steps)
-    _write(image, (x0, round(0.83 * height)),
-           _fitting(font, width - 2 * x0, legend or "no key action, decisive step or contact",
-                    "  ".join(f"{name.split()[0]} {marks.steps[name]}" for name in MARKS if name in marks.steps)), font)
+    _write(
+        image,
+        (x0, round(0.83 * height)),
+        _fitting(
+            font,
+            width - 2 * x0,
+            legend or "no key action, decisive step or contact",
+            "  ".join(f"{name.split()[0]} {marks.steps[name]}" for name in MARKS if name in marks.steps),
+        ),
+        font,
+    )
     xs = ax.transData.transform(np.column_stack([np.arange(t_len + 1), np.zeros(t_len + 1)]))[:, 0]
     return image, np.clip(np.round(xs).astype(int), 0, width - 1)
 
@@ -183,7 +195,7 @@ class Painter:
     marks: EpisodeMarks
     size: int
     header: str = ""
-    text: bool = True            # False: the flags' borders alone (a filmstrip titles its pictures itself)
+    text: bool = True  # False: the flags' borders alone (a filmstrip titles its pictures itself)
     strip: np.ndarray = field(init=False)
     columns: np.ndarray = field(init=False)
 
@@ -192,7 +204,7 @@ class Painter:
         self.font = _font(round(self.size / 30))
         self.line_h = round(self.font.size * 1.3)
         self._masks: dict[str, np.ndarray] = {}
-        self.border = max(4, 2 * round(BORDER * self.size / 960))   # even: whole chroma blocks in yuv420p video
+        self.border = max(4, 2 * round(BORDER * self.size / 960))  # even: whole chroma blocks in yuv420p video
 
     def frame(self, picture: np.ndarray, t: int) -> np.ndarray:
         """The video frame of state t: `picture` (size, size, 3) uint8 above the strip."""
@@ -201,16 +213,16 @@ class Painter:
         out[:h] = picture
         out[h:] = self.strip
         x = self.columns[t]
-        out[h:, max(0, x - 1):x + 1] = CURSOR
+        out[h:, max(0, x - 1) : x + 1] = CURSOR
         names = self.marks.at(t)
         b = self.border
-        for k, name in enumerate(names):   # nested borders, one per mark of this step, each edged in black
+        for k, name in enumerate(names):  # nested borders, one per mark of this step, each edged in black
             o = k * (b + EDGE)
-            for width, c in ((b + EDGE, (0, 0, 0)), (b, MARKS[name])):   # the edge keeps green off the green floor
-                out[o:o + width, o:w - o] = c
-                out[h - o - width:h - o, o:w - o] = c
-                out[o:h - o, o:o + width] = c
-                out[o:h - o, w - o - width:w - o] = c
+            for width, c in ((b + EDGE, (0, 0, 0)), (b, MARKS[name])):  # the edge keeps green off the green floor
+                out[o : o + width, o : w - o] = c
+                out[h - o - width : h - o, o : w - o] = c
+                out[o : h - o, o : o + width] = c
+                out[o : h - o, w - o - width : w - o] = c
         if self.text:
             self._text(out, t, names)
         return out
@@ -232,15 +244,17 @@ class Painter:
         outcome = "success" if m.success[-1] else "failure"
         if m.success.any() and not m.success[-1]:
             outcome += f" (success at t={int(np.argmax(m.success))})"
-        lines = [(f"{self.header}t={t}/{m.length}", (255, 255, 255)),
-                 (f"goal ({m.variant}) x={g[0]:.2f} y={g[1]:.2f}: {outcome}", (255, 255, 255))]
+        lines = [
+            (f"{self.header}t={t}/{m.length}", (255, 255, 255)),
+            (f"goal ({m.variant}) x={g[0]:.2f} y={g[1]:.2f}: {outcome}", (255, 255, 255)),
+        ]
         lines += [(f"{name.upper()} t={t}", tuple(min(255, c + 60) for c in MARKS[name])) for name in names]
         masks = [self._mask(text) for text, _ in lines]
         x0 = y0 = (self.border + EDGE) * len(names) + self.border
         w = min(max(mk.shape[1] for mk in masks) + 8, out.shape[1] - 2 * x0)
-        box = out[y0:y0 + self.line_h * len(lines) + 4, x0:x0 + w]
+        box = out[y0 : y0 + self.line_h * len(lines) + 4, x0 : x0 + w]
         box //= 2
         for k, (mask, (_, colour)) in enumerate(zip(masks, lines)):
-            region = box[2 + k * self.line_h:2 + (k + 1) * self.line_h, 4:4 + mask.shape[1]]
-            a = mask[:region.shape[0], :region.shape[1], None].astype(np.float32) / 255
+            region = box[2 + k * self.line_h : 2 + (k + 1) * self.line_h, 4 : 4 + mask.shape[1]]
+            a = mask[: region.shape[0], : region.shape[1], None].astype(np.float32) / 255
             region[:] = (region * (1 - a) + np.asarray(colour, np.float32) * a).astype(np.uint8)

@@ -29,11 +29,17 @@ VARIANTS = ("orig", "final")
 @dataclass
 class RenderConfig:
     """What `ka render` draws."""
+
     episodes: str = setting("0", "episode indices to render, comma-separated (e.g. 0,5,7)")
-    variant: str = setting("orig", "the goal whose P / dP, key action and decisive step are shown: orig (the "
-                                   "episode's goal) or final (the hindsight goal)", choices=VARIANTS)
-    size: int = setting(480, "picture width and height in pixels, even (the P / dP strip goes under it)",
-                        min=64, max=2048)
+    variant: str = setting(
+        "orig",
+        "the goal whose P / dP, key action and decisive step are shown: orig (the "
+        "episode's goal) or final (the hindsight goal)",
+        choices=VARIANTS,
+    )
+    size: int = setting(
+        480, "picture width and height in pixels, even (the P / dP strip goes under it)", min=64, max=2048
+    )
     gif: bool = setting(False, "also write a GIF of each episode")
     hold: int = setting(12, "video frames a marked state is shown for (12: about half a second)", min=1, max=250)
 
@@ -54,8 +60,16 @@ def video_name(episode: int, variant: str = "orig") -> str:
     return f"episode-{episode}" + ("" if variant == "orig" else f"-{variant}")
 
 
-def render_episode(env, painter: Painter, initial_state: np.ndarray, actions: np.ndarray, writers: list,
-                   hold: int = 1, recorded: np.ndarray | None = None, progress=None) -> int:
+def render_episode(
+    env,
+    painter: Painter,
+    initial_state: np.ndarray,
+    actions: np.ndarray,
+    writers: list,
+    hold: int = 1,
+    recorded: np.ndarray | None = None,
+    progress=None,
+) -> int:
     """Replay one episode in the render env `env`, composing each state's frame with `painter`
     into every writer; a frame of a marked state is shown for `hold` frame intervals. `recorded` (T, obs_dim):
     the recorded observations the replay must reproduce (RenderError at the first difference).
@@ -63,8 +77,10 @@ def render_episode(env, painter: Painter, initial_state: np.ndarray, actions: np
     n = 0
     for t, picture, obs in replay_pictures(env, initial_state, actions):
         if recorded is not None and t < len(recorded) and (obs["observation"].astype(np.float32) != recorded[t]).any():
-            raise RenderError(f"episode {painter.marks.episode}: the replay differs from the recording at step {t} "
-                              "(another MuJoCo or gymnasium-robotics than recorded it? see meta/kaoffline.json 'packages')")
+            raise RenderError(
+                f"episode {painter.marks.episode}: the replay differs from the recording at step {t} "
+                "(another MuJoCo or gymnasium-robotics than recorded it? see meta/kaoffline.json 'packages')"
+            )
         frame = painter.frame(picture, t)
         for w in writers:
             w.add(frame, hold if painter.marks.at(t) else 1)
@@ -75,9 +91,19 @@ def render_episode(env, painter: Painter, initial_state: np.ndarray, actions: np
 
 
 def _columns(features: dict, variant: str) -> list[str]:
-    wanted = [SIM_STATE_KEY, "action", "observation.state", "next.success", "next.reward", "observation.desired_goal",
-              "next.observation.achieved_goal", "complementary_info.contact", "frame_index", "episode_index",
-              *(f"annotation.{variant}.{c}" for c in ("predicted_reward", "key_action", "decisive"))]
+    wanted = [
+        SIM_STATE_KEY,
+        "action",
+        "observation.state",
+        "next.success",
+        "next.reward",
+        "observation.desired_goal",
+        "next.observation.achieved_goal",
+        "complementary_info.contact",
+        "frame_index",
+        "episode_index",
+        *(f"annotation.{variant}.{c}" for c in ("predicted_reward", "key_action", "decisive")),
+    ]
     return [c for c in wanted if c in features]
 
 
@@ -85,7 +111,7 @@ def _columns(features: dict, variant: str) -> list[str]:
 class _Loaded:
     """Episodes of a dataset checked for rendering: replay data, marks, the open render env."""
 
-    data: object        # kaoffline.data.replayable.ReplayData
+    data: object  # kaoffline.data.replayable.ReplayData
     rows: list[int]
     marks: list[EpisodeMarks]
     env: object
@@ -104,24 +130,25 @@ def _load(dataset: str | Path, wanted: list[int], variant: str, size: int, out: 
     info, meta = read_info(root), read_provenance(root)
     features = info["features"]
     if SIM_STATE_KEY not in features:
-        check_replayable(root, features, meta, [], info.get("total_episodes"))   # the one-line error naming the collect
+        check_replayable(root, features, meta, [], info.get("total_episodes"))  # the one-line error naming the collect
     ep = episodes_array(read_frames(root, columns=_columns(features, variant)), str(root))
     index = ep["episode_index"][:, 0]
     row_of = {int(e): r for r, e in enumerate(index)}
     unknown = [e for e in wanted if e not in row_of]
     if unknown:
-        raise RenderError(f"--episodes {','.join(map(str, unknown))}: not in {root} (its episodes: "
-                          f"{_ranges(sorted(row_of))})")
+        raise RenderError(
+            f"--episodes {','.join(map(str, unknown))}: not in {root} (its episodes: {_ranges(sorted(row_of))})"
+        )
     if out is not None and out.exists() and not out.is_dir():
         raise RenderError(f"--out {out}: exists and is not a folder")
     if not isinstance(meta.get("env_id"), str):
         raise RenderError(f"{root / 'meta/kaoffline.json'}: no 'env_id' (expected the Fetch env that recorded it)")
-    env = open_render_env(meta["env_id"], meta.get("zone", "all"), size)   # no GL: refused here, one line
+    env = open_render_env(meta["env_id"], meta.get("zone", "all"), size)  # no GL: refused here, one line
     try:
         replayable_env(root, features, meta, len(index), env)
         data = replay_data(root, meta, ep)
         rows = [row_of[e] for e in wanted]
-        for r in rows:   # the replays must reproduce the recording: refused before anything is written
+        for r in rows:  # the replays must reproduce the recording: refused before anything is written
             check_replay(data, r, replay_episode(data.env_id, data.zone, data.initial_states[r], data.actions[r], env))
     except BaseException:
         close_render_env(env)
@@ -156,9 +183,16 @@ def render_dataset(dataset: str | Path, out: str | Path, cfg: RenderConfig | Non
                 painter = Painter(m, cfg.size, header=f"{data.env_id} episode {m.episode}  ")
                 try:
                     base = done
-                    done += render_episode(env, painter, data.initial_states[r], data.actions[r], writers, cfg.hold,
-                                           data.observation[r],
-                                           progress=(lambda t: progress(base + t + 1, total)) if progress else None)
+                    done += render_episode(
+                        env,
+                        painter,
+                        data.initial_states[r],
+                        data.actions[r],
+                        writers,
+                        cfg.hold,
+                        data.observation[r],
+                        progress=(lambda t: progress(base + t + 1, total)) if progress else None,
+                    )
                     for w in writers:
                         w.close()
                 except BaseException:
@@ -169,13 +203,25 @@ def render_dataset(dataset: str | Path, out: str | Path, cfg: RenderConfig | Non
         seconds = time.perf_counter() - start
     finally:
         close_render_env(env)
-    return {"out": str(out), "files": files, "episodes": [m.episode for m in lo.marks], "states": done,
-            "seconds": seconds, "fps": done / seconds if seconds else 0.0,
-            "marks": {m.episode: dict(m.steps) for m in lo.marks}}
+    return {
+        "out": str(out),
+        "files": files,
+        "episodes": [m.episode for m in lo.marks],
+        "states": done,
+        "seconds": seconds,
+        "fps": done / seconds if seconds else 0.0,
+        "marks": {m.episode: dict(m.steps) for m in lo.marks},
+    }
 
 
-def filmstrip(dataset: str | Path, episode: int, variant: str = "orig", size: int = 240, around: int = 1,
-              steps: list[int] | None = None) -> tuple[EpisodeMarks, list[tuple[int, np.ndarray]]]:
+def filmstrip(
+    dataset: str | Path,
+    episode: int,
+    variant: str = "orig",
+    size: int = 240,
+    around: int = 1,
+    steps: list[int] | None = None,
+) -> tuple[EpisodeMarks, list[tuple[int, np.ndarray]]]:
     """The pictures of one episode at `steps` (default: each mark's step and `around` steps either
     side), flagged by their borders as in `ka render` (no strip, no text): (its marks, [(t, RGB
     (size, size, 3) uint8)])."""
@@ -208,8 +254,16 @@ def _ranges(values: list[int]) -> str:
     return ", ".join(parts) if parts else "none"
 
 
-def render_recorded(env, episodes: list[dict[str, np.ndarray]], out: Path, fps: int, header: str, hold: int = 12,
-                    first_index: int = 0, progress=None) -> list[str]:
+def render_recorded(
+    env,
+    episodes: list[dict[str, np.ndarray]],
+    out: Path,
+    fps: int,
+    header: str,
+    hold: int = 12,
+    first_index: int = 0,
+    progress=None,
+) -> list[str]:
     """MP4s of episodes in the dataset contract (with SIM_STATE_KEY), e.g. `ka eval --video`'s,
     replayed in the render env `env` (from `open_render_env`); their goal, success and last
     contact marked; `progress(done, total)` after each. Returns the files written."""
@@ -222,8 +276,15 @@ def render_recorded(env, episodes: list[dict[str, np.ndarray]], out: Path, fps: 
         path = Path(out) / f"{video_name(m.episode)}.mp4"
         w = Mp4Writer(path, fps)
         try:
-            render_episode(env, Painter(m, env.sim.mujoco_renderer.width, header=f"{header} {m.episode}  "),
-                           e[SIM_STATE_KEY][0], e["action"], [w], hold, e["observation.state"])
+            render_episode(
+                env,
+                Painter(m, env.sim.mujoco_renderer.width, header=f"{header} {m.episode}  "),
+                e[SIM_STATE_KEY][0],
+                e["action"],
+                [w],
+                hold,
+                e["observation.state"],
+            )
             w.close()
         except BaseException:
             w.abort()

@@ -37,8 +37,10 @@ def gl_hint(error: BaseException | str) -> str:
     """The one line for a machine where no GL backend opens: MUJOCO_GL, what failed, the packages."""
     backend = os.environ.get("MUJOCO_GL", "egl")
     why = str(error).splitlines()[0] if str(error) else type(error).__name__
-    return (f"no OpenGL backend opens offscreen (MUJOCO_GL={backend}: {why}); install EGL (apt install libegl1 "
-            "libegl-mesa0, MUJOCO_GL=egl) or OSMesa (apt install libosmesa6, MUJOCO_GL=osmesa)")
+    return (
+        f"no OpenGL backend opens offscreen (MUJOCO_GL={backend}: {why}); install EGL (apt install libegl1 "
+        "libegl-mesa0, MUJOCO_GL=egl) or OSMesa (apt install libosmesa6, MUJOCO_GL=osmesa)"
+    )
 
 
 @contextlib.contextmanager
@@ -62,9 +64,9 @@ def open_render_env(env_id: str, zone: str = "all", size: int = 480) -> FetchEnv
     here, so a machine without GL is refused before any work starts."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     failure, picture = None, None
-    with _quiet_gl():   # the error is raised after it: the failed context's traceback collected first
+    with _quiet_gl():  # the error is raised after it: the failed context's traceback collected first
         try:
-            env = FetchEnv(env_id, zone=zone, render_mode="rgb_array")   # mujoco's import opens the GL library
+            env = FetchEnv(env_id, zone=zone, render_mode="rgb_array")  # mujoco's import opens the GL library
             renderer = env.sim.mujoco_renderer
             cam = CAMERAS.get(env_id, CAMERAS["default"])
             renderer.default_cam_config = {**cam, "lookat": np.array(cam["lookat"])}
@@ -73,12 +75,14 @@ def open_render_env(env_id: str, zone: str = "all", size: int = 480) -> FetchEnv
             vis.offwidth, vis.offheight = max(vis.offwidth, size), max(vis.offheight, size)
             env.reset(seed=0)
             picture = env.render()
-        except Exception as e:   # noqa: BLE001 - whatever the backend raises (ImportError, mujoco.FatalError, ...)
+        except Exception as e:  # noqa: BLE001 - whatever the backend raises (ImportError, mujoco.FatalError, ...)
             failure = gl_hint(e)
     if failure:
         raise RenderError(failure)
     if picture is None or picture.shape != (size, size, 3):
-        raise RenderError(gl_hint(f"a picture of shape {getattr(picture, 'shape', None)}, expected ({size}, {size}, 3)"))
+        raise RenderError(
+            gl_hint(f"a picture of shape {getattr(picture, 'shape', None)}, expected ({size}, {size}, 3)")
+        )
     return env
 
 
@@ -90,7 +94,7 @@ def close_render_env(env: FetchEnv) -> None:
 def replay_pictures(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray):
     """Restore `initial_state` and step `actions` (T, 4) as recorded (float32): yields
     (t, picture of state t, observation of state t) for t = 0..T."""
-    env.sim.mujoco_renderer.viewer.make_context_current()   # another env's context may have been made current since
+    env.sim.mujoco_renderer.viewer.make_context_current()  # another env's context may have been made current since
     o = env.set_sim_state(initial_state)
     yield 0, env.render(), o
     for t, a in enumerate(np.asarray(actions, dtype=np.float32)):

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 CODEC_OPTIONS = {"preset": "veryfast", "crf": "23"}
-MP4_OPTIONS = {"movflags": "+faststart"}   # the index first: a browser plays it while it loads
+MP4_OPTIONS = {"movflags": "+faststart"}  # the index first: a browser plays it while it loads
 
 
 def _tmp(path: Path) -> Path:
@@ -48,7 +48,7 @@ class Mp4Writer:
 
         while (item := self.queue.get()) is not None:
             if self.error is not None:
-                continue   # drain: add() raises the error
+                continue  # drain: add() raises the error
             frame, pts = item
             try:
                 if self.stream is None:
@@ -60,7 +60,7 @@ class Mp4Writer:
                 f.pts, f.time_base = pts, Fraction(1, self.fps)
                 for packet in self.stream.encode(f):
                     self.container.mux(packet)
-            except BaseException as e:   # noqa: BLE001 - handed to the caller's thread
+            except BaseException as e:  # noqa: BLE001 - handed to the caller's thread
                 self.error = e
 
     def _check(self) -> None:
@@ -103,8 +103,9 @@ class GifWriter:
     def add(self, frame: np.ndarray, duration: int = 1) -> None:
         from PIL import Image
 
-        self.frames.append(Image.fromarray(frame).quantize(colors=128, method=Image.Quantize.MEDIANCUT,
-                                                             dither=Image.Dither.NONE))
+        self.frames.append(
+            Image.fromarray(frame).quantize(colors=128, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+        )
         self.durations.append(round(1000 * duration / self.fps))
 
     def close(self) -> None:

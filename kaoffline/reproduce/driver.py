@@ -20,11 +20,11 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from kaoffline.errors import KaError
 from kaoffline.data.atomic import write_json_atomic
+from kaoffline.errors import KaError
 from kaoffline.locks import writer_lock
-from kaoffline.reproduce.report import write_report
 from kaoffline.reproduce.predictors import check_recorded_predictor, copy_recorded_predictor
+from kaoffline.reproduce.report import write_report
 from kaoffline.reproduce.runs import check_record, check_resumable, run_state
 from kaoffline.reproduce.spec import (
     SpecError,
@@ -43,9 +43,17 @@ class ReproduceError(KaError, ValueError):
     """`ka reproduce` cannot go on (a cluster that does not answer, an --out in use)."""
 
 
-def reproduce(spec_path: str, out: str, only: list[str] | None = None, seeds: list[int] | None = None,
-              epochs: int | None = None, address: str | None = None, report_only: bool = False,
-              max_failures: int = 3, progress: bool = True) -> dict:
+def reproduce(
+    spec_path: str,
+    out: str,
+    only: list[str] | None = None,
+    seeds: list[int] | None = None,
+    epochs: int | None = None,
+    address: str | None = None,
+    report_only: bool = False,
+    max_failures: int = 3,
+    progress: bool = True,
+) -> dict:
     spec_path = str(spec_path)
     out_path = Path(out)
     spec = load_spec(spec_path)
@@ -65,7 +73,7 @@ def reproduce(spec_path: str, out: str, only: list[str] | None = None, seeds: li
     grid = recorded_grid(stored, spec, asked, epochs is not None)
     report_spec = {**spec, "experiments": {n: grid["experiments"][n] for n in spec["experiments"]}}
     report_runs = plan_runs(report_spec, out_path)
-    for r in report_runs:   # the report reads the records: a record of another setting is refused, not shown
+    for r in report_runs:  # the report reads the records: a record of another setting is refused, not shown
         check_record(r)
     if report_only:
         report = write_report(report_spec, report_runs, out_path, spec_path)
@@ -85,7 +93,7 @@ def reproduce(spec_path: str, out: str, only: list[str] | None = None, seeds: li
     if address:
         probe_address(address)
 
-    with writer_lock(out_path, "--out"):   # the first write: a second `ka reproduce` on this --out is refused
+    with writer_lock(out_path, "--out"):  # the first write: a second `ka reproduce` on this --out is refused
         out_path.mkdir(parents=True, exist_ok=True)
         write_json_atomic(stored_file, {"spec": spec_path, **grid})
         for key, source in copies.items():
@@ -95,13 +103,21 @@ def reproduce(spec_path: str, out: str, only: list[str] | None = None, seeds: li
         pending = [r for r in runs if not states[r.id].finished]
         n_records = sum(s.source == "record" for s in states.values())
         if n_records and pending:
-            print(f"ka reproduce: {n_records} runs are finished in the records of {records}: not trained again", flush=True)
+            print(
+                f"ka reproduce: {n_records} runs are finished in the records of {records}: not trained again",
+                flush=True,
+            )
         failed, refused = [], []
         if pending:
             failed, refused = _run_grid(runs, pending, states, selected, out_path, address, max_failures, progress)
         report = write_report(report_spec, report_runs, out_path, spec_path)
-    return {"report": str(report), "runs": [r.id for r in runs], "ran": [r.id for r in pending], "failed": failed,
-            "refused": refused}
+    return {
+        "report": str(report),
+        "runs": [r.id for r in runs],
+        "ran": [r.id for r in pending],
+        "failed": failed,
+        "refused": refused,
+    }
 
 
 def _read_stored(path: Path) -> dict | None:
@@ -122,22 +138,29 @@ def probe_address(address: str) -> None:
     hostport = address.split("://", 1)[-1]
     host, _, port = hostport.rpartition(":")
     if not host or not port.isdigit():
-        raise ReproduceError(f"--address {address}: expected HOST:PORT (the head node's GCS port, 6379 by default), "
-                             "ray://HOST:10001 or auto")
+        raise ReproduceError(
+            f"--address {address}: expected HOST:PORT (the head node's GCS port, 6379 by default), "
+            "ray://HOST:10001 or auto"
+        )
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=ADDRESS_TIMEOUT_S).close()
     except OSError as e:
-        raise ReproduceError(f"--address {address}: no Ray cluster answers there within {ADDRESS_TIMEOUT_S:.0f} s "
-                             f"({e.strerror or e})") from None
+        raise ReproduceError(
+            f"--address {address}: no Ray cluster answers there within {ADDRESS_TIMEOUT_S:.0f} s ({e.strerror or e})"
+        ) from None
 
 
 def _quiet_ray() -> None:
     """Before Ray is imported: no usage-stats ping, no Tune loggers (the run directories hold the
     numbers), one pending trial at a time (trials start in the grid's order), and Ctrl-C reaching
     us as KeyboardInterrupt rather than Tune's own stop-and-save (our state is the run dirs)."""
-    for k, v in {"RAY_USAGE_STATS_ENABLED": "0", "TUNE_DISABLE_AUTO_CALLBACK_LOGGERS": "1",
-                 "TUNE_MAX_PENDING_TRIALS_PG": "1", "TUNE_DISABLE_SIGINT_HANDLER": "1",
-                 "RAY_AIR_NEW_OUTPUT": "0"}.items():
+    for k, v in {
+        "RAY_USAGE_STATS_ENABLED": "0",
+        "TUNE_DISABLE_AUTO_CALLBACK_LOGGERS": "1",
+        "TUNE_MAX_PENDING_TRIALS_PG": "1",
+        "TUNE_DISABLE_SIGINT_HANDLER": "1",
+        "RAY_AIR_NEW_OUTPUT": "0",
+    }.items():
         os.environ.setdefault(k, v)
 
 
@@ -153,11 +176,16 @@ def start_ray(address: str | None) -> int:
             ray.init(address=address, runtime_env={"env_vars": env}, **common)
         else:
             # "local": a new instance always, never one found in RAY_ADDRESS or left by an earlier run
-            ray.init(address="local", num_cpus=len(os.sched_getaffinity(0)), include_dashboard=False,
-                     object_store_memory=256 * 2**20, **common)
+            ray.init(
+                address="local",
+                num_cpus=len(os.sched_getaffinity(0)),
+                include_dashboard=False,
+                object_store_memory=256 * 2**20,
+                **common,
+            )
     except (ConnectionError, RuntimeError, ValueError) as e:
         raise ReproduceError(f"--address {address or 'local'}: Ray did not start ({str(e).splitlines()[0]})") from None
-    for name in ("ray.tune", "ray.train", "ray.air"):   # a crashed trial is one line of ours, not Tune's traceback
+    for name in ("ray.tune", "ray.train", "ray.air"):  # a crashed trial is one line of ours, not Tune's traceback
         logging.getLogger(name).setLevel(logging.CRITICAL)
     if not address:
         return len(os.sched_getaffinity(0))
@@ -165,8 +193,9 @@ def start_ray(address: str | None) -> int:
     return max(1, int(max(cpus, default=1)))
 
 
-def _run_grid(runs, pending, states, selected, out: Path, address, max_failures: int,
-              progress: bool) -> tuple[list[str], list[str]]:
+def _run_grid(
+    runs, pending, states, selected, out: Path, address, max_failures: int, progress: bool
+) -> tuple[list[str], list[str]]:
     _quiet_ray()
     import ray
     from ray import tune
@@ -181,27 +210,36 @@ def _run_grid(runs, pending, states, selected, out: Path, address, max_failures:
 
     cores = start_ray(address)
     try:
-        say(f"ka reproduce: {len(pending)} of {len(runs)} runs to do on {'the cluster at ' + address if address else 'this machine'} "
-            f"({cores} CPUs{' on the largest node' if address else ''})")
+        say(
+            f"ka reproduce: {len(pending)} of {len(runs)} runs to do on {'the cluster at ' + address if address else 'this machine'} "
+            f"({cores} CPUs{' on the largest node' if address else ''})"
+        )
         _build_predictors(pending, selected, out, cores, say, ray, build_predictor)
         cpus = {r.id: min(r.trial_cpus or r.workers, cores) for r in pending}
         payload = {r.id: asdict(r) for r in pending}
-        trainable = tune.with_resources(tune.with_parameters(train_run, runs=payload, cpus=cpus),
-                                        lambda config: {"cpu": cpus[config["run"]]})
+        trainable = tune.with_resources(
+            tune.with_parameters(train_run, runs=payload, cpus=cpus), lambda config: {"cpu": cpus[config["run"]]}
+        )
         view = GridProgress(runs, states, {r.id for r in pending}, live=progress, max_failures=max_failures)
         tuner = tune.Tuner(
             trainable,
             param_space={"run": tune.grid_search([r.id for r in pending])},
-            tune_config=tune.TuneConfig(trial_name_creator=lambda t: t.config["run"],
-                                        trial_dirname_creator=lambda t: t.config["run"].replace("/", "-"),
-                                        reuse_actors=True),   # one process start (torch, MuJoCo imports) per slot, not per run
+            tune_config=tune.TuneConfig(
+                trial_name_creator=lambda t: t.config["run"],
+                trial_dirname_creator=lambda t: t.config["run"].replace("/", "-"),
+                reuse_actors=True,
+            ),  # one process start (torch, MuJoCo imports) per slot, not per run
             run_config=tune.RunConfig(
                 name=time.strftime("reproduce-%Y%m%d-%H%M%S"),
                 # Tune's own bookkeeping (small; never read back: the run directories are the state).
                 # Under --out, so on a cluster it is on the shared path --out must be anyway. Its
                 # one logger, JSON: each trial's result.json, every result with the node it ran on
-                storage_path=os.path.join(os.path.abspath(out), "ray"), verbose=0, callbacks=[view, JsonLoggerCallback()],
-                failure_config=tune.FailureConfig(max_failures=max_failures)))
+                storage_path=os.path.join(os.path.abspath(out), "ray"),
+                verbose=0,
+                callbacks=[view, JsonLoggerCallback()],
+                failure_config=tune.FailureConfig(max_failures=max_failures),
+            ),
+        )
         with view:
             grid = tuner.fit()
         failed = [r.config["run"] for r in grid if r.error is not None]
@@ -218,8 +256,11 @@ def _build_predictors(pending, selected, out: Path, cores: int, say, ray, build_
     for r in pending:
         if r.predictor_key and r.predictor_key not in recipes:
             e = selected["experiments"][r.experiment]
-            recipes[r.predictor_key] = ({"datasets": e["predictor"]["datasets"], "train": e["predictor"]["train"]},
-                                        e["env"], e["predictor"]["name"])
+            recipes[r.predictor_key] = (
+                {"datasets": e["predictor"]["datasets"], "train": e["predictor"]["train"]},
+                e["env"],
+                e["predictor"]["name"],
+            )
     todo = {k: v for k, v in recipes.items() if not (predictor_root(out, k) / "predictor").is_dir()}
     if not todo:
         return
@@ -228,13 +269,20 @@ def _build_predictors(pending, selected, out: Path, cores: int, say, ray, build_
     refs = {}
     for key, (recipe, env, name) in todo.items():
         episodes = sum(d["episodes"] for d in recipe["datasets"])
-        say(f"predictor {name} for {env} ({episodes} episodes, {recipe['train']['epochs']} epochs): "
-            f"building in {predictor_root(out, key)}")
+        say(
+            f"predictor {name} for {env} ({episodes} episodes, {recipe['train']['epochs']} epochs): "
+            f"building in {predictor_root(out, key)}"
+        )
         refs[key] = task.options(num_cpus=n).remote(recipe, env, str(predictor_root(out, key)), n)
     for key, ref in refs.items():
         try:
             summary = ray.get(ref)
         except ray.exceptions.RayTaskError as e:
             cause = getattr(e, "cause", None) or e
-            raise ReproduceError(f"predictor {todo[key][2]} ({predictor_root(out, key)}): {str(cause).splitlines()[0]}") from None
-        say(f"predictor {todo[key][2]}: {summary['out']}" + (f" ({summary['seconds']:.0f} s)" if summary["built"] else ""))
+            raise ReproduceError(
+                f"predictor {todo[key][2]} ({predictor_root(out, key)}): {str(cause).splitlines()[0]}"
+            ) from None
+        say(
+            f"predictor {todo[key][2]}: {summary['out']}"
+            + (f" ({summary['seconds']:.0f} s)" if summary["built"] else "")
+        )

@@ -10,9 +10,10 @@ instead of training again (the spec's `records`), and what its report is drawn f
 
 No checkpoints (too large to commit): `--policies` lists each finished run's best checkpoint and
 its zoo name (`policies/<task>-<zone>-<method>-s<seed>-<precision>`) for `scripts/export_policy.py`
-(scripts/grid.sh export runs it for those not in the zoo yet). A record the grid does not hold (a run finished on a machine that is gone) is kept; one the grid
-holds is replaced by the grid's. Each part is built beside and swapped in whole; anything else
-under --to (other studies' results) is left alone.
+(scripts/grid.sh export runs it for those not in the zoo yet). A record the grid does not hold (a
+run finished on a machine that is gone) is kept; one the grid holds is replaced by the grid's.
+Each part is built beside and swapped in whole; anything else under --to (other studies' results)
+is left alone.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from kaoffline.errors import KaError
 from kaoffline.reproduce.runs import progress_rows
 
 RUN_FILES = ("config.json", "progress.csv")
-EVAL_FILES = ("eval.json", "episodes.npz", "evaluated.json")   # episodes.npz: the report's paired verdicts
+EVAL_FILES = ("eval.json", "episodes.npz", "evaluated.json")  # episodes.npz: the report's paired verdicts
 RUN_NAME = re.compile(r"^[a-z0-9]+-s[0-9]+$")
 
 
@@ -62,9 +63,16 @@ def grid_runs(out: Path) -> list[Path]:
     try:
         experiments = json.loads((out / "spec.json").read_text())["experiments"]
     except (OSError, json.JSONDecodeError, KeyError) as e:
-        raise ExportError(f"{out / 'spec.json'}: unreadable ({e}); expected the grid folder of a `ka reproduce`") from None
-    return [d for name in experiments if (out / name).is_dir()
-            for d in sorted((out / name).iterdir()) if RUN_NAME.match(d.name) and (d / "progress.csv").is_file()]
+        raise ExportError(
+            f"{out / 'spec.json'}: unreadable ({e}); expected the grid folder of a `ka reproduce`"
+        ) from None
+    return [
+        d
+        for name in experiments
+        if (out / name).is_dir()
+        for d in sorted((out / name).iterdir())
+        if RUN_NAME.match(d.name) and (d / "progress.csv").is_file()
+    ]
 
 
 def _copy_run(run: Path, dest: Path) -> None:
@@ -93,7 +101,7 @@ def export_grid(out: str | Path, to: str | Path) -> dict:
     out, to = Path(out), Path(to)
     if not (out / "report" / "report.md").is_file():
         raise ExportError(f"{out / 'report'}: no report; build it first (ka reproduce SPEC --out {out} --report-only)")
-    runs = grid_runs(out)   # read before anything is written
+    runs = grid_runs(out)  # read before anything is written
     to.mkdir(parents=True, exist_ok=True)
     tmp = {part: to / f".{part}.tmp" for part in ("report", "runs", "predictors")}
     for t in tmp.values():
@@ -121,7 +129,7 @@ def export_grid(out: str | Path, to: str | Path) -> dict:
         if (p.parent / "recipe.json").is_file():
             shutil.copy2(p.parent / "recipe.json", dest / "recipe.json")
         shutil.copytree(p, dest / "predictor")
-        if (p / "config.json").is_file():   # it names the datasets it was trained on, by path
+        if (p / "config.json").is_file():  # it names the datasets it was trained on, by path
             copy_json(p / "config.json", dest / "predictor" / "config.json")
         predictors.append(p.parent.name)
     for part, t in tmp.items():
@@ -146,7 +154,7 @@ def finished_policies(out: str | Path) -> list[tuple[Path, str]]:
             config = json.loads((run / "config.json").read_text())
             evaluated = json.loads((run / "eval-best" / "evaluated.json").read_text())["epochs_trained"]
         except (OSError, json.JSONDecodeError, KeyError):
-            continue   # not evaluated yet
+            continue  # not evaluated yet
         rows = progress_rows(run)
         done = int(rows[-1]["epoch"]) if rows else 0
         if done == config["epochs"] == evaluated and (run / "checkpoints" / "best" / "config.json").is_file():
@@ -158,8 +166,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True, help="the grid folder (`ka reproduce --out`)")
     ap.add_argument("--to", help="the records folder to write (the spec's `records`, e.g. results/paper)")
-    ap.add_argument("--policies", action="store_true",
-                    help="write nothing; print `RUN_DIR NAME` for each finished run's best policy (its zoo name)")
+    ap.add_argument(
+        "--policies",
+        action="store_true",
+        help="write nothing; print `RUN_DIR NAME` for each finished run's best policy (its zoo name)",
+    )
     args = ap.parse_args(argv)
     if args.policies:
         try:
@@ -176,9 +187,11 @@ def main(argv: list[str] | None = None) -> int:
     except KaError as e:
         print(f"export: error: {e}", file=sys.stderr)
         return 2
-    print(f"exported to {args.to}: {len(summary['runs'])} runs of the grid"
-          + (f", {len(summary['kept'])} earlier records kept ({', '.join(summary['kept'])})" if summary["kept"] else "")
-          + f", {len(summary['predictors'])} predictors")
+    print(
+        f"exported to {args.to}: {len(summary['runs'])} runs of the grid"
+        + (f", {len(summary['kept'])} earlier records kept ({', '.join(summary['kept'])})" if summary["kept"] else "")
+        + f", {len(summary['predictors'])} predictors"
+    )
     return 0
 
 

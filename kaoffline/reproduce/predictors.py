@@ -1,8 +1,8 @@
 """Build one predictor of the grid: collect its datasets, train it (resumable, idempotent).
 
-    --out/predictors/<key>/recipe.json      what it is built from (the key is its hash)
-    --out/predictors/<key>/data/<i>         the collected datasets (LeRobot v3)
-    --out/predictors/<key>/predictor        `ka train predictor` output, shared by every CA run
+--out/predictors/<key>/recipe.json      what it is built from (the key is its hash)
+--out/predictors/<key>/data/<i>         the collected datasets (LeRobot v3)
+--out/predictors/<key>/predictor        `ka train predictor` output, shared by every CA run
 """
 
 from __future__ import annotations
@@ -35,13 +35,29 @@ def build_predictor(recipe: dict, env: str, root: str, workers: int = 1) -> dict
             out = root_path / "data" / str(i)
             # a pool only pays off past a few hundred episodes (its workers take seconds to start)
             n_workers = max(1, min(workers, d["episodes"] // 200))
-            collect(CollectConfig(env_id=env, out=str(out), episodes=d["episodes"], policy=d["policy"], zone=d["zone"],
-                                  seed=d["seed"], workers=n_workers, noise_std=d["noise_std"], random_eps=d["random_eps"]),
-                    progress=False)
+            collect(
+                CollectConfig(
+                    env_id=env,
+                    out=str(out),
+                    episodes=d["episodes"],
+                    policy=d["policy"],
+                    zone=d["zone"],
+                    seed=d["seed"],
+                    workers=n_workers,
+                    noise_std=d["noise_std"],
+                    random_eps=d["random_eps"],
+                ),
+                progress=False,
+            )
             datasets.append(str(out))
         t = recipe["train"]
-        train_predictor(datasets, str(final), TrainConfig(horizon=t["horizon"], epochs=t["epochs"], batch_size=t["batch_size"],
-                                                          lr=t["lr"], seed=t["seed"]))
+        train_predictor(
+            datasets,
+            str(final),
+            TrainConfig(
+                horizon=t["horizon"], epochs=t["epochs"], batch_size=t["batch_size"], lr=t["lr"], seed=t["seed"]
+            ),
+        )
     return {"out": str(final), "built": True, "seconds": time.perf_counter() - start}
 
 
@@ -60,10 +76,14 @@ def check_recorded_predictor(records: str | None, key: str, env: str, recipe: di
     try:
         saved = json.loads((source / "recipe.json").read_text())
     except (OSError, json.JSONDecodeError) as e:
-        raise SpecError(f"{source / 'recipe.json'}: unreadable ({e}); expected the recipe the predictor was built from") from None
+        raise SpecError(
+            f"{source / 'recipe.json'}: unreadable ({e}); expected the recipe the predictor was built from"
+        ) from None
     if saved != {"env": env, **recipe}:
-        raise SpecError(f"{source / 'recipe.json'}: a predictor of another recipe under the name {key} (the hash of "
-                        f"the spec's recipe for {env}); expected {json.dumps({'env': env, **recipe}, sort_keys=True)}")
+        raise SpecError(
+            f"{source / 'recipe.json'}: a predictor of another recipe under the name {key} (the hash of "
+            f"the spec's recipe for {env}); expected {json.dumps({'env': env, **recipe}, sort_keys=True)}"
+        )
     return source
 
 

@@ -11,7 +11,7 @@ from kaoffline.reproduce.spec import Run
 
 
 def _duration(seconds: float) -> str:
-    if seconds != seconds:   # NaN: not known yet
+    if seconds != seconds:  # NaN: not known yet
         return "-"
     return f"{seconds:.1f} s" if seconds < 60 else hms(seconds)
 
@@ -21,12 +21,15 @@ class GridProgress(tune.Callback):
         self.runs, self.live, self.max_failures = runs, None, max_failures
         self.rows = {}
         for r in runs:
-            progress = progress_rows(results_dir(r))   # a run finished in its record: the record's
+            progress = progress_rows(results_dir(r))  # a run finished in its record: the record's
             last = progress[-1] if progress else {}
-            self.rows[r.id] = {"epoch": states[r.id].epochs_done, "epochs": r.epochs,
-                               "success": last.get("test_success_rate", float("nan")),
-                               "epoch_s": last["wall_time_s"] / last["epoch"] if last else float("nan"),
-                               "status": "waiting" if r.id in pending else states[r.id].label}
+            self.rows[r.id] = {
+                "epoch": states[r.id].epochs_done,
+                "epochs": r.epochs,
+                "success": last.get("test_success_rate", float("nan")),
+                "epoch_s": last["wall_time_s"] / last["epoch"] if last else float("nan"),
+                "status": "waiting" if r.id in pending else states[r.id].label,
+            }
         self.use_live = live
 
     # -- display --------------------------------------------------------------------------------
@@ -57,14 +60,22 @@ class GridProgress(tune.Callback):
         for col in ("run", "epoch", "test success", "epoch time", "ETA", "status"):
             t.add_column(col, justify="left" if col in ("run", "status") else "right")
         for run_id, row in self.rows.items():
-            t.add_row(run_id, f"{row['epoch']}/{row['epochs']}", _pct(row["success"]), _duration(row["epoch_s"]),
-                      _duration(self.eta(row)), row["status"])
+            t.add_row(
+                run_id,
+                f"{row['epoch']}/{row['epochs']}",
+                _pct(row["success"]),
+                _duration(row["epoch_s"]),
+                _duration(self.eta(row)),
+                row["status"],
+            )
         return t
 
     def counts(self) -> str:
         statuses = [r["status"] for r in self.rows.values()]
-        return (f"{statuses.count('finished')} finished, {sum(s.startswith(('training', 'evaluating')) for s in statuses)} "
-                f"running, {statuses.count('waiting')} waiting, {statuses.count('failed')} failed")
+        return (
+            f"{statuses.count('finished')} finished, {sum(s.startswith(('training', 'evaluating')) for s in statuses)} "
+            f"running, {statuses.count('waiting')} waiting, {statuses.count('failed')} failed"
+        )
 
     @staticmethod
     def eta(row: dict) -> float:
@@ -84,11 +95,17 @@ class GridProgress(tune.Callback):
         row = self.rows[run_id]
         phase = result.get("phase")
         if phase == "train":
-            row.update(epoch=int(result["epoch"]), success=result["test_success_rate"],
-                       epoch_s=result["wall_time_s"] / result["epoch"], status="training")
+            row.update(
+                epoch=int(result["epoch"]),
+                success=result["test_success_rate"],
+                epoch_s=result["wall_time_s"] / result["epoch"],
+                status="training",
+            )
             if self.live is None:
-                self.say(f"{run_id}  epoch {row['epoch']}/{row['epochs']}  test success {_pct(row['success'])}  "
-                         f"epoch {_duration(row['epoch_s'])}  ETA {_duration(self.eta(row))}")
+                self.say(
+                    f"{run_id}  epoch {row['epoch']}/{row['epochs']}  test success {_pct(row['success'])}  "
+                    f"epoch {_duration(row['epoch_s'])}  ETA {_duration(self.eta(row))}"
+                )
         elif phase and phase.startswith("eval-"):
             row["status"] = f"evaluating {phase.removeprefix('eval-')}"
             if self.live is None:
@@ -98,15 +115,19 @@ class GridProgress(tune.Callback):
             self.say(f"{run_id}  refused: {result.get('message')}")
         elif phase == "done":
             row["status"] = "finished"
-            self.say(f"{run_id}  finished: best policy {_pct(result.get('best_success'))}, "
-                     f"last policy {_pct(result.get('last_success'))} success on its evaluation episodes")
+            self.say(
+                f"{run_id}  finished: best policy {_pct(result.get('best_success'))}, "
+                f"last policy {_pct(result.get('last_success'))} success on its evaluation episodes"
+            )
         self.refresh()
 
     def on_trial_recover(self, iteration, trials, trial, **info):
         run_id = trial.config["run"]
         self.rows[run_id]["status"] = f"retrying ({trial.num_failures}/{self.max_failures})"
-        self.say(f"{run_id}  crashed ({_error_line(trial)}); retrying from its last checkpoint "
-                 f"({trial.num_failures} of {self.max_failures})")
+        self.say(
+            f"{run_id}  crashed ({_error_line(trial)}); retrying from its last checkpoint "
+            f"({trial.num_failures} of {self.max_failures})"
+        )
         self.refresh()
 
     def on_trial_error(self, iteration, trials, trial, **info):

@@ -26,12 +26,19 @@ from kaoffline.data.schema import DataError
 from kaoffline.reproduce.runs import eval_dir, progress_rows, read_eval, results_dir, run_state
 from kaoffline.reproduce.spec import FREE_KEYS, Run
 
-MA_WINDOW = 50   # the paper's curves: 50-epoch moving average
+MA_WINDOW = 50  # the paper's curves: 50-epoch moving average
 # The paper's guideline (its contribution 5, Experiments C-E): CA_1 beats CA_2 and DDPG+HER on goals
 # within the arm's reach, CA_2 beats both beyond it, so switching by zone beats all three overall.
 # (zone of the goals, the method said to win, the method said to lose)
-GUIDELINE = (("near", "ca1", "ca2"), ("near", "ca1", "none"), ("far", "ca2", "ca1"), ("far", "ca2", "none"),
-             ("all", "zone", "none"), ("all", "zone", "ca1"), ("all", "zone", "ca2"))
+GUIDELINE = (
+    ("near", "ca1", "ca2"),
+    ("near", "ca1", "none"),
+    ("far", "ca2", "ca1"),
+    ("far", "ca2", "none"),
+    ("all", "zone", "none"),
+    ("all", "zone", "ca1"),
+    ("all", "zone", "ca2"),
+)
 
 
 # -- numbers ------------------------------------------------------------------------------------
@@ -77,17 +84,25 @@ def gather(runs: list[Run]) -> pd.DataFrame:
         state, folder = run_state(r), results_dir(r)
         progress, config = progress_rows(folder), _config(folder)
         best, last = read_eval(folder, "best"), read_eval(folder, "last")
-        row = {"experiment": r.experiment, "method": r.method, "seed": r.seed, "run": r.id, "status": state.label,
-               "finished": state.finished, "epochs_done": state.epochs_done, "epochs": r.epochs,
-               "source": state.source,
-               # what the trainer recorded (auto resolved on its machine), else what the spec asks
-               "precision": config.get("precision") or r.train.get("precision", "auto"),
-               "episodes_exported": state.finished and (eval_dir(folder, "best") / "episodes.npz").is_file(),
-               "best_success": 100 * best["success_rate"] if best and state.finished else np.nan,
-               "last_success": 100 * last["success_rate"] if last and state.finished else np.nan,
-               "eval_episodes": best["n_episodes"] if best else np.nan,
-               "last_test_success": 100 * progress[-1]["test_success_rate"] if progress else np.nan,
-               "wall_time_s": progress[-1]["wall_time_s"] if progress else 0.0}
+        row = {
+            "experiment": r.experiment,
+            "method": r.method,
+            "seed": r.seed,
+            "run": r.id,
+            "status": state.label,
+            "finished": state.finished,
+            "epochs_done": state.epochs_done,
+            "epochs": r.epochs,
+            "source": state.source,
+            # what the trainer recorded (auto resolved on its machine), else what the spec asks
+            "precision": config.get("precision") or r.train.get("precision", "auto"),
+            "episodes_exported": state.finished and (eval_dir(folder, "best") / "episodes.npz").is_file(),
+            "best_success": 100 * best["success_rate"] if best and state.finished else np.nan,
+            "last_success": 100 * last["success_rate"] if last and state.finished else np.nan,
+            "eval_episodes": best["n_episodes"] if best else np.nan,
+            "last_test_success": 100 * progress[-1]["test_success_rate"] if progress else np.nan,
+            "wall_time_s": progress[-1]["wall_time_s"] if progress else 0.0,
+        }
         cpu_s, row["cpus"], row["cpus_recorded"] = cpu_seconds(progress, _cpus(r, config))
         # an unfinished record this run does not continue (its machine went away mid-run): kept in
         # view, with what it cost, until an export replaces it with the run trained again
@@ -129,12 +144,26 @@ def summarize(spec: dict, runs: pd.DataFrame) -> pd.DataFrame:
             started = mine[mine.finished | (mine.epochs_done > 0)] if len(mine) else mine
             precisions = sorted(set(started.precision)) if len(started) else []
             precision = ", ".join(precisions) or e["training"].get("precision", "auto")
-            rows.append({"experiment": name, "method": method, "paper_mean": paper[0], "paper_std": paper[1],
-                         "best_mean": best[0], "best_std": best[1], "best_n": best[2],
-                         "last_mean": last[0], "last_std": last[1], "last_n": last[2],
-                         "epochs": e["epochs"], "workers": e["workers"], "seeds": len(e["seeds"]),
-                         "eval_episodes": e["eval_episodes"], "precision": precision,
-                         "unfinished": "; ".join(unfinished)})
+            rows.append(
+                {
+                    "experiment": name,
+                    "method": method,
+                    "paper_mean": paper[0],
+                    "paper_std": paper[1],
+                    "best_mean": best[0],
+                    "best_std": best[1],
+                    "best_n": best[2],
+                    "last_mean": last[0],
+                    "last_std": last[1],
+                    "last_n": last[2],
+                    "epochs": e["epochs"],
+                    "workers": e["workers"],
+                    "seeds": len(e["seeds"]),
+                    "eval_episodes": e["eval_episodes"],
+                    "precision": precision,
+                    "unfinished": "; ".join(unfinished),
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -157,8 +186,10 @@ def results_table(summary: pd.DataFrame, experiment: str) -> str:
         best = f"{_pm(r.best_mean, r.best_std)} (n={r.best_n})" if r.best_n else "-"
         if r.unfinished:
             best += f" ({r.unfinished})"
-        budget = (f"{r.epochs} epochs x {r.workers} worker{'s' * (r.workers > 1)}, {r.seeds} seed{'s' * (r.seeds > 1)}, "
-                  f"{r.eval_episodes} eval episodes, {r.precision}")
+        budget = (
+            f"{r.epochs} epochs x {r.workers} worker{'s' * (r.workers > 1)}, {r.seeds} seed{'s' * (r.seeds > 1)}, "
+            f"{r.eval_episodes} eval episodes, {r.precision}"
+        )
         rows.append([r.method, _pm(r.paper_mean, r.paper_std), best, _pm(r.last_mean, r.last_std), budget])
     return md_table(["method", "paper", "ours best (mean +- std, n)", "ours last", "budget"], rows)
 
@@ -189,6 +220,7 @@ def zones_table(runs: pd.DataFrame, spec: dict, experiment: str) -> str:
 class Outcome:
     """A finished run's best-policy evaluation: its eval.json, and its episodes (goals, success,
     final distance) where episodes.npz exists; None for a record exported before it was."""
+
     summary: dict
     episodes: tuple | None
 
@@ -222,7 +254,11 @@ def unpaired_difference(k_a: int, n_a: int, k_b: int, n_b: int) -> tuple[float, 
     p_a, p_b = k_a / n_a, k_b / n_b
     (lo_a, hi_a), (lo_b, hi_b) = wilson_interval(k_a, n_a), wilson_interval(k_b, n_b)
     d = p_a - p_b
-    return (d, d - math.sqrt((p_a - lo_a) ** 2 + (hi_b - p_b) ** 2), d + math.sqrt((hi_a - p_a) ** 2 + (p_b - lo_b) ** 2))
+    return (
+        d,
+        d - math.sqrt((p_a - lo_a) ** 2 + (hi_b - p_b) ** 2),
+        d + math.sqrt((hi_a - p_a) ** 2 + (p_b - lo_b) ** 2),
+    )
 
 
 def _counts(summary: dict, zone: str | None) -> tuple[int, int]:
@@ -289,14 +325,23 @@ def comparison_rows(cells: list, c: dict, words=("holds", "reversed", "not separ
     rows = []
     if c["paired"]:
         seeds, n, (d, lo, hi), per_seed = c["paired"]
-        rows.append(cells + [len(seeds), n, _interval(d, lo, hi), ", ".join(f"{x:+.1f}" for x in per_seed),
-                             _verdict(lo, hi, words)])
+        rows.append(
+            cells
+            + [len(seeds), n, _interval(d, lo, hi), ", ".join(f"{x:+.1f}" for x in per_seed), _verdict(lo, hi, words)]
+        )
     if c["unpaired"]:
         seeds, n_a, n_b, (d, lo, hi), per_seed = c["unpaired"]
         missing = ", ".join(f"s{s}" for s in c["unpaired_why"])
-        rows.append(cells + [len(seeds), f"not paired ({missing}: episodes not exported); {n_a} + {n_b} unpaired",
-                             _interval(d, lo, hi) + " unpaired", ", ".join(f"{x:+.1f}" for x in per_seed),
-                             _verdict(lo, hi, words) + (" (unpaired)" if not math.isnan(lo) else "")])
+        rows.append(
+            cells
+            + [
+                len(seeds),
+                f"not paired ({missing}: episodes not exported); {n_a} + {n_b} unpaired",
+                _interval(d, lo, hi) + " unpaired",
+                ", ".join(f"{x:+.1f}" for x in per_seed),
+                _verdict(lo, hi, words) + (" (unpaired)" if not math.isnan(lo) else ""),
+            ]
+        )
     return rows or [cells + [len(c["seeds"]), 0, "-", "-", "no goals of that zone"]]
 
 
@@ -320,14 +365,19 @@ def guideline_table(outcomes: dict[tuple[str, int], Outcome], spec: dict, experi
         if win not in e["methods"] or lose not in e["methods"]:
             continue
         if (not zoned and zone == "far") or (zoned and e["zone"] != "all" and zone not in ("all", e["zone"])):
-            continue   # no goals of that zone here: far-zone FetchSlide tests the far claims only
-        c = compare(_by_seed(outcomes, win), _by_seed(outcomes, lose), zone if zoned and zone != "all" else None,
-                    f"{experiment} {win} and {lose}")
+            continue  # no goals of that zone here: far-zone FetchSlide tests the far claims only
+        c = compare(
+            _by_seed(outcomes, win),
+            _by_seed(outcomes, lose),
+            zone if zoned and zone != "all" else None,
+            f"{experiment} {win} and {lose}",
+        )
         rows += comparison_rows([zone if zoned else "all (EDAR, as near)", f"{win} > {lose}"], c)
     if not rows:
         return None
-    return md_table(["goals", "claim", "seeds", "paired episodes", "difference, points [95% interval]",
-                     "per seed", "verdict"], rows)
+    return md_table(
+        ["goals", "claim", "seeds", "paired episodes", "difference, points [95% interval]", "per seed", "verdict"], rows
+    )
 
 
 def paper_order_table(outcomes: dict[tuple[str, int], Outcome], spec: dict, experiment: str) -> str | None:
@@ -340,30 +390,45 @@ def paper_order_table(outcomes: dict[tuple[str, int], Outcome], spec: dict, expe
     rows = []
     names = sorted(paper, key=lambda m: (-paper[m], e["methods"].index(m)))
     for i, win in enumerate(names):
-        for lose in names[i + 1:]:
+        for lose in names[i + 1 :]:
             c = compare(_by_seed(outcomes, win), _by_seed(outcomes, lose), None, f"{experiment} {win} and {lose}")
             rows += comparison_rows([f"{win} > {lose}", f"{paper[win] - paper[lose]:+.2f}"], c)
     if not rows:
         return None
-    return md_table(["the paper's order", "the paper, points", "seeds", "paired episodes",
-                     "ours, points [95% interval]", "per seed", "verdict"], rows)
+    return md_table(
+        [
+            "the paper's order",
+            "the paper, points",
+            "seeds",
+            "paired episodes",
+            "ours, points [95% interval]",
+            "per seed",
+            "verdict",
+        ],
+        rows,
+    )
 
 
 def setting_differences(spec: dict, experiment: str, other: str) -> list[str]:
     """What `experiment` sets otherwise than `other`, as `key value (other: value)`: the keys that
     decide a run (not those that only add or drop runs, FREE_KEYS)."""
+
     def flat(e: dict) -> dict:
         out = {k: v for k, v in e.items() if k not in (*FREE_KEYS, "training")}
         return {**out, **e.get("training", {})}
 
     a, b = flat(spec["experiments"][experiment]), flat(spec["experiments"][other])
     keys = list(a) + [k for k in b if k not in a]
-    return [f"{k} {json.dumps(a.get(k, 'default'))} ({other}: {json.dumps(b.get(k, 'default'))})"
-            for k in keys if a.get(k, "default") != b.get(k, "default")]
+    return [
+        f"{k} {json.dumps(a.get(k, 'default'))} ({other}: {json.dumps(b.get(k, 'default'))})"
+        for k in keys
+        if a.get(k, "default") != b.get(k, "default")
+    ]
 
 
-def compare_table(outcomes: dict[tuple[str, int], Outcome], base: dict[tuple[str, int], Outcome],
-                  spec: dict, experiment: str) -> str:
+def compare_table(
+    outcomes: dict[tuple[str, int], Outcome], base: dict[tuple[str, int], Outcome], spec: dict, experiment: str
+) -> str:
     """Each run of `experiment` beside the run of the same method and seed of its `compare_with`
     experiment: both successes, the difference (paired by goal where both have episodes), and
     whether this one is higher, lower or not separated."""
@@ -373,35 +438,70 @@ def compare_table(outcomes: dict[tuple[str, int], Outcome], base: dict[tuple[str
     for method in [m for m in e["methods"] if m in spec["experiments"][other]["methods"]]:
         mine = {s: o for s, o in _by_seed(outcomes, method).items() if s in e["seeds"]}
         theirs = {s: o for s, o in _by_seed(base, method).items() if s in e["seeds"]}
-        cells = [method, ", ".join(f"{100 * mine[s].summary['success_rate']:.1f}" if s in mine else "-" for s in e["seeds"]),
-                 ", ".join(f"{100 * theirs[s].summary['success_rate']:.1f}" if s in theirs else "-" for s in e["seeds"])]
-        rows += comparison_rows(cells, compare(mine, theirs, None, f"{experiment} and {other} {method}"),
-                                words=("higher", "lower", "not separated"))
+        cells = [
+            method,
+            ", ".join(f"{100 * mine[s].summary['success_rate']:.1f}" if s in mine else "-" for s in e["seeds"]),
+            ", ".join(f"{100 * theirs[s].summary['success_rate']:.1f}" if s in theirs else "-" for s in e["seeds"]),
+        ]
+        rows += comparison_rows(
+            cells,
+            compare(mine, theirs, None, f"{experiment} and {other} {method}"),
+            words=("higher", "lower", "not separated"),
+        )
     seeds = ", ".join(f"s{s}" for s in e["seeds"])
-    return md_table(["method", f"{experiment} ({seeds})", f"{other} ({seeds})", "seeds", "paired episodes",
-                     f"{experiment} - {other}, points [95% interval]", "per seed", f"{experiment} is"], rows)
+    return md_table(
+        [
+            "method",
+            f"{experiment} ({seeds})",
+            f"{other} ({seeds})",
+            "seeds",
+            "paired episodes",
+            f"{experiment} - {other}, points [95% interval]",
+            "per seed",
+            f"{experiment} is",
+        ],
+        rows,
+    )
 
 
 def budget_section(runs: pd.DataFrame, spec: dict) -> str:
-    rows = [[r.run, f"{r.epochs_done}/{r.epochs}", hms(r.wall_time_s),
-             f"{r.wall_time_s / r.epochs_done:.1f}" if r.epochs_done else "-", r.cpus, r.precision, f"{r.cpu_hours:.2f}"]
-            for r in runs.itertuples()]
+    rows = [
+        [
+            r.run,
+            f"{r.epochs_done}/{r.epochs}",
+            hms(r.wall_time_s),
+            f"{r.wall_time_s / r.epochs_done:.1f}" if r.epochs_done else "-",
+            r.cpus,
+            r.precision,
+            f"{r.cpu_hours:.2f}",
+        ]
+        for r in runs.itertuples()
+    ]
     text = [md_table(["run", "epochs", "training wall time", "s / epoch", "CPUs", "precision", "CPU-hours"], rows), ""]
     started = runs[runs.epochs_done > 0]
-    text.append(f"Total so far: {runs.cpu_hours.sum():.2f} CPU-hours of training over {len(started)} runs (the evaluations "
-                "and predictor builds come on top; CPU-hours = each epoch's wall time x the CPUs it ran with, the last "
-                "epoch's in the CPUs column).")
+    text.append(
+        f"Total so far: {runs.cpu_hours.sum():.2f} CPU-hours of training over {len(started)} runs (the evaluations "
+        "and predictor builds come on top; CPU-hours = each epoch's wall time x the CPUs it ran with, the last "
+        "epoch's in the CPUs column)."
+    )
     old = started[~started.cpus_recorded.astype(bool)]
     if len(old):
         which = "All of these runs" if len(old) == len(started) else f"{len(old)} of the runs ({', '.join(old.run)})"
-        text.append(f"{which} trained before progress.csv recorded each epoch's CPUs: theirs are the CPUs of the "
-                    "first invocation, an overcount for a run continued with fewer.")
+        text.append(
+            f"{which} trained before progress.csv recorded each epoch's CPUs: theirs are the CPUs of the "
+            "first invocation, an overcount for a run continued with fewer."
+        )
     lost = runs[runs.record_epochs > 0] if "record_epochs" in runs else runs.iloc[:0]
     if len(lost):
-        text.append(f"Started again at epoch 0 (their records stopped mid-run, and a record has no checkpoints to "
-                    f"continue from): " + ", ".join(f"{r.run} ({r.record_epochs}/{r.epochs} epochs, "
-                                                    f"{r.record_cpu_hours:.2f} CPU-hours, not counted above)"
-                                                    for r in lost.itertuples()) + ".")
+        text.append(
+            "Started again at epoch 0 (their records stopped mid-run, and a record has no checkpoints to "
+            "continue from): "
+            + ", ".join(
+                f"{r.run} ({r.record_epochs}/{r.epochs} epochs, {r.record_cpu_hours:.2f} CPU-hours, not counted above)"
+                for r in lost.itertuples()
+            )
+            + "."
+        )
     est = []
     for name, e in spec["experiments"].items():
         mine = runs[(runs.experiment == name) & (runs.epochs_done > 0)]
@@ -412,12 +512,24 @@ def budget_section(runs: pd.DataFrame, spec: dict) -> str:
         cpu_per_epoch = float((mine.cpu_hours * 3600 / mine.epochs_done).mean())
         n_runs = len(e["methods"]) * len(e["seeds"])
         lo, hi = int(mine.cpus.min()), int(mine.cpus.max())
-        est.append([name, f"{per_epoch:.1f}", n_runs, str(lo) if lo == hi else f"{lo}-{hi}",
-                    f"{cpu_per_epoch * e['epochs'] * n_runs / 3600:.1f}", f"{per_epoch * e['epochs'] / 3600:.1f}"])
+        est.append(
+            [
+                name,
+                f"{per_epoch:.1f}",
+                n_runs,
+                str(lo) if lo == hi else f"{lo}-{hi}",
+                f"{cpu_per_epoch * e['epochs'] * n_runs / 3600:.1f}",
+                f"{per_epoch * e['epochs'] / 3600:.1f}",
+            ]
+        )
     if est:
-        text += ["", "Planning the whole grid at the speed measured here (means over the runs that trained: s / epoch, "
-                 "and CPU-seconds / epoch for the CPU-hours):", "",
-                 md_table(["experiment", "s / epoch", "runs", "CPUs per run", "CPU-hours, all runs", "hours per run"], est)]
+        text += [
+            "",
+            "Planning the whole grid at the speed measured here (means over the runs that trained: s / epoch, "
+            "and CPU-seconds / epoch for the CPU-hours):",
+            "",
+            md_table(["experiment", "s / epoch", "runs", "CPUs per run", "CPU-hours, all runs", "hours per run"], est),
+        ]
     return "\n".join(text)
 
 
@@ -450,10 +562,20 @@ def plot_curves(runs: list[Run], spec: dict, experiment: str, path: Path) -> int
             longest = max(len(m) for m in smoothed)
             padded = np.full((len(smoothed), longest), np.nan)
             for i, m in enumerate(smoothed):
-                padded[i, :len(m)] = m
-            ax.plot(np.arange(1, longest + 1), np.nanmedian(padded, axis=0), color=color, lw=2.2,
-                    label=f"{method} (median of {len(series)})")
-    a.set(xlabel="epoch", ylabel=f"test success, {w}-epoch moving average", ylim=(-0.02, 1.02), title=f"{experiment}: success")
+                padded[i, : len(m)] = m
+            ax.plot(
+                np.arange(1, longest + 1),
+                np.nanmedian(padded, axis=0),
+                color=color,
+                lw=2.2,
+                label=f"{method} (median of {len(series)})",
+            )
+    a.set(
+        xlabel="epoch",
+        ylabel=f"test success, {w}-epoch moving average",
+        ylim=(-0.02, 1.02),
+        title=f"{experiment}: success",
+    )
     b.set(xlabel="epoch", ylabel=f"mean Q, {w}-epoch moving average", title=f"{experiment}: mean Q")
     for ax in (a, b):
         if ax.get_legend_handles_labels()[0]:
@@ -475,15 +597,21 @@ def plot_episodes(outcomes: dict[tuple[str, int], Outcome], experiment: str, met
     goals, success, _ = outcomes[method, seeds[0]].episodes
     save_dot_maps(goals, success, folder / f"dot-maps-{method}.png", f"{experiment} {method} s{seeds[0]}")
     mine = [outcomes[method, s].episodes for s in seeds]
-    save_distance_histogram(np.concatenate([e[2] for e in mine]), np.concatenate([e[1] for e in mine]),
-                            folder / f"failure-distance-{method}.png", f"{experiment} {method} ({len(seeds)} seeds)")
+    save_distance_histogram(
+        np.concatenate([e[2] for e in mine]),
+        np.concatenate([e[1] for e in mine]),
+        folder / f"failure-distance-{method}.png",
+        f"{experiment} {method} ({len(seeds)} seeds)",
+    )
     return [f"dot-maps-{method}.png", f"failure-distance-{method}.png"]
 
 
 # -- the report ---------------------------------------------------------------------------------
-UNPAIRED_NOTE = ("Rows marked unpaired compare runs whose records hold no per-episode outcomes (exported before "
-                 "episodes.npz was): the difference of the two success rates with Newcombe's 95% interval (from the "
-                 "two Wilson intervals), as a rule wider than a paired one on the same goals.")
+UNPAIRED_NOTE = (
+    "Rows marked unpaired compare runs whose records hold no per-episode outcomes (exported before "
+    "episodes.npz was): the difference of the two success rates with Newcombe's 95% interval (from the "
+    "two Wilson intervals), as a rule wider than a paired one on the same goals."
+)
 
 
 def _where(path: str) -> str:
@@ -502,72 +630,119 @@ def write_report(spec: dict, runs: list[Run], out: str | Path, spec_path: str) -
     finished = set(table.run[table.finished]) if len(table) else set()
     outcomes = {name: best_outcomes(runs, finished, name) for name in spec["experiments"]}
     # names of this process: a --report-only may build while a running invocation builds too
-    atomic_dir(out / "report", lambda tmp: _write_report(tmp, spec, runs, spec_path, table, summary, finished,
-                                                         outcomes), tag=f"-{os.getpid()}")
+    atomic_dir(
+        out / "report",
+        lambda tmp: _write_report(tmp, spec, runs, spec_path, table, summary, finished, outcomes),
+        tag=f"-{os.getpid()}",
+    )
     return out / "report"
 
 
-def _write_report(tmp: Path, spec: dict, runs: list[Run], spec_path: str, table: pd.DataFrame, summary: pd.DataFrame,
-                  finished: set[str], outcomes: dict) -> None:
+def _write_report(
+    tmp: Path,
+    spec: dict,
+    runs: list[Run],
+    spec_path: str,
+    table: pd.DataFrame,
+    summary: pd.DataFrame,
+    finished: set[str],
+    outcomes: dict,
+) -> None:
     """The report's files, into the folder atomic_dir swaps in."""
     from kaoffline.envs import ZONED_ENV_IDS
 
     table.to_csv(tmp / "runs.csv", index=False)
     summary.to_csv(tmp / "results.csv", index=False)
     n_done = len(finished)
-    md = [f"# ka reproduce: {spec_path}", "",
-          f"{n_done} of {len(runs)} runs finished. Success in percent on each run's evaluation episodes "
-          "(the same goals for every run: seed 0 of the evaluation stream), mean +- std over the finished seeds "
-          "(sample std over seeds), n = seeds; `ours best` is `checkpoints/best` (the epoch of the best test success), "
-          "`ours last` is `checkpoints/last`. The paper's numbers are its Tables 1-3.", ""]
+    md = [
+        f"# ka reproduce: {spec_path}",
+        "",
+        f"{n_done} of {len(runs)} runs finished. Success in percent on each run's evaluation episodes "
+        "(the same goals for every run: seed 0 of the evaluation stream), mean +- std over the finished seeds "
+        "(sample std over seeds), n = seeds; `ours best` is `checkpoints/best` (the epoch of the best test success), "
+        "`ours last` is `checkpoints/last`. The paper's numbers are its Tables 1-3.",
+        "",
+    ]
     recorded = table[table.source == "record"] if len(table) else table
     if len(recorded):
         bare = recorded[~recorded.episodes_exported.astype(bool)]
-        line = (f"{len(recorded)} of the finished runs are read from the records in `{_where(spec['records'])}` "
-                "(settings, progress and evaluations, as `scripts/grid.sh export` commits them; no checkpoints).")
+        line = (
+            f"{len(recorded)} of the finished runs are read from the records in `{_where(spec['records'])}` "
+            "(settings, progress and evaluations, as `scripts/grid.sh export` commits them; no checkpoints)."
+        )
         if len(bare):
-            line += (f" {len(bare)} of these records hold no per-episode outcomes (exported before episodes.npz was): "
-                     f"{', '.join(bare.run)}; they have no dot maps, and comparisons with them are unpaired.")
+            line += (
+                f" {len(bare)} of these records hold no per-episode outcomes (exported before episodes.npz was): "
+                f"{', '.join(bare.run)}; they have no dot maps, and comparisons with them are unpaired."
+            )
         md += [line, ""]
     for name, e in spec["experiments"].items():
         folder = tmp / name
         folder.mkdir()
-        md += [f"## {name}: {e['env']}, zone {e['zone']}, HER {e['her']}, D = {e['distribution_length']}, "
-               f"O = {e['offset_length']}", "", results_table(summary, name), ""]
+        md += [
+            f"## {name}: {e['env']}, zone {e['zone']}, HER {e['her']}, D = {e['distribution_length']}, "
+            f"O = {e['offset_length']}",
+            "",
+            results_table(summary, name),
+            "",
+        ]
         w = plot_curves(runs, spec, name, folder / "curves.png")
-        md += [f"![{name} curves]({name}/curves.png)", "",
-               f"Median over seeds (thick) of the {w}-epoch moving average of test success (left) and mean Q (right); "
-               "thin: each seed. Unfinished runs are drawn as far as they got.", ""]
+        md += [
+            f"![{name} curves]({name}/curves.png)",
+            "",
+            f"Median over seeds (thick) of the {w}-epoch moving average of test success (left) and mean Q (right); "
+            "thin: each seed. Unfinished runs are drawn as far as they got.",
+            "",
+        ]
         if e["env"] in ZONED_ENV_IDS:
-            md += ["Per-zone success of the best policies (near: goals within the arm's reach):", "",
-                   zones_table(table, spec, name), ""]
+            md += [
+                "Per-zone success of the best policies (near: goals within the arm's reach):",
+                "",
+                zones_table(table, spec, name),
+                "",
+            ]
         mine = outcomes[name]
         guideline = guideline_table(mine, spec, name)
         if guideline:
-            md += ["The paper's guideline checked on the best policies: CA_1 wins within the arm's reach, CA_2 "
-                   "beyond it, switching by zone wins overall. Differences in success points, paired by goal "
-                   "(every run is evaluated on the same goals) over the seeds both methods finished; the interval "
-                   "is over episodes, so seed-to-seed spread is not in it (the per-seed column shows it)."
-                   + (" " + UNPAIRED_NOTE if " unpaired |" in guideline else ""), "", guideline, ""]
+            md += [
+                "The paper's guideline checked on the best policies: CA_1 wins within the arm's reach, CA_2 "
+                "beyond it, switching by zone wins overall. Differences in success points, paired by goal "
+                "(every run is evaluated on the same goals) over the seeds both methods finished; the interval "
+                "is over episodes, so seed-to-seed spread is not in it (the per-seed column shows it)."
+                + (" " + UNPAIRED_NOTE if " unpaired |" in guideline else ""),
+                "",
+                guideline,
+                "",
+            ]
         order = paper_order_table(mine, spec, name)
         if order:
-            md += ["The paper's table, as an order: each pair of methods, the paper's difference of means (its seeds) "
-                   "beside ours on the best policies, paired by goal over all of this experiment's goals."
-                   + (" " + UNPAIRED_NOTE if " unpaired |" in order else ""), "", order, ""]
+            md += [
+                "The paper's table, as an order: each pair of methods, the paper's difference of means (its seeds) "
+                "beside ours on the best policies, paired by goal over all of this experiment's goals."
+                + (" " + UNPAIRED_NOTE if " unpaired |" in order else ""),
+                "",
+                order,
+                "",
+            ]
         if e.get("compare_with"):
             other = e["compare_with"]
             differences = setting_differences(spec, name, other) or ["nothing that decides a run"]
             text = compare_table(mine, outcomes[other], spec, name)
-            md += [f"Beside [{other}]: the same runs (method, seed, goals) with {'; '.join(differences)}. Best "
-                   f"policies' success, and the difference paired by goal.{' ' + UNPAIRED_NOTE if ' unpaired |' in text else ''}",
-                   "", text, ""]
+            md += [
+                f"Beside [{other}]: the same runs (method, seed, goals) with {'; '.join(differences)}. Best "
+                f"policies' success, and the difference paired by goal.{' ' + UNPAIRED_NOTE if ' unpaired |' in text else ''}",
+                "",
+                text,
+                "",
+            ]
         for method in e["methods"]:
             pictures = plot_episodes(mine, name, method, folder)
             bare = sorted(s for (m, s), o in mine.items() if m == method and o.episodes is None)
             line = f"{method}: " + " ".join(f"![{p}]({name}/{p})" for p in pictures) if pictures else ""
             if bare:
-                line += ("; " if line else f"{method}: no dot maps: ") + \
-                        f"{', '.join(f's{x}' for x in bare)} without per-episode outcomes (episodes not exported)"
+                line += (
+                    "; " if line else f"{method}: no dot maps: "
+                ) + f"{', '.join(f's{x}' for x in bare)} without per-episode outcomes (episodes not exported)"
             if line:
                 md += [line, ""]
     md += ["## Budget", "", budget_section(table, spec) if len(table) else "no runs", ""]

@@ -25,7 +25,7 @@ from kaoffline import locks
 from kaoffline.reproduce.spec import Run, SpecError
 from kaoffline.rl.progress import read_progress
 
-EVALS = ("best", "last")   # checkpoints/<which> -> <run>/eval-<which>
+EVALS = ("best", "last")  # checkpoints/<which> -> <run>/eval-<which>
 EVALUATED = "evaluated.json"
 
 
@@ -35,11 +35,11 @@ class RunLocked(locks.WriterBusy):
 
 @dataclass
 class RunState:
-    epochs_done: int         # the last epoch in progress.csv (0: not started)
-    epochs: int              # the target
-    evaluated: tuple[bool, bool]   # eval-best, eval-last written
-    source: str = "run"      # where its results are read: "run" (the run directory) or "record"
-    record_epochs: int = 0   # epochs of an unfinished record this run does not continue (no checkpoints)
+    epochs_done: int  # the last epoch in progress.csv (0: not started)
+    epochs: int  # the target
+    evaluated: tuple[bool, bool]  # eval-best, eval-last written
+    source: str = "run"  # where its results are read: "run" (the run directory) or "record"
+    record_epochs: int = 0  # epochs of an unfinished record this run does not continue (no checkpoints)
 
     @property
     def trained(self) -> bool:
@@ -98,8 +98,9 @@ def record_finished(run: Run) -> bool:
     if not run.record or not (Path(run.record) / "config.json").is_file():
         return False
     done = _epochs_in(Path(run.record))
-    return done == run.epochs and all((eval_dir(run.record, w) / "eval.json").is_file()
-                                      and evaluated_at(run.record, w) in (None, done) for w in EVALS)
+    return done == run.epochs and all(
+        (eval_dir(run.record, w) / "eval.json").is_file() and evaluated_at(run.record, w) in (None, done) for w in EVALS
+    )
 
 
 def from_record(run: Run) -> bool:
@@ -117,8 +118,9 @@ def run_state(run: Run) -> RunState:
     rows = progress_rows(run.dir)
     done = int(rows[-1]["epoch"]) if rows else 0
     lost = _epochs_in(Path(run.record)) if run.record and not holds_run(run) else 0
-    return RunState(done, run.epochs, tuple(bool(done) and evaluated_at(run.dir, w) == done for w in EVALS),
-                    record_epochs=lost)
+    return RunState(
+        done, run.epochs, tuple(bool(done) and evaluated_at(run.dir, w) == done for w in EVALS), record_epochs=lost
+    )
 
 
 def _predictor_name(path) -> str | None:
@@ -158,8 +160,10 @@ def check_record(run: Run) -> None:
     rec = Path(run.record)
     path = rec / "config.json"
     if not path.is_file():
-        raise SpecError(f"{rec}: a record without config.json; expected config.json, progress.csv and "
-                        "eval-{best,last}/eval.json (as `scripts/grid.sh export` writes them)")
+        raise SpecError(
+            f"{rec}: a record without config.json; expected config.json, progress.csv and "
+            "eval-{best,last}/eval.json (as `scripts/grid.sh export` writes them)"
+        )
     try:
         saved = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as e:
@@ -167,13 +171,17 @@ def check_record(run: Run) -> None:
     diff = record_mismatch(saved, run)
     if diff:
         key, have, want = diff
-        raise SpecError(f"{path}: the record of {run.id} was trained with {key}={json.dumps(have)}, the spec asks for "
-                        f"{key}={json.dumps(want)}; not mixed into this grid (point the spec's `records` elsewhere, "
-                        "or ask for that setting)")
+        raise SpecError(
+            f"{path}: the record of {run.id} was trained with {key}={json.dumps(have)}, the spec asks for "
+            f"{key}={json.dumps(want)}; not mixed into this grid (point the spec's `records` elsewhere, "
+            "or ask for that setting)"
+        )
     done = _epochs_in(rec)
     if done > run.epochs:
-        raise SpecError(f"{rec / 'progress.csv'}: the record of {run.id} has trained {done} epochs, more than the "
-                        f"{run.epochs} asked; ask for {done} (--epochs), or point the spec's `records` elsewhere")
+        raise SpecError(
+            f"{rec / 'progress.csv'}: the record of {run.id} has trained {done} epochs, more than the "
+            f"{run.epochs} asked; ask for {done} (--epochs), or point the spec's `records` elsewhere"
+        )
     for which in EVALS:
         try:
             ev = read_eval(rec, which)
@@ -183,9 +191,11 @@ def check_record(run: Run) -> None:
             continue
         for key, want in (("env_id", run.env), ("zone", run.zone), ("n_episodes", run.eval_episodes)):
             if ev.get(key) != want:
-                raise SpecError(f"{eval_dir(rec, which) / 'eval.json'}: the record of {run.id} was evaluated with "
-                                f"{key}={json.dumps(ev.get(key))}, the spec asks for {json.dumps(want)}; not mixed "
-                                "into this grid")
+                raise SpecError(
+                    f"{eval_dir(rec, which) / 'eval.json'}: the record of {run.id} was evaluated with "
+                    f"{key}={json.dumps(ev.get(key))}, the spec asks for {json.dumps(want)}; not mixed "
+                    "into this grid"
+                )
 
 
 def check_resumable(run: Run) -> None:
@@ -203,12 +213,16 @@ def check_resumable(run: Run) -> None:
     saved = json.loads(path.read_text())
     key = resume_mismatch(saved, run.train, [k for k in RESUME_KEYS if k in run.spec_keys])
     if key:
-        raise SpecError(f"{path}: this run directory holds a run with {key}={json.dumps(saved.get(key))}, the spec "
-                        f"asks for {key}={json.dumps(run.train.get(key))}; choose another --out (or the spec it was run with)")
+        raise SpecError(
+            f"{path}: this run directory holds a run with {key}={json.dumps(saved.get(key))}, the spec "
+            f"asks for {key}={json.dumps(run.train.get(key))}; choose another --out (or the spec it was run with)"
+        )
     done = run_state(run).epochs_done
-    if done > run.epochs:   # the report would show its numbers under the smaller budget
-        raise SpecError(f"{Path(run.dir) / 'progress.csv'}: {run.id} has trained {done} epochs, more than the {run.epochs} "
-                        f"asked; ask for {done} or more (--epochs), or use another --out")
+    if done > run.epochs:  # the report would show its numbers under the smaller budget
+        raise SpecError(
+            f"{Path(run.dir) / 'progress.csv'}: {run.id} has trained {done} epochs, more than the {run.epochs} "
+            f"asked; ask for {done} or more (--epochs), or use another --out"
+        )
 
 
 def lock_path(run: Run) -> Path:

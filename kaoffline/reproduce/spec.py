@@ -30,12 +30,31 @@ class SpecError(KaError, ValueError):
     """A bad `ka reproduce` spec or selection: one line naming the file and the key."""
 
 
-EXPERIMENT_KEYS = ("env", "zone", "workers", "her", "methods", "distribution_length", "offset_length",
-                   "min_nominations", "epochs", "seeds", "eval_episodes")
+EXPERIMENT_KEYS = (
+    "env",
+    "zone",
+    "workers",
+    "her",
+    "methods",
+    "distribution_length",
+    "offset_length",
+    "min_nominations",
+    "epochs",
+    "seeds",
+    "eval_episodes",
+)
 # compare_with: another experiment whose runs the report sets beside this one's (same method and seed)
 OPTIONAL_KEYS = {"predictor": None, "priority": 0, "paper": {}, "trial_cpus": None, "compare_with": None}
 # the training settings a spec may change (tests use them for tiny runs); the rest are the paper's
-TRAINING_KEYS = ("cycles", "batches", "batch_size", "test_episodes", "episodes_per_worker", "precision", "learner_threads")
+TRAINING_KEYS = (
+    "cycles",
+    "batches",
+    "batch_size",
+    "test_episodes",
+    "episodes_per_worker",
+    "precision",
+    "learner_threads",
+)
 DATASET_KEYS = {"policy": None, "episodes": None, "seed": None, "noise_std": 0.0, "random_eps": 0.0, "zone": "all"}
 PREDICTOR_TRAIN_KEYS = {"epochs": None, "lr": None, "seed": None, "batch_size": 128, "horizon": 50}
 # keys an experiment may change between invocations on one --out: they add, drop or extend runs
@@ -43,31 +62,51 @@ PREDICTOR_TRAIN_KEYS = {"epochs": None, "lr": None, "seed": None, "batch_size": 
 FREE_KEYS = ("methods", "seeds", "epochs", "priority", "paper", "trial_cpus", "compare_with")
 RESERVED_NAMES = ("predictors", "report", "ray")
 # spec key -> the PolicyTrainConfig field whose declared bounds or choices check its value (or each of its list's)
-SETTING_FIELDS = {"workers": "workers", "her": "her", "methods": "ca", "distribution_length": "distribution_length",
-                  "offset_length": "offset_length", "min_nominations": "min_nominations", "epochs": "epochs",
-                  "seeds": "seed", **{k: k for k in TRAINING_KEYS}}
+SETTING_FIELDS = {
+    "workers": "workers",
+    "her": "her",
+    "methods": "ca",
+    "distribution_length": "distribution_length",
+    "offset_length": "offset_length",
+    "min_nominations": "min_nominations",
+    "epochs": "epochs",
+    "seeds": "seed",
+    **{k: k for k in TRAINING_KEYS},
+}
 # the PolicyTrainConfig fields every run's spec decides
-RUN_FIELDS = ("env_id", "zone", "ca", "her", "workers", "seed", "datasets", "predictor", "distribution_length",
-              "offset_length", "min_nominations")
+RUN_FIELDS = (
+    "env_id",
+    "zone",
+    "ca",
+    "her",
+    "workers",
+    "seed",
+    "datasets",
+    "predictor",
+    "distribution_length",
+    "offset_length",
+    "min_nominations",
+)
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
 
 
 @dataclass
 class Run:
     """One training run of the grid: `--out/<experiment>/<method>-s<seed>`."""
+
     experiment: str
     method: str
     seed: int
-    dir: str                  # absolute: Ray workers run in other folders (and, on a cluster, machines)
-    train: dict               # PolicyTrainConfig keyword arguments
+    dir: str  # absolute: Ray workers run in other folders (and, on a cluster, machines)
+    train: dict  # PolicyTrainConfig keyword arguments
     env: str
     zone: str
     workers: int
     epochs: int
     eval_episodes: int
-    trial_cpus: int | None     # CPUs a trial asks for; None: min(workers, cores)
+    trial_cpus: int | None  # CPUs a trial asks for; None: min(workers, cores)
     predictor_key: str | None  # the predictor this run needs (`--out/predictors/<key>`), if any
-    spec_keys: list[str]      # the PolicyTrainConfig fields the spec decides (the rest: the trainer's defaults)
+    spec_keys: list[str]  # the PolicyTrainConfig fields the spec decides (the rest: the trainer's defaults)
     record: str | None = None  # where its exported record would be (`records`/runs/...), if the spec names records
 
     @property
@@ -108,7 +147,7 @@ class _Where:
         name = SETTING_FIELDS[key]
         try:
             check_fields(PolicyTrainConfig(env_id="", out="", **{name: v}), TrainError)
-        except TrainError as e:   # "--flag value: expected ...": the key stands for the flag
+        except TrainError as e:  # "--flag value: expected ...": the key stands for the flag
             self.fail(key, str(e).removeprefix(f"{flag_of(_FIELDS[name])} "))
         return v
 
@@ -146,8 +185,11 @@ def _check_dataset(where: _Where, key: str, d) -> dict:
         if k not in d:
             where.fail(f"{key}.{k}", "missing")
     if not isinstance(out["policy"], str) or not (out["policy"] == "random" or out["policy"].startswith("scripted")):
-        where.fail(f"{key}.policy", f"{out['policy']!r}: expected random or a scripted expert "
-                                    "(scripted, scripted-strike, scripted-random-strike)")
+        where.fail(
+            f"{key}.policy",
+            f"{out['policy']!r}: expected random or a scripted expert "
+            "(scripted, scripted-strike, scripted-random-strike)",
+        )
     where.pos_int(f"{key}.episodes", out["episodes"])
     where.pos_int(f"{key}.seed", out["seed"], zero_ok=True)
     for k in ("noise_std", "random_eps"):
@@ -186,16 +228,19 @@ def _check_recipe(path: str, name: str, recipe) -> dict:
 def predictor_key(recipe: dict, env: str) -> str:
     """The folder name of a predictor: the hash of what it is built from (recipe + env), so every
     experiment with the same recipe shares one, and a changed recipe never reuses an old one."""
-    canonical = json.dumps({"env": env, "datasets": recipe["datasets"], "train": recipe["train"]},
-                           sort_keys=True, separators=(",", ":"))
+    canonical = json.dumps(
+        {"env": env, "datasets": recipe["datasets"], "train": recipe["train"]}, sort_keys=True, separators=(",", ":")
+    )
     return hashlib.sha256(canonical.encode()).hexdigest()[:16]
 
 
-def _check_experiment(path: str, name: str, exp: dict, recipes: dict) -> dict:
+def _check_experiment(path: str, name: str, exp: dict, recipes: dict) -> dict:  # noqa: C901 (each key of an experiment table, checked in order)
     where = _Where(path, name)
     if not NAME.match(name) or name in RESERVED_NAMES:
-        raise SpecError(f"{path}: [experiments.{name}]: the name must be letters, digits, - and _ "
-                        f"(it names a folder), and none of {', '.join(RESERVED_NAMES)}")
+        raise SpecError(
+            f"{path}: [experiments.{name}]: the name must be letters, digits, - and _ "
+            f"(it names a folder), and none of {', '.join(RESERVED_NAMES)}"
+        )
     where.known_keys(exp, (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS))
     for k in EXPERIMENT_KEYS:
         if k not in exp:
@@ -243,23 +288,38 @@ def _check_experiment(path: str, name: str, exp: dict, recipes: dict) -> dict:
     pname = exp.get("predictor")
     if pname is None:
         if any(m != "none" for m in e["methods"]):
-            where.fail("predictor", f"missing: the methods {', '.join(m for m in e['methods'] if m != 'none')} "
-                                    "credit with a predictor; name one of the [predictors.*] recipes")
+            where.fail(
+                "predictor",
+                f"missing: the methods {', '.join(m for m in e['methods'] if m != 'none')} "
+                "credit with a predictor; name one of the [predictors.*] recipes",
+            )
         e["predictor"] = None
     else:
         if pname not in recipes:
-            where.fail("predictor", f"unknown predictor {pname!r}, expected one of {', '.join(recipes) or '(none defined)'}")
+            where.fail(
+                "predictor", f"unknown predictor {pname!r}, expected one of {', '.join(recipes) or '(none defined)'}"
+            )
         recipe = recipes[pname]
         # the recipe's scripted experts must exist for this env: refuse now, not minutes into a build
         from kaoffline.collect.collector import CollectConfig, CollectError
 
         for i, ds in enumerate(recipe["datasets"]):
             try:
-                CollectConfig(env_id=e["env"], out="", episodes=ds["episodes"], policy=ds["policy"], zone=ds["zone"],
-                              seed=ds["seed"], noise_std=ds["noise_std"], random_eps=ds["random_eps"]).validate()
+                CollectConfig(
+                    env_id=e["env"],
+                    out="",
+                    episodes=ds["episodes"],
+                    policy=ds["policy"],
+                    zone=ds["zone"],
+                    seed=ds["seed"],
+                    noise_std=ds["noise_std"],
+                    random_eps=ds["random_eps"],
+                ).validate()
             except CollectError as err:
-                raise SpecError(f"{path}: [predictors.{pname}] datasets[{i}] (for [{name}], {e['env']}): "
-                                f"{str(err).removeprefix('--')}") from None
+                raise SpecError(
+                    f"{path}: [predictors.{pname}] datasets[{i}] (for [{name}], {e['env']}): "
+                    f"{str(err).removeprefix('--')}"
+                ) from None
         e["predictor"] = {"name": pname, "key": predictor_key(recipe, e["env"]), **copy.deepcopy(recipe)}
 
     compare = exp.get("compare_with")
@@ -286,11 +346,13 @@ def parse_spec(text: str, path: str) -> dict:
     top.known_keys(raw, ("defaults", "predictors", "experiments", "records"))
     records = raw.get("records")
     if records is not None and (not isinstance(records, str) or not records):
-        top.fail("records", f"{records!r}: expected a folder, relative to the spec (e.g. \"../results/paper\")")
+        top.fail("records", f'{records!r}: expected a folder, relative to the spec (e.g. "../results/paper")')
     defaults = _table(_Where(path, "defaults"), "", raw.get("defaults", {}))
     _Where(path, "defaults").known_keys(defaults, (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS))
-    recipes = {name: _check_recipe(path, name, r)
-               for name, r in _table(_Where(path, "predictors"), "", raw.get("predictors", {})).items()}
+    recipes = {
+        name: _check_recipe(path, name, r)
+        for name, r in _table(_Where(path, "predictors"), "", raw.get("predictors", {})).items()
+    }
     experiments = _table(_Where(path, "experiments"), "", raw.get("experiments", {}))
     if not experiments:
         raise SpecError(f"{path}: [experiments]: missing (expected at least one [experiments.NAME] table)")
@@ -304,7 +366,9 @@ def parse_spec(text: str, path: str) -> dict:
     if records is not None:
         spec["records"] = os.path.abspath(Path(path).parent / records)
         if Path(spec["records"]).exists() and not Path(spec["records"]).is_dir():
-            top.fail("records", f"{spec['records']} is not a folder (expected the folder `scripts/grid.sh export` writes)")
+            top.fail(
+                "records", f"{spec['records']} is not a folder (expected the folder `scripts/grid.sh export` writes)"
+            )
     return spec
 
 
@@ -316,11 +380,16 @@ def _check_compare(path: str, name: str, e: dict, experiments: dict) -> None:
         return
     where = _Where(path, name)
     if other not in experiments:
-        where.fail("compare_with", f"no experiment {other!r}, expected one of {', '.join(n for n in experiments if n != name)}")
+        where.fail(
+            "compare_with", f"no experiment {other!r}, expected one of {', '.join(n for n in experiments if n != name)}"
+        )
     for k in ("env", "zone", "eval_episodes"):
         if experiments[other][k] != e[k]:
-            where.fail("compare_with", f"[{other}] has {k} {experiments[other][k]!r}, this one {e[k]!r}: expected the "
-                                       "same goals (env, zone, eval_episodes) to compare runs")
+            where.fail(
+                "compare_with",
+                f"[{other}] has {k} {experiments[other][k]!r}, this one {e[k]!r}: expected the "
+                "same goals (env, zone, eval_episodes) to compare runs",
+            )
     if not set(e["methods"]) & set(experiments[other]["methods"]):
         where.fail("compare_with", f"no method in common with [{other}] ({', '.join(experiments[other]['methods'])})")
 
@@ -343,7 +412,9 @@ def parse_list(option: str, text: str | None, cast=str) -> list | None:
     try:
         values = [cast(t) for t in items]
     except ValueError:
-        raise SpecError(f"{option} {text}: expected a comma-separated list of {'whole numbers' if cast is int else 'names'}") from None
+        raise SpecError(
+            f"{option} {text}: expected a comma-separated list of {'whole numbers' if cast is int else 'names'}"
+        ) from None
     if not values:
         raise SpecError(f"{option} {text!r}: empty")
     return values
@@ -387,24 +458,53 @@ def plan_runs(spec: dict, out: str | Path) -> list[Run]:
                 run_dir = out / name / f"{method}-s{seed}"
                 key = e["predictor"]["key"] if e["predictor"] and method != "none" else None
                 cfg = PolicyTrainConfig(
-                    env_id=e["env"], out=str(run_dir), zone=e["zone"], ca=method, her=e["her"], epochs=e["epochs"],
-                    workers=e["workers"], seed=seed, predictor=str(predictor_dir(out, key)) if key else None,
+                    env_id=e["env"],
+                    out=str(run_dir),
+                    zone=e["zone"],
+                    ca=method,
+                    her=e["her"],
+                    epochs=e["epochs"],
+                    workers=e["workers"],
+                    seed=seed,
+                    predictor=str(predictor_dir(out, key)) if key else None,
                     distribution_length=e["distribution_length"],
                     offset_length=None if e["offset_length"] == "auto" else e["offset_length"],
-                    min_nominations=e["min_nominations"], **e["training"])
+                    min_nominations=e["min_nominations"],
+                    **e["training"],
+                )
                 try:
                     cfg.validate()
                 except TrainError as err:
                     raise SpecError(f"[{name}] {method} seed {seed}: {err}") from None
                 decided = [*RUN_FIELDS, *(k for k, v in e["training"].items() if (k, v) != ("precision", "auto"))]
-                runs.append(Run(experiment=name, method=method, seed=seed, dir=str(run_dir), train=asdict(cfg),
-                                env=e["env"], zone=e["zone"], workers=e["workers"], epochs=e["epochs"],
-                                eval_episodes=e["eval_episodes"], trial_cpus=e.get("trial_cpus"), predictor_key=key,
-                                spec_keys=decided,
-                                record=str(Path(records) / "runs" / name / f"{method}-s{seed}") if records else None))
+                runs.append(
+                    Run(
+                        experiment=name,
+                        method=method,
+                        seed=seed,
+                        dir=str(run_dir),
+                        train=asdict(cfg),
+                        env=e["env"],
+                        zone=e["zone"],
+                        workers=e["workers"],
+                        epochs=e["epochs"],
+                        eval_episodes=e["eval_episodes"],
+                        trial_cpus=e.get("trial_cpus"),
+                        predictor_key=key,
+                        spec_keys=decided,
+                        record=str(Path(records) / "runs" / name / f"{method}-s{seed}") if records else None,
+                    )
+                )
     order = {name: i for i, name in enumerate(spec["experiments"])}
-    return sorted(runs, key=lambda r: (spec["experiments"][r.experiment]["priority"], r.seed, order[r.experiment],
-                                       spec["experiments"][r.experiment]["methods"].index(r.method)))
+    return sorted(
+        runs,
+        key=lambda r: (
+            spec["experiments"][r.experiment]["priority"],
+            r.seed,
+            order[r.experiment],
+            spec["experiments"][r.experiment]["methods"].index(r.method),
+        ),
+    )
 
 
 def predictor_root(out: str | Path, key: str) -> Path:
@@ -420,7 +520,7 @@ def _first_difference(a, b, where: str = "") -> tuple[str, object, object] | Non
     if isinstance(a, dict) and isinstance(b, dict):
         for k in list(a) + [k for k in b if k not in a]:
             if k in ("name", "key") and where == "predictor":
-                continue   # a label and a hash: the recipe's content is compared below, key by key
+                continue  # a label and a hash: the recipe's content is compared below, key by key
             d = _first_difference(a.get(k), b.get(k), f"{where}.{k}" if where else k)
             if d:
                 return d
@@ -450,8 +550,10 @@ def check_same_grid(stored: dict, spec: dict, stored_path: str, spec_path: str) 
         d = _first_difference(a, b)
         if d:
             key, was, now = d
-            raise SpecError(f"{stored_path}: [{name}] {key} is {json.dumps(was)} there, {json.dumps(now)} in {spec_path}: "
-                            f"this --out holds runs of the other setting; choose another --out")
+            raise SpecError(
+                f"{stored_path}: [{name}] {key} is {json.dumps(was)} there, {json.dumps(now)} in {spec_path}: "
+                f"this --out holds runs of the other setting; choose another --out"
+            )
 
 
 def recorded_grid(stored: dict | None, spec: dict, selected: dict, epochs_given: bool) -> dict:

@@ -12,10 +12,19 @@ from __future__ import annotations
 from pathlib import Path
 
 from kaoffline.data.atomic import write_json_atomic
-from kaoffline.reproduce.runs import EVALS, EVALUATED, eval_dir, evaluated_at, held_lock, lock_path, read_eval, run_state
+from kaoffline.reproduce.runs import (
+    EVALS,
+    EVALUATED,
+    eval_dir,
+    evaluated_at,
+    held_lock,
+    lock_path,
+    read_eval,
+    run_state,
+)
 from kaoffline.reproduce.spec import Run
 
-LOCK_WAIT_S = 120   # a trainer of a killed driver's job can take a few seconds to be stopped
+LOCK_WAIT_S = 120  # a trainer of a killed driver's job can take a few seconds to be stopped
 
 
 def train_run(config: dict, runs: dict[str, dict], cpus: dict[str, int]) -> None:
@@ -28,7 +37,7 @@ def train_run(config: dict, runs: dict[str, dict], cpus: dict[str, int]) -> None
     from kaoffline.rl.train import train_policy
 
     run = Run(**runs[config["run"]])
-    node = ray.get_runtime_context().get_node_id()   # on a cluster: where each epoch was trained
+    node = ray.get_runtime_context().get_node_id()  # on a cluster: where each epoch was trained
 
     def report(metrics: dict) -> None:
         tune.report({**metrics, "node_id": node})
@@ -39,8 +48,10 @@ def train_run(config: dict, runs: dict[str, dict], cpus: dict[str, int]) -> None
             # whatever the count; rollout_procs is not a resume key)
             cfg = PolicyTrainConfig(**{**run.train, "rollout_procs": cpus[run.id]})
             try:
-                summary = train_policy(cfg, on_epoch=lambda row: report({**row, "phase": "train", "epochs": run.epochs}))
-            except TrainError as e:   # the run directory holds another run: retrying cannot help
+                summary = train_policy(
+                    cfg, on_epoch=lambda row: report({**row, "phase": "train", "epochs": run.epochs})
+                )
+            except TrainError as e:  # the run directory holds another run: retrying cannot help
                 report({"phase": "refused", "message": str(e), "epochs": run.epochs})
                 return
             # a kill between the last checkpoint and its progress.csv leaves the file an epoch
@@ -52,8 +63,15 @@ def train_run(config: dict, runs: dict[str, dict], cpus: dict[str, int]) -> None
         for which in EVALS:
             if evaluated_at(run.dir, which) != trained:
                 report({"phase": f"eval-{which}", "epochs": run.epochs})
-                evaluate_policy(str(Path(run.dir) / "checkpoints" / which), run.env, out=str(eval_dir(run.dir, which)),
-                                episodes=run.eval_episodes, zone=run.zone)
-                write_json_atomic(eval_dir(run.dir, which) / EVALUATED, {"epochs_trained": trained, "checkpoint": which})
+                evaluate_policy(
+                    str(Path(run.dir) / "checkpoints" / which),
+                    run.env,
+                    out=str(eval_dir(run.dir, which)),
+                    episodes=run.eval_episodes,
+                    zone=run.zone,
+                )
+                write_json_atomic(
+                    eval_dir(run.dir, which) / EVALUATED, {"epochs_trained": trained, "checkpoint": which}
+                )
             results[f"{which}_success"] = read_eval(run.dir, which)["success_rate"]
         report({"phase": "done", "epochs": run.epochs, **results})

@@ -8,11 +8,21 @@ pull in torch.
 import importlib
 
 _WHERE = {
-    "DDPG": "ddpg", "DDPGConfig": "ddpg", "target_q": "losses",
-    "relabel_probability": "her", "sample_her_transitions": "her",
-    "lookup_rewards": "minibatch_credit", "predicted_rewards": "minibatch_credit", "variant_rewards": "minibatch_credit",
-    "Normalizer": "normalizer", "EpisodeBuffer": "buffer", "contract_to_rows": "buffer",
-    "PolicyTrainConfig": "config", "TrainError": "config", "Trainer": "train", "train_policy": "train",
+    "DDPG": "ddpg",
+    "DDPGConfig": "ddpg",
+    "target_q": "losses",
+    "relabel_probability": "her",
+    "sample_her_transitions": "her",
+    "lookup_rewards": "minibatch_credit",
+    "predicted_rewards": "minibatch_credit",
+    "variant_rewards": "minibatch_credit",
+    "Normalizer": "normalizer",
+    "EpisodeBuffer": "buffer",
+    "contract_to_rows": "buffer",
+    "PolicyTrainConfig": "config",
+    "TrainError": "config",
+    "Trainer": "train",
+    "train_policy": "train",
 }
 
 __all__ = sorted(_WHERE)

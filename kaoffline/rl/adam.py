@@ -18,7 +18,7 @@ def reference_eps(eps: float, beta2: float, step: int) -> float:
     """The epsilon that makes torch's Adam the reference's MpiAdam (baselines `common/mpi_adam.py`):
     MpiAdam steps theta -= lr sqrt(1 - b2^t) / (1 - b1^t) * m / (sqrt(v) + eps), i.e. eps is added
     to the uncorrected sqrt(v); torch adds it to sqrt(v / (1 - b2^t)). Equal for eps / sqrt(1 - b2^t)."""
-    return eps / math.sqrt(1.0 - beta2 ** step)
+    return eps / math.sqrt(1.0 - beta2**step)
 
 
 class ReferenceAdam:
@@ -37,17 +37,46 @@ class ReferenceAdam:
         """One step on the parameters' `.grad` (what `torch.optim.Adam(fused=True).step()` runs)."""
         torch._foreach_add_(self.steps, 1)
         beta1, beta2 = self.betas
-        torch._fused_adam_(self.params, [p.grad for p in self.params], self.exp_avg, self.exp_avg_sq, [], self.steps,
-                           amsgrad=False, lr=self.lr, beta1=beta1, beta2=beta2, weight_decay=0.0,
-                           eps=reference_eps(self.eps, beta2, int(self.steps[0])), maximize=False)
+        torch._fused_adam_(
+            self.params,
+            [p.grad for p in self.params],
+            self.exp_avg,
+            self.exp_avg_sq,
+            [],
+            self.steps,
+            amsgrad=False,
+            lr=self.lr,
+            beta1=beta1,
+            beta2=beta2,
+            weight_decay=0.0,
+            eps=reference_eps(self.eps, beta2, int(self.steps[0])),
+            maximize=False,
+        )
 
     def state_dict(self) -> dict:
         """`torch.optim.Adam(fused=True).state_dict()`'s layout (empty state before the first step)."""
-        state = {} if int(self.steps[0]) == 0 else {
-            i: {"step": s, "exp_avg": m, "exp_avg_sq": v} for i, (s, m, v) in enumerate(zip(self.steps, self.exp_avg, self.exp_avg_sq))}
-        group = {"lr": self.lr, "betas": self.betas, "eps": self.eps, "weight_decay": 0, "amsgrad": False, "maximize": False,
-                 "foreach": None, "capturable": False, "differentiable": False, "fused": True, "decoupled_weight_decay": False,
-                 "params": list(range(len(self.params)))}
+        state = (
+            {}
+            if int(self.steps[0]) == 0
+            else {
+                i: {"step": s, "exp_avg": m, "exp_avg_sq": v}
+                for i, (s, m, v) in enumerate(zip(self.steps, self.exp_avg, self.exp_avg_sq))
+            }
+        )
+        group = {
+            "lr": self.lr,
+            "betas": self.betas,
+            "eps": self.eps,
+            "weight_decay": 0,
+            "amsgrad": False,
+            "maximize": False,
+            "foreach": None,
+            "capturable": False,
+            "differentiable": False,
+            "fused": True,
+            "decoupled_weight_decay": False,
+            "params": list(range(len(self.params))),
+        }
         return {"state": state, "param_groups": [group]}
 
     def load_state_dict(self, state_dict: dict) -> None:
@@ -62,7 +91,9 @@ class ReferenceAdam:
         for i, p in enumerate(self.params):
             s = state[i]
             if s["exp_avg"].shape != p.shape or s["exp_avg_sq"].shape != p.shape:
-                raise ValueError(f"Adam state {i} has shape {tuple(s['exp_avg'].shape)}, the parameter {tuple(p.shape)}")
+                raise ValueError(
+                    f"Adam state {i} has shape {tuple(s['exp_avg'].shape)}, the parameter {tuple(p.shape)}"
+                )
             self.steps[i] = torch.as_tensor(s["step"], dtype=torch.float32).clone().reshape(())
             self.exp_avg[i] = s["exp_avg"].to(p.dtype).clone()
             self.exp_avg_sq[i] = s["exp_avg_sq"].to(p.dtype).clone()

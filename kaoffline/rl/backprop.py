@@ -83,15 +83,20 @@ class MLPWeights:
         self.dtype = torch.bfloat16 if self.kernels == "native" else torch.float32
         self._round = round_bf16 if self.software else _exact
         self._bf16 = [] if self.kernels == "fp32" else [torch.empty_like(t, dtype=torch.bfloat16) for t in self._fp32]
-        self._low = self._fp32 if self.kernels == "fp32" else self._bf16 if not self.software else \
-            [torch.empty_like(t) for t in self._fp32]
+        self._low = (
+            self._fp32
+            if self.kernels == "fp32"
+            else self._bf16
+            if not self.software
+            else [torch.empty_like(t) for t in self._fp32]
+        )
         self.refresh()
 
     def refresh(self) -> None:
         if self._bf16:
-            torch._foreach_copy_(self._bf16, self._fp32)   # one call for all the casts (round to nearest even)
+            torch._foreach_copy_(self._bf16, self._fp32)  # one call for all the casts (round to nearest even)
         if self.software:
-            torch._foreach_copy_(self._low, self._bf16)    # bf16 -> fp32 is exact
+            torch._foreach_copy_(self._low, self._bf16)  # bf16 -> fp32 is exact
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """(output layer's pre-activation, fp32; [input, h1, .., hL, hL in fp32]: each layer's input,
@@ -102,13 +107,19 @@ class MLPWeights:
             W, b = self._low[2 * layer], self._low[2 * layer + 1]
             if self.kernels == "native":
                 hs.append(_linear_relu(hs[-1], W, b, "relu", [], ""))
-            else:   # relu and the rounding commute (both keep the sign): relu first, as oneDNN does
+            else:  # relu and the rounding commute (both keep the sign): relu first, as oneDNN does
                 hs.append(r(torch.addmm(b, hs[-1], W.t()).relu_()))
         hs.append(hs[-1].float())
         return torch.addmm(self._fp32[-1], hs[-1], self._fp32[-2].t()), hs
 
-    def backward(self, d_out: torch.Tensor, hs: list[torch.Tensor], rows: slice = slice(None),
-                 input_cols: slice | None = None, input_rows: slice = slice(None)) -> torch.Tensor | None:
+    def backward(
+        self,
+        d_out: torch.Tensor,
+        hs: list[torch.Tensor],
+        rows: slice = slice(None),
+        input_cols: slice | None = None,
+        input_rows: slice = slice(None),
+    ) -> torch.Tensor | None:
         """Backpropagate d(loss)/d(output) (fp32) through the layers. Weight gradients, from `rows`
         only, are written to the parameters' `.grad`. Returns d(loss)/d(input)[input_rows, input_cols]
         in fp32 (None when `input_cols` is None)."""
@@ -128,16 +139,29 @@ class MLPWeights:
         for p in params:
             if p.grad is None:
                 p.grad = torch.empty_like(p)
-        torch._foreach_copy_([p.grad for p in params], grads)   # bf16 -> fp32 in one call
+        torch._foreach_copy_([p.grad for p in params], grads)  # bf16 -> fp32 in one call
         if input_cols is None:
             return None
         return r(d[input_rows] @ self._low[0][:, input_cols]).float()
 
 
-def ddpg_losses_and_grads(actor: MLPWeights, critic: MLPWeights, actor_target: MLPWeights, critic_target: MLPWeights,
-                          x: torch.Tensor, x2: torch.Tensor, u: torch.Tensor, r: torch.Tensor, *, gamma: float,
-                          clip_return: bool, max_u: float, action_l2: float, loss_scale: float = 1.0,
-                          bc_alpha: float | None = None) -> tuple[float, float]:
+def ddpg_losses_and_grads(
+    actor: MLPWeights,
+    critic: MLPWeights,
+    actor_target: MLPWeights,
+    critic_target: MLPWeights,
+    x: torch.Tensor,
+    x2: torch.Tensor,
+    u: torch.Tensor,
+    r: torch.Tensor,
+    *,
+    gamma: float,
+    clip_return: bool,
+    max_u: float,
+    action_l2: float,
+    loss_scale: float = 1.0,
+    bc_alpha: float | None = None,
+) -> tuple[float, float]:
     """Critic loss mean((y - Q(x, u))^2) with y = clip(r + gamma Q'(x2, pi'(x2))), actor loss
     -mean(Q(x, pi(x))) + action_l2 mean((pi / max_u)^2), both at the same parameters; their
     gradients (times `loss_scale`) land in the parameters' `.grad`. Returns the two losses.
@@ -146,13 +170,13 @@ def ddpg_losses_and_grads(actor: MLPWeights, critic: MLPWeights, actor_target: M
     with torch.no_grad():
         B = x.shape[0]
         pre_pi2, _ = actor_target.forward(x2)
-        q2, _ = critic_target.forward(torch.cat([x2, torch.tanh(pre_pi2)], dim=1))   # u / max_u = tanh(.)
+        q2, _ = critic_target.forward(torch.cat([x2, torch.tanh(pre_pi2)], dim=1))  # u / max_u = tanh(.)
         y = r + gamma * q2[:, 0]
         if clip_return:
             y = torch.clamp(y, -1.0 / (1.0 - gamma), 0.0)
 
         pre_pi, actor_hs = actor.forward(x)
-        pi_scaled = torch.tanh(pre_pi)                                                # pi / max_u
+        pi_scaled = torch.tanh(pre_pi)  # pi / max_u
         z = torch.cat([torch.cat([x, u / max_u], dim=1), torch.cat([x, pi_scaled], dim=1)])
         q, critic_hs = critic.forward(z)
         q_data, q_pi = q[:B, 0], q[B:, 0]
@@ -162,7 +186,9 @@ def ddpg_losses_and_grads(actor: MLPWeights, critic: MLPWeights, actor_target: M
 
         d_q = torch.cat([(2.0 * loss_scale / B) * (q_data - y), torch.full((B,), -lam * loss_scale / B)])[:, None]
         n_x = x.shape[1]
-        d_pi_scaled = critic.backward(d_q, critic_hs, rows=slice(0, B), input_cols=slice(n_x, None), input_rows=slice(B, None))
+        d_pi_scaled = critic.backward(
+            d_q, critic_hs, rows=slice(0, B), input_cols=slice(n_x, None), input_rows=slice(B, None)
+        )
         d_pi_scaled = d_pi_scaled + (2.0 * loss_scale * action_l2 / pi_scaled.numel()) * pi_scaled
         if bc_alpha is not None:
             bc = pi_scaled - u / max_u

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-UNKNOWN_KEY = -2   # a `future_keys` entry not worked out yet
+UNKNOWN_KEY = -2  # a `future_keys` entry not worked out yet
 
 
 def contract_to_rows(ep: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -27,16 +27,23 @@ def contract_to_rows(ep: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 class EpisodeBuffer:
-    def __init__(self, obs_dim: int, horizon: int = 50, capacity: int = 1_000_000, goal_dim: int = 3, action_dim: int = 4):
+    def __init__(
+        self, obs_dim: int, horizon: int = 50, capacity: int = 1_000_000, goal_dim: int = 3, action_dim: int = 4
+    ):
         self.horizon = horizon
         self.max_episodes = max(1, capacity // horizon)
         n, t = self.max_episodes, horizon
         # np.empty: pages are only touched as episodes arrive, so a 1e6 buffer costs what it holds
-        self.data = {"o": np.empty((n, t + 1, obs_dim), np.float32), "ag": np.empty((n, t + 1, goal_dim), np.float32),
-                     "g": np.empty((n, t, goal_dim), np.float32), "u": np.empty((n, t, action_dim), np.float32),
-                     "r_orig": np.empty((n, t), np.float32), "r_final": np.empty((n, t), np.float32),
-                     "future_keys": np.empty((n, t + 1), np.int16)}
-        self.stored = 0        # episodes ever stored
+        self.data = {
+            "o": np.empty((n, t + 1, obs_dim), np.float32),
+            "ag": np.empty((n, t + 1, goal_dim), np.float32),
+            "g": np.empty((n, t, goal_dim), np.float32),
+            "u": np.empty((n, t, action_dim), np.float32),
+            "r_orig": np.empty((n, t), np.float32),
+            "r_final": np.empty((n, t), np.float32),
+            "future_keys": np.empty((n, t + 1), np.int16),
+        }
+        self.stored = 0  # episodes ever stored
 
     def store(self, rows: dict[str, np.ndarray]) -> np.ndarray:
         """Store E episodes (row layout); returns the rows they went to."""
@@ -44,7 +51,7 @@ class EpisodeBuffer:
         idx = self.rows(self.stored, self.stored + e)
         for k, v in rows.items():
             self.data[k][idx] = v
-        self.data["future_keys"][idx] = UNKNOWN_KEY   # a new episode in the row: nothing worked out for it yet
+        self.data["future_keys"][idx] = UNKNOWN_KEY  # a new episode in the row: nothing worked out for it yet
         self.stored += e
         return idx
 

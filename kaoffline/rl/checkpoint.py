@@ -26,7 +26,7 @@ from kaoffline.data.validate import read_plain_npz
 from kaoffline.rl.buffer import UNKNOWN_KEY, EpisodeBuffer
 
 STATE_ARRAYS, STATE_TREE = "trainer.safetensors", "trainer.json"
-CHUNK_FIELDS = ("o", "ag", "g", "u", "r_orig", "r_final")   # fixed once stored; `future_keys` is saved whole
+CHUNK_FIELDS = ("o", "ag", "g", "u", "r_orig", "r_final")  # fixed once stored; `future_keys` is saved whole
 
 
 class CheckpointError(DataError):
@@ -46,7 +46,11 @@ def encode_tree(state, arrays: dict[str, np.ndarray], path: str = "") -> object:
     if isinstance(state, dict):
         return {"dict": [[k, encode_tree(v, arrays, f"{path}/{k}")] for k, v in state.items()]}
     if isinstance(state, (list, tuple)):
-        return {"tuple" if isinstance(state, tuple) else "list": [encode_tree(v, arrays, f"{path}/{i}") for i, v in enumerate(state)]}
+        return {
+            "tuple" if isinstance(state, tuple) else "list": [
+                encode_tree(v, arrays, f"{path}/{i}") for i, v in enumerate(state)
+            ]
+        }
     if isinstance(state, (np.integer, np.floating, np.bool_)):
         return state.item()
     if state is None or isinstance(state, (bool, int, float, str)):
@@ -94,8 +98,10 @@ def load_state(folder: Path) -> dict:
         raise CheckpointError(f"{e}; the checkpoint cannot be read: {hint}") from None
     try:
         state = decode_tree(tree, arrays, str(where))
-    except (TypeError, ValueError, AttributeError) as e:   # a well-formed JSON of another shape
-        raise CheckpointError(f"{where}: not a trainer state tree ({type(e).__name__}: {str(e)[:100]}); {hint}") from None
+    except (TypeError, ValueError, AttributeError) as e:  # a well-formed JSON of another shape
+        raise CheckpointError(
+            f"{where}: not a trainer state tree ({type(e).__name__}: {str(e)[:100]}); {hint}"
+        ) from None
     if not isinstance(state, dict):
         raise CheckpointError(f"{where}: expected a trainer state (a JSON object)")
     return state
@@ -144,12 +150,17 @@ def load_buffer_chunks(folder: Path, replay: EpisodeBuffer, counters: dict, futu
     serial s lives in row s % max_episodes."""
     size, stored = int(counters["size"]), int(counters["stored"])
     chunks = counters["chunks"]
-    if not isinstance(chunks, list) or not all(isinstance(c, list) and len(c) == 2 and all(isinstance(x, int) for x in c)
-                                               for c in chunks):
-        raise CheckpointError(f"{folder}: the checkpoint's replay chunks are {str(chunks)[:80]}, expected [first, stop] pairs")
+    if not isinstance(chunks, list) or not all(
+        isinstance(c, list) and len(c) == 2 and all(isinstance(x, int) for x in c) for c in chunks
+    ):
+        raise CheckpointError(
+            f"{folder}: the checkpoint's replay chunks are {str(chunks)[:80]}, expected [first, stop] pairs"
+        )
     if size != min(stored, replay.max_episodes):
-        raise CheckpointError(f"{folder}: the checkpoint holds {size} of {stored} episodes, a buffer of "
-                              f"{replay.max_episodes} would hold {min(stored, replay.max_episodes)}")
+        raise CheckpointError(
+            f"{folder}: the checkpoint holds {size} of {stored} episodes, a buffer of "
+            f"{replay.max_episodes} would hold {min(stored, replay.max_episodes)}"
+        )
     oldest = stored - size
     covered = np.zeros(size, bool)
     for first, stop in counters["chunks"]:
@@ -157,16 +168,18 @@ def load_buffer_chunks(folder: Path, replay: EpisodeBuffer, counters: dict, futu
         lo, hi = max(first, oldest), min(stop, stored)
         if lo >= hi:
             continue
-        if covered[lo - oldest:hi - oldest].any():
+        if covered[lo - oldest : hi - oldest].any():
             raise CheckpointError(f"{p}: overlaps another committed replay chunk")
         part = _read_chunk(p, replay, stop - first)
         rows = replay.rows(lo, hi)
         for k, v in part.items():
-            replay.data[k][rows] = v[lo - first:hi - first]
-        covered[lo - oldest:hi - oldest] = True
+            replay.data[k][rows] = v[lo - first : hi - first]
+        covered[lo - oldest : hi - oldest] = True
     if not covered.all():
         missing = oldest + int(np.flatnonzero(~covered)[0])
-        raise CheckpointError(f"{folder}: no replay chunk holds episode {missing} (the checkpoint holds {oldest}..{stored - 1})")
+        raise CheckpointError(
+            f"{folder}: no replay chunk holds episode {missing} (the checkpoint holds {oldest}..{stored - 1})"
+        )
     replay.stored = stored
     replay.data["future_keys"][replay.rows(oldest, stored)] = future_keys if future_keys is not None else UNKNOWN_KEY
 
@@ -181,8 +194,10 @@ def _read_chunk(p: Path, replay: EpisodeBuffer, n: int) -> dict[str, np.ndarray]
     for k, v in part.items():
         want = (n, *replay.data[k].shape[1:])
         if v.shape != want or v.dtype != replay.data[k].dtype:
-            raise CheckpointError(f"{p}: replay array {k!r} is {v.dtype}{v.shape}, expected {replay.data[k].dtype}{want} "
-                                  f"({n} episodes, as the chunk's name says)")
+            raise CheckpointError(
+                f"{p}: replay array {k!r} is {v.dtype}{v.shape}, expected {replay.data[k].dtype}{want} "
+                f"({n} episodes, as the chunk's name says)"
+            )
         # r_orig / r_final are uninitialised in a run without credit assignment: only the transitions are checked
         if k in ("o", "ag", "g", "u") and not np.isfinite(v.sum(dtype=np.float64)) and not np.isfinite(v).all():
             raise CheckpointError(f"{p}: replay array {k!r} holds NaN or inf values, expected finite values")

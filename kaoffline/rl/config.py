@@ -6,10 +6,10 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, fields
 
-from kaoffline.errors import KaError
 from kaoffline.cpu import native_bf16
 from kaoffline.credit import STRATEGY_NAMES, CreditConfig, strategy
 from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
+from kaoffline.errors import KaError
 from kaoffline.rl.her import HER_STRATEGIES
 from kaoffline.rl.objectives import OBJECTIVE_NAMES, objective
 from kaoffline.settings import check_fields, setting
@@ -17,16 +17,49 @@ from kaoffline.settings import check_fields, setting
 # the registry's names (none, ca1, ca2, zone and any registered later), read when used
 CA_STRATEGIES = STRATEGY_NAMES
 MODES = ("online", "offline")
-PROGRESS_COLUMNS = ("epoch", "test_success_rate", "train_success_rate", "mean_q", "actor_loss", "critic_loss",
-                    "env_steps", "wall_time_s", "episodes_stored", "credited_share", "rollout_procs")
+PROGRESS_COLUMNS = (
+    "epoch",
+    "test_success_rate",
+    "train_success_rate",
+    "mean_q",
+    "actor_loss",
+    "critic_loss",
+    "env_steps",
+    "wall_time_s",
+    "episodes_stored",
+    "credited_share",
+    "rollout_procs",
+)
 # a change in any of these makes a run directory a different run: refuse to continue it
-RESUME_KEYS = ("env_id", "zone", "ca", "her", "mode", "workers", "seed", "datasets", "predictor", "cycles",
-               "episodes_per_worker", "batches", "batch_size", "replay_k", "precision", "test_episodes", "buffer_size",
-               # the sums of a matrix product split over threads round differently: another count, other bits
-               "learner_threads",
-               # the replay keeps rewards and key actions worked out with these
-               "distribution_length", "offset_length", "min_nominations",
-               "objective", "bc_alpha", "wgcsl_beta", "wgcsl_clip")
+RESUME_KEYS = (
+    "env_id",
+    "zone",
+    "ca",
+    "her",
+    "mode",
+    "workers",
+    "seed",
+    "datasets",
+    "predictor",
+    "cycles",
+    "episodes_per_worker",
+    "batches",
+    "batch_size",
+    "replay_k",
+    "precision",
+    "test_episodes",
+    "buffer_size",
+    # the sums of a matrix product split over threads round differently: another count, other bits
+    "learner_threads",
+    # the replay keeps rewards and key actions worked out with these
+    "distribution_length",
+    "offset_length",
+    "min_nominations",
+    "objective",
+    "bc_alpha",
+    "wgcsl_beta",
+    "wgcsl_clip",
+)
 # what a run that predates a resume key ran with (its config.json lacks the key)
 RESUME_DEFAULTS = {"objective": "ddpg", "bc_alpha": 2.5, "wgcsl_beta": 1.0, "wgcsl_clip": 10.0}
 
@@ -42,7 +75,9 @@ def resume_value(key: str, value):
 def resume_mismatch(saved: dict, now: dict, keys=RESUME_KEYS) -> str | None:
     """The first of `keys` whose setting differs between a run directory's config.json and this
     command (compared by resume_value), or None: the run can continue."""
-    return next((k for k in keys if resume_value(k, saved.get(k, RESUME_DEFAULTS.get(k))) != resume_value(k, now.get(k))), None)
+    return next(
+        (k for k in keys if resume_value(k, saved.get(k, RESUME_DEFAULTS.get(k))) != resume_value(k, now.get(k))), None
+    )
 
 
 PRECISIONS = ("auto", "fp32", "bf16")
@@ -69,39 +104,61 @@ class PolicyTrainConfig:
     env_id: str = setting(help=f"the Fetch task: {', '.join(FETCH_ENV_IDS)}", flag="--env")
     out: str = setting(help="run directory (the same command on it continues the run)")
     zone: str = setting("all", f"goal zone: {', '.join(ZONES)} (near/far: {', '.join(ZONED_ENV_IDS)} only)")
-    datasets: list[str] = setting(help="dataset loaded into the replay buffer (repeatable)", default_factory=list,
-                                  flag="--dataset", dest="dataset")
+    datasets: list[str] = setting(
+        help="dataset loaded into the replay buffer (repeatable)",
+        default_factory=list,
+        flag="--dataset",
+        dest="dataset",
+    )
     predictor: str | None = setting(None, "frozen rewards predictor (`ka train predictor`) for credit assignment")
     ca: str = setting("none", "credit-assignment strategy", choices=lambda: tuple(STRATEGY_NAMES))
     her: str = setting("future", "HER goal relabelling (the paper's experiments: final)", choices=HER_STRATEGIES)
     epochs: int = setting(50, "epochs to train (a continued run goes on up to this many)", min=1)
-    workers: int = setting(1, "the paper's MPI workers: N x episodes-per-worker episodes per cycle, N batches per "
-                              "step (the paper: 1 Push, 4 Slide)", min=1)
-    mode: str = setting("online", "online: Algorithm 1 (collects episodes); offline: from the datasets alone", choices=MODES)
+    workers: int = setting(
+        1,
+        "the paper's MPI workers: N x episodes-per-worker episodes per cycle, N batches per "
+        "step (the paper: 1 Push, 4 Slide)",
+        min=1,
+    )
+    mode: str = setting(
+        "online", "online: Algorithm 1 (collects episodes); offline: from the datasets alone", choices=MODES
+    )
     record: str | None = setting(None, "write every training rollout into this LeRobot dataset")
     seed: int = setting(0, "random seed", min=0)
     cycles: int = setting(50, "cycles per epoch", min=1)
     episodes_per_worker: int = setting(2, "episodes each worker collects per cycle", min=1)
     batches: int = setting(40, "optimisation steps per cycle", min=1)
     batch_size: int = setting(256, "transitions per minibatch, per worker", min=1)
-    test_episodes: int = setting(20, "deterministic test episodes per epoch, per worker (the reference: "
-                                     "n_test_rollouts 10 x rollout_batch_size 2)", min=1)
+    test_episodes: int = setting(
+        20,
+        "deterministic test episodes per epoch, per worker (the reference: n_test_rollouts 10 x rollout_batch_size 2)",
+        min=1,
+    )
     replay_k: int = setting(4, "HER relabel probability 1 - 1/(1+k) (4: 0.8)", min=0)
-    buffer_size: int = setting(1_000_000, "replay transitions per worker (the reference: one 1e6 buffer in each "
-                                          "MPI process)", min=1)
+    buffer_size: int = setting(
+        1_000_000, "replay transitions per worker (the reference: one 1e6 buffer in each MPI process)", min=1
+    )
     noise_eps: float = setting(0.2, "exploration: Gaussian action noise (x max action)", min=0)
     random_eps: float = setting(0.3, "exploration: probability of a uniform random action", min=0, max=1)
-    precision: str = setting("auto", "bf16: the hidden layers' matrix products in bf16 (output layers, losses and Adam "
-                                     "in fp32), on the CPU's AMX / AVX512-BF16 units or, without them, the same "
-                                     "arithmetic in software (slower than fp32); auto: bf16 where native, else fp32",
-                             choices=PRECISIONS)
-    rollout_procs: int = setting(0, "processes stepping the rollouts (0: one per worker, up to the cores; "
-                                    "1: this process)", min=0)
-    learner_threads: int = setting(0, "threads of the updates (the rollouts are idle meanwhile; 0: as many as "
-                                      "rollout processes)", min=0)
-    objective: str = setting("ddpg", "the update of --mode offline (online runs are ddpg): "
-                                     + "; ".join(f"{o}: {objective(o).help}" for o in OBJECTIVE_NAMES),
-                             choices=lambda: tuple(OBJECTIVE_NAMES))
+    precision: str = setting(
+        "auto",
+        "bf16: the hidden layers' matrix products in bf16 (output layers, losses and Adam "
+        "in fp32), on the CPU's AMX / AVX512-BF16 units or, without them, the same "
+        "arithmetic in software (slower than fp32); auto: bf16 where native, else fp32",
+        choices=PRECISIONS,
+    )
+    rollout_procs: int = setting(
+        0, "processes stepping the rollouts (0: one per worker, up to the cores; 1: this process)", min=0
+    )
+    learner_threads: int = setting(
+        0, "threads of the updates (the rollouts are idle meanwhile; 0: as many as rollout processes)", min=0
+    )
+    objective: str = setting(
+        "ddpg",
+        "the update of --mode offline (online runs are ddpg): "
+        + "; ".join(f"{o}: {objective(o).help}" for o in OBJECTIVE_NAMES),
+        choices=lambda: tuple(OBJECTIVE_NAMES),
+    )
     bc_alpha: float = setting(2.5, "td3bc: alpha of lambda = alpha / mean|Q| (TD3+BC's 2.5)", min=0)
     wgcsl_beta: float = setting(1.0, "wgcsl: beta of the exponential advantage weight exp(beta A)", min=0)
     wgcsl_clip: float = setting(10.0, "wgcsl: the advantage weight's clip (WGCSL's 10)", min=1)
@@ -131,7 +188,7 @@ class PolicyTrainConfig:
 
     def validate(self) -> None:
         """Every setting, before anything is built, drawn or written: one line naming the option."""
-        from kaoffline.envs import check_env_zone   # here: the command line parses without the envs
+        from kaoffline.envs import check_env_zone  # here: the command line parses without the envs
 
         check_env_zone(self.env_id, self.zone, TrainError)
         # choices (--ca: the credit registry's) and bounds (D / O / min_nominations: CreditConfig's)
@@ -142,20 +199,30 @@ class PolicyTrainConfig:
         if credits and self.her == "none":
             raise TrainError(f"--ca {self.ca} needs HER goals: use --her future or --her final")
         if self.objective != "ddpg" and self.mode != "offline":
-            raise TrainError(f"--objective {self.objective} chooses the update of offline training: add --mode offline "
-                             "(online training is DDPG+HER's Algorithm 1)")
+            raise TrainError(
+                f"--objective {self.objective} chooses the update of offline training: add --mode offline "
+                "(online training is DDPG+HER's Algorithm 1)"
+            )
         obj = objective(self.objective)
         if not obj.critic and credits:
-            raise TrainError(f"--objective {obj.name} trains no critic, and credit assignment enters through the "
-                             f"critic's rewards: use --ca none (or an objective with a critic)")
+            raise TrainError(
+                f"--objective {obj.name} trains no critic, and credit assignment enters through the "
+                f"critic's rewards: use --ca none (or an objective with a critic)"
+            )
         if not obj.bf16 and self.precision == "bf16":
-            raise TrainError(f"--precision bf16: --objective {obj.name} runs its losses through autograd in fp32; "
-                             "use --precision fp32 or auto")
+            raise TrainError(
+                f"--precision bf16: --objective {obj.name} runs its losses through autograd in fp32; "
+                "use --precision fp32 or auto"
+            )
         if strategy(self.ca).keys == "decisive" and (self.mode != "offline" or self.her != "final"):
-            raise TrainError(f"--ca {self.ca} credits the decisive steps that `ka annotate --strategy {self.ca}` records: "
-                             "train with --mode offline --her final on such a dataset (episodes collected during "
-                             "training, and HER future goals, have no decisive steps)")
+            raise TrainError(
+                f"--ca {self.ca} credits the decisive steps that `ka annotate --strategy {self.ca}` records: "
+                "train with --mode offline --her final on such a dataset (episodes collected during "
+                "training, and HER future goals, have no decisive steps)"
+            )
         if credits and (self.mode == "online" or self.her == "future") and not self.predictor:
             why = "episodes collected during training" if self.mode == "online" else "HER future goals"
-            raise TrainError(f"--ca {self.ca}: {why} are credited by the frozen predictor: give --predictor DIR "
-                             f"(from `ka train predictor`)")
+            raise TrainError(
+                f"--ca {self.ca}: {why} are credited by the frozen predictor: give --predictor DIR "
+                f"(from `ka train predictor`)"
+            )

@@ -14,8 +14,16 @@ from kaoffline.data.episodes import episodes_array
 from kaoffline.data.schema import DataError
 from kaoffline.rl.buffer import contract_to_rows
 
-REPLAY_FIELDS = ("observation.state", "observation.achieved_goal", "observation.desired_goal", "action",
-                 "next.observation.state", "next.observation.achieved_goal", "next.reward", "episode_index")
+REPLAY_FIELDS = (
+    "observation.state",
+    "observation.achieved_goal",
+    "observation.desired_goal",
+    "action",
+    "next.observation.state",
+    "next.observation.achieved_goal",
+    "next.reward",
+    "episode_index",
+)
 ANNOTATION_REWARDS = ("annotation.orig.reward", "annotation.final.reward")
 
 
@@ -25,8 +33,9 @@ def strategy_keys(strategy: str) -> tuple[str, ...]:
     return credit_strategy(strategy).params
 
 
-def load_replay_dataset(path: str | Path, env_id: str, obs_dim: int, need_annotation: dict | None = None,
-                        horizon: int = 50) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict]:
+def load_replay_dataset(
+    path: str | Path, env_id: str, obs_dim: int, need_annotation: dict | None = None, horizon: int = 50
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict]:
     """(episodes in the contract (E, T, ...), replay rows, provenance) of one dataset.
 
     `need_annotation` = the run's credit settings (`strategy`, `distribution_length`,
@@ -37,19 +46,25 @@ def load_replay_dataset(path: str | Path, env_id: str, obs_dim: int, need_annota
     frames, meta, features = load_frames(path)
     where = str(path / "meta/info.json") if (path / "meta/info.json").exists() else str(path)
     if meta.get("env_id") and meta["env_id"] != env_id:
-        raise DataError(f"{path / 'meta/kaoffline.json'}: env_id is {meta['env_id']!r}, but this run trains on {env_id!r}")
+        raise DataError(
+            f"{path / 'meta/kaoffline.json'}: env_id is {meta['env_id']!r}, but this run trains on {env_id!r}"
+        )
     for key in REPLAY_FIELDS:
         if key not in frames:
             raise DataError(f"{where}: no field {key!r} (needed to fill the replay buffer)")
     if frames["observation.state"].shape[-1] != obs_dim:
-        raise DataError(f"{where}: field 'observation.state' has size {frames['observation.state'].shape[-1]}, "
-                        f"{env_id} observations have {obs_dim}")
+        raise DataError(
+            f"{where}: field 'observation.state' has size {frames['observation.state'].shape[-1]}, "
+            f"{env_id} observations have {obs_dim}"
+        )
     for key in ("observation.state", "observation.desired_goal", "action", "next.observation.achieved_goal"):
         if not np.isfinite(frames[key]).all():
             raise DataError(f"{where}: field {key!r} holds NaN or inf values")
     ep = episodes_array(frames, where)
     if ep["action"].shape[1] != horizon:
-        raise DataError(f"{where}: episodes are {ep['action'].shape[1]} steps long, the replay buffer holds {horizon}-step episodes")
+        raise DataError(
+            f"{where}: episodes are {ep['action'].shape[1]} steps long, the replay buffer holds {horizon}-step episodes"
+        )
     rows = contract_to_rows(ep)
     if need_annotation:
         check_annotation(path, frames, meta, need_annotation)
@@ -64,19 +79,27 @@ def check_annotation(path: Path, frames: dict, meta: dict, run: dict) -> None:
     strategy = run["strategy"]
     for key in ANNOTATION_REWARDS:
         if key not in frames:
-            raise DataError(f"{path}: no field {key!r}; credit assignment with --her final reads it from an annotated "
-                            f"dataset: make one with `ka annotate --dataset {path} --predictor PREDICTOR "
-                            f"--strategy {strategy} --out {path}-{strategy}`")
+            raise DataError(
+                f"{path}: no field {key!r}; credit assignment with --her final reads it from an annotated "
+                f"dataset: make one with `ka annotate --dataset {path} --predictor PREDICTOR "
+                f"--strategy {strategy} --out {path}-{strategy}`"
+            )
     made = meta.get("annotation", {})
     where = path / "meta/kaoffline.json"
     if made.get("strategy") != strategy:
-        raise DataError(f"{where}: annotation.strategy is {json.dumps(made.get('strategy'))}, but --ca is {json.dumps(strategy)}")
+        raise DataError(
+            f"{where}: annotation.strategy is {json.dumps(made.get('strategy'))}, but --ca is {json.dumps(strategy)}"
+        )
     for key in strategy_keys(strategy):
         if made.get(key) != run[key]:
             flag = "--" + key.replace("_", "-")
-            raise DataError(f"{where}: annotation.{key} is {json.dumps(made.get(key))}, but this run has {flag} "
-                            f"{json.dumps(run[key])}; annotate again with the run's settings or give the run the dataset's")
+            raise DataError(
+                f"{where}: annotation.{key} is {json.dumps(made.get(key))}, but this run has {flag} "
+                f"{json.dumps(run[key])}; annotate again with the run's settings or give the run the dataset's"
+            )
     sha = run.get("predictor_sha256")
     if sha and made.get("predictor", {}).get("sha256") != sha:
-        raise DataError(f"{where}: annotation.predictor.sha256 is {json.dumps(made.get('predictor', {}).get('sha256'))}, "
-                        f"but --predictor has {json.dumps(sha)}: the dataset was annotated by another predictor")
+        raise DataError(
+            f"{where}: annotation.predictor.sha256 is {json.dumps(made.get('predictor', {}).get('sha256'))}, "
+            f"but --predictor has {json.dumps(sha)}: the dataset was annotated by another predictor"
+        )

@@ -38,8 +38,8 @@ class DDPGConfig:
     clip_obs: float = 200.0
     clip_norm: float = 5.0
     norm_eps: float = 0.01
-    clip_return: bool = True    # clip the target to [-1/(1-gamma), 0]
-    precision: str = "fp32"     # fp32 | bf16 (hidden layers' products; see kaoffline.rl.backprop)
+    clip_return: bool = True  # clip the target to [-1/(1-gamma), 0]
+    precision: str = "fp32"  # fp32 | bf16 (hidden layers' products; see kaoffline.rl.backprop)
 
 
 def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
@@ -85,6 +85,7 @@ class Critic(nn.Module):
 class ComputeWeights(NamedTuple):
     """The four networks' weights in the compute dtype (`kaoffline.rl.backprop.MLPWeights`), in
     the order `ddpg_losses_and_grads` takes them."""
+
     actor: MLPWeights
     critic: MLPWeights
     actor_target: MLPWeights
@@ -111,8 +112,9 @@ class DDPG:
         self.o_norm = Normalizer(cfg.obs_dim, cfg.norm_eps, cfg.clip_obs, cfg.clip_norm)
         self.g_norm = Normalizer(cfg.goal_dim, cfg.norm_eps, cfg.clip_obs, cfg.clip_norm)
         dtype = torch.bfloat16 if cfg.precision == "bf16" else torch.float32
-        self.weights = ComputeWeights(*(MLPWeights(net.net, dtype) for net in (self.actor, self.critic, self.actor_target,
-                                                                              self.critic_target)))
+        self.weights = ComputeWeights(
+            *(MLPWeights(net.net, dtype) for net in (self.actor, self.critic, self.actor_target, self.critic_target))
+        )
 
     def inputs(self, o: np.ndarray, g: np.ndarray) -> torch.Tensor:
         """Normalised (o, g) rows, the actor's and critic's input."""
@@ -135,7 +137,9 @@ class DDPG:
         np.clip(x, -cfg.clip_norm, cfg.clip_norm, out=x)
         return torch.from_numpy(x)
 
-    def update(self, batch: dict[str, np.ndarray], loss_scale: float = 1.0, bc_alpha: float | None = None) -> tuple[float, float]:
+    def update(
+        self, batch: dict[str, np.ndarray], loss_scale: float = 1.0, bc_alpha: float | None = None
+    ) -> tuple[float, float]:
         """One optimisation step on a HER (+CA) minibatch; returns (critic loss, actor loss).
         The losses are `kaoffline.rl.losses.critic_loss` and `actor_loss` (with `bc_alpha`: TD3+BC's).
 
@@ -148,8 +152,19 @@ class DDPG:
         self.weights.actor.refresh()
         self.weights.critic.refresh()
         with flushed_subnormals():
-            losses = ddpg_losses_and_grads(*self.weights, x, x2, u, r, gamma=cfg.gamma, clip_return=cfg.clip_return,
-                                           max_u=cfg.max_u, action_l2=cfg.action_l2, loss_scale=loss_scale, bc_alpha=bc_alpha)
+            losses = ddpg_losses_and_grads(
+                *self.weights,
+                x,
+                x2,
+                u,
+                r,
+                gamma=cfg.gamma,
+                clip_return=cfg.clip_return,
+                max_u=cfg.max_u,
+                action_l2=cfg.action_l2,
+                loss_scale=loss_scale,
+                bc_alpha=bc_alpha,
+            )
             self.critic_opt.step()
             self.actor_opt.step()
         return losses
@@ -160,7 +175,10 @@ class DDPG:
         for net, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
             for p, tp in zip(net.parameters(), target.parameters()):
                 tp.mul_(self.cfg.polyak).add_(p, alpha=1.0 - self.cfg.polyak)
-        for w in (self.weights.actor_target, self.weights.critic_target):   # they change once per cycle: cast once per cycle
+        for w in (
+            self.weights.actor_target,
+            self.weights.critic_target,
+        ):  # they change once per cycle: cast once per cycle
             w.refresh()
 
     @torch.no_grad()
@@ -181,10 +199,16 @@ class DDPG:
         return out
 
     def state_dict(self) -> dict:
-        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-                "actor_target": self.actor_target.state_dict(), "critic_target": self.critic_target.state_dict(),
-                "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
-                "o_norm": self.o_norm.state_dict(), "g_norm": self.g_norm.state_dict()}
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_target": self.actor_target.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "o_norm": self.o_norm.state_dict(),
+            "g_norm": self.g_norm.state_dict(),
+        }
 
     def load_state_dict(self, state: dict) -> None:
         for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):

@@ -21,8 +21,14 @@ def relabel_probability(replay_k: int) -> float:
     return 1.0 - 1.0 / (1.0 + replay_k)
 
 
-def sample_her_transitions(episodes: dict[str, np.ndarray], batch_size: int, rng: np.random.Generator, reward_fn,
-                           strategy: str = "future", relabel_p: float = 0.8) -> dict[str, np.ndarray]:
+def sample_her_transitions(
+    episodes: dict[str, np.ndarray],
+    batch_size: int,
+    rng: np.random.Generator,
+    reward_fn,
+    strategy: str = "future",
+    relabel_p: float = 0.8,
+) -> dict[str, np.ndarray]:
     """A minibatch of (o, g, u, r, o2) with HER goals; also `ep`, `t` (where each came from),
     `relabelled` (bool) and `goal_t` (the index into ag the goal came from, -1 if not relabelled)."""
     n_episodes, horizon = episodes["u"].shape[:2]
@@ -31,7 +37,7 @@ def sample_her_transitions(episodes: dict[str, np.ndarray], batch_size: int, rng
     g = episodes["g"][ep, t].copy()
     relabelled = rng.random(batch_size) < relabel_p if strategy != "none" else np.zeros(batch_size, bool)
     if strategy == "future":
-        goal_t = t + 1 + (rng.random(batch_size) * (horizon - t)).astype(np.int64)   # uniform in t+1 .. T
+        goal_t = t + 1 + (rng.random(batch_size) * (horizon - t)).astype(np.int64)  # uniform in t+1 .. T
     elif strategy in ("final", "none"):
         goal_t = np.full(batch_size, horizon)
     else:
@@ -40,7 +46,15 @@ def sample_her_transitions(episodes: dict[str, np.ndarray], batch_size: int, rng
     g[relabelled] = episodes["ag"][ep[relabelled], goal_t[relabelled]]
     ag2 = episodes["ag"][ep, t + 1]
     return {
-        "o": episodes["o"][ep, t], "o2": episodes["o"][ep, t + 1], "ag": episodes["ag"][ep, t], "ag2": ag2,
-        "g": g, "u": episodes["u"][ep, t], "r": np.asarray(reward_fn(ag2, g), np.float32),
-        "ep": ep, "t": t, "relabelled": relabelled, "goal_t": goal_t,
+        "o": episodes["o"][ep, t],
+        "o2": episodes["o"][ep, t + 1],
+        "ag": episodes["ag"][ep, t],
+        "ag2": ag2,
+        "g": g,
+        "u": episodes["u"][ep, t],
+        "r": np.asarray(reward_fn(ag2, g), np.float32),
+        "ep": ep,
+        "t": t,
+        "relabelled": relabelled,
+        "goal_t": goal_t,
     }

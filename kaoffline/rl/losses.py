@@ -47,8 +47,9 @@ def gcsl_loss(agent, x: torch.Tensor, u: torch.Tensor, weights: torch.Tensor | N
     return torch.mean(sq if weights is None else weights * sq)
 
 
-def wgcsl_weights(q_data: torch.Tensor, v: torch.Tensor, dt: torch.Tensor, gamma: float, beta: float,
-                  clip: float) -> torch.Tensor:
+def wgcsl_weights(
+    q_data: torch.Tensor, v: torch.Tensor, dt: torch.Tensor, gamma: float, beta: float, clip: float
+) -> torch.Tensor:
     """WGCSL's compound weight without its best-advantage filter (Yang et al. 2022, sec. 4):
     gamma^dt (the discounted relabelling weight, dt the steps from s_t to the goal's state) times
     min(exp(beta * A), clip), A(s, a, g) = Q(s, a, g) - V(s, g) with V(s, g) = Q(s, pi(s, g), g)."""

@@ -23,7 +23,9 @@ from kaoffline.credit import CreditConfig, assign, converted_rewards, credit_epi
 from kaoffline.rl.buffer import UNKNOWN_KEY
 
 
-def variant_rewards(episodes: dict[str, np.ndarray], predict_tables, cfg: CreditConfig) -> tuple[np.ndarray, np.ndarray]:
+def variant_rewards(
+    episodes: dict[str, np.ndarray], predict_tables, cfg: CreditConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """(r_orig, r_final) (E, T): the rewards after credit assignment under the two goal variants,
     for episodes in the dataset contract — exactly the `annotation.<v>.reward` of `ka annotate`."""
     credited = credit_episodes(episodes, predict_tables, cfg)
@@ -36,8 +38,9 @@ def lookup_rewards(batch: dict[str, np.ndarray], episodes: dict[str, np.ndarray]
     return np.where(batch["relabelled"], episodes["r_final"][ep, t], episodes["r_orig"][ep, t]).astype(np.float32)
 
 
-def predicted_rewards(batch: dict[str, np.ndarray], episodes: dict[str, np.ndarray], predict_tables, cfg: CreditConfig,
-                      reward_fn) -> np.ndarray:
+def predicted_rewards(
+    batch: dict[str, np.ndarray], episodes: dict[str, np.ndarray], predict_tables, cfg: CreditConfig, reward_fn
+) -> np.ndarray:
     """Rewards of a minibatch whose goals are arbitrary (HER `future`): for every relabelled
     transition, the whole episode's rewards under its goal; where the episode succeeds, the key
     action from the predictor's table and the strategy's reassigned reward at the sampled step.
@@ -53,7 +56,7 @@ def predicted_rewards(batch: dict[str, np.ndarray], episodes: dict[str, np.ndarr
         return r
     ep, goal = batch["ep"][rows], batch["g"][rows]
     horizon = episodes["u"].shape[1]
-    ep_rewards = np.asarray(reward_fn(episodes["ag"][ep, 1:], goal[:, None, :]), np.float32)   # (B, T)
+    ep_rewards = np.asarray(reward_fn(episodes["ag"][ep, 1:], goal[:, None, :]), np.float32)  # (B, T)
     r01 = converted_rewards(ep_rewards, cfg.r_s)
     ok = r01.any(axis=1)
     if not ok.any():
@@ -65,7 +68,7 @@ def predicted_rewards(batch: dict[str, np.ndarray], episodes: dict[str, np.ndarr
     new = np.flatnonzero(keys == UNKNOWN_KEY)
     if len(new):
         _, first, back = np.unique(ep[new] * (horizon + 1) + goal_t[new], return_index=True, return_inverse=True)
-        todo = new[first]   # one row per new (episode, goal index) pair
+        todo = new[first]  # one row per new (episode, goal index) pair
         goals = np.broadcast_to(goal[todo, None, :], (len(todo), horizon, goal.shape[-1]))
         tables = predict_tables(episodes["o"][ep[todo], :horizon], goals, episodes["u"][ep[todo]])
         found = detect_key_actions(tables, r01[todo], cfg.min_nominations)

@@ -29,14 +29,19 @@ class Normalizer:
         self.count += len(x)
         mean = self.sum / self.count
         self.mean = mean.astype(np.float32)
-        self.std = np.sqrt(np.maximum(self.eps ** 2, self.sumsq / self.count - np.square(mean))).astype(np.float32)
+        self.std = np.sqrt(np.maximum(self.eps**2, self.sumsq / self.count - np.square(mean))).astype(np.float32)
 
     def normalize(self, x: np.ndarray) -> np.ndarray:
         return normalise(x, self.mean, self.std, self.clip_obs, self.clip_norm).astype(np.float32)
 
     def state_dict(self) -> dict[str, np.ndarray]:
-        return {"sum": self.sum.copy(), "sumsq": self.sumsq.copy(), "count": np.array([self.count], np.int64),
-                "mean": self.mean.copy(), "std": self.std.copy()}
+        return {
+            "sum": self.sum.copy(),
+            "sumsq": self.sumsq.copy(),
+            "count": np.array([self.count], np.int64),
+            "mean": self.mean.copy(),
+            "std": self.std.copy(),
+        }
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
         self.sum, self.sumsq = state["sum"].astype(np.float64), state["sumsq"].astype(np.float64)

@@ -38,13 +38,16 @@ def read_progress(path: str | Path, missing_ok: bool = False) -> list[dict[str, 
     except FileNotFoundError as e:
         if missing_ok:
             return []
-        raise DataError(f"{path}: no such file ({e.strerror}); expected the progress.csv `ka train policy` "
-                        "writes") from None
+        raise DataError(
+            f"{path}: no such file ({e.strerror}); expected the progress.csv `ka train policy` writes"
+        ) from None
     except (OSError, UnicodeDecodeError, csv.Error) as e:
         raise DataError(f"{path}: not a readable CSV file ({' '.join(str(e).split())[:100]})") from None
-    if not text.endswith("\n"):   # the writer ends every row: a cut file is not read as fewer epochs
-        raise DataError(f"{path}: {'is empty' if not text else 'ends inside a row (truncated?)'}; expected a header "
-                        f"and rows, each ending with a newline")
+    if not text.endswith("\n"):  # the writer ends every row: a cut file is not read as fewer epochs
+        raise DataError(
+            f"{path}: {'is empty' if not text else 'ends inside a row (truncated?)'}; expected a header "
+            f"and rows, each ending with a newline"
+        )
     missing = [c for c in PROGRESS_COLUMNS if c not in header and c not in LATER_COLUMNS]
     if missing:
         raise DataError(f"{path}: no column {missing[0]!r} in its header (expected {', '.join(PROGRESS_COLUMNS)})")

@@ -17,7 +17,15 @@ import torch
 from kaoffline.data.atomic import atomic_dir
 from kaoffline.data.validate import read_json
 from kaoffline.policies.trained import POLICY_CONFIG, POLICY_WEIGHTS
-from kaoffline.rl.checkpoint import STATE_TREE, CheckpointError, load_buffer_chunks, load_state, prune_replay_chunks, save_replay_chunk, save_state
+from kaoffline.rl.checkpoint import (
+    STATE_TREE,
+    CheckpointError,
+    load_buffer_chunks,
+    load_state,
+    prune_replay_chunks,
+    save_replay_chunk,
+    save_state,
+)
 from kaoffline.rl.config import PolicyTrainConfig, TrainError, resume_mismatch
 from kaoffline.rl.progress import plot_curves, write_progress
 
@@ -31,9 +39,11 @@ def last_checkpoint(run: Path) -> Path | None:
     for p in (run / "checkpoints" / "last", run / "checkpoints" / ".last.old"):
         if (p / STATE_TREE).exists():
             return p
-        if (p / "trainer.pt").exists():   # never unpickled: a pickle can run any code it holds
-            raise TrainError(f"{p / 'trainer.pt'}: a checkpoint in the pickle format of kaoffline <= 0.1, which is not "
-                             f"loaded (loading a pickle can run code); start the run again in another --out")
+        if (p / "trainer.pt").exists():  # never unpickled: a pickle can run any code it holds
+            raise TrainError(
+                f"{p / 'trainer.pt'}: a checkpoint in the pickle format of kaoffline <= 0.1, which is not "
+                f"loaded (loading a pickle can run code); start the run again in another --out"
+            )
     return None
 
 
@@ -42,10 +52,28 @@ def write_policy(folder: Path, agent: DDPG, cfg: PolicyTrainConfig, extra: dict)
 
     save_file(agent.policy_tensors(), str(folder / POLICY_WEIGHTS))
     d = agent.cfg
-    (folder / POLICY_CONFIG).write_text(json.dumps({
-        "env_id": cfg.env_id, "zone": cfg.zone, "obs_dim": d.obs_dim, "goal_dim": d.goal_dim, "action_dim": d.action_dim,
-        "hidden": d.hidden, "layers": d.layers, "max_u": d.max_u, "clip_obs": d.clip_obs, "clip_norm": d.clip_norm,
-        "noise_eps": cfg.noise_eps, "random_eps": cfg.random_eps, "train_config": asdict(cfg), **extra}, indent=2) + "\n")
+    (folder / POLICY_CONFIG).write_text(
+        json.dumps(
+            {
+                "env_id": cfg.env_id,
+                "zone": cfg.zone,
+                "obs_dim": d.obs_dim,
+                "goal_dim": d.goal_dim,
+                "action_dim": d.action_dim,
+                "hidden": d.hidden,
+                "layers": d.layers,
+                "max_u": d.max_u,
+                "clip_obs": d.clip_obs,
+                "clip_norm": d.clip_norm,
+                "noise_eps": cfg.noise_eps,
+                "random_eps": cfg.random_eps,
+                "train_config": asdict(cfg),
+                **extra,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
 
 
 def check_resumable(run: Path, cfg: PolicyTrainConfig, threads_auto: bool) -> None:
@@ -57,8 +85,10 @@ def check_resumable(run: Path, cfg: PolicyTrainConfig, threads_auto: bool) -> No
     now = asdict(cfg)
     key = resume_mismatch(saved, now)
     if key:
-        raise TrainError(f"{run / 'config.json'}: this run directory holds a run with {key}={json.dumps(saved.get(key))}, "
-                         f"the command has {key}={json.dumps(now.get(key))}; choose another --out")
+        raise TrainError(
+            f"{run / 'config.json'}: this run directory holds a run with {key}={json.dumps(saved.get(key))}, "
+            f"the command has {key}={json.dumps(now.get(key))}; choose another --out"
+        )
 
 
 def save_checkpoint(trainer: Trainer) -> None:
@@ -67,16 +97,22 @@ def save_checkpoint(trainer: Trainer) -> None:
     if trainer.recorder is not None:
         trainer.record(trainer._recorded)
     extra = {"epoch": trainer.epoch, "test_success_rate": row["test_success_rate"]}
-    if row["test_success_rate"] >= trainer.best:   # the reference's `>=`: a tie goes to the later epoch
+    if row["test_success_rate"] >= trainer.best:  # the reference's `>=`: a tie goes to the later epoch
         trainer.best, trainer.best_epoch = row["test_success_rate"], trainer.epoch
         atomic_dir(trainer.run / "checkpoints" / "best", lambda f: write_policy(f, trainer.agent, trainer.cfg, extra))
     replay = trainer.replay
     oldest = replay.stored - replay.size
     chunks = trainer.run / "checkpoints" / "replay"
-    committed = save_replay_chunk(chunks, replay, trainer.replay_saved, trainer.replay_chunks)   # before `last` commits it
+    committed = save_replay_chunk(
+        chunks, replay, trainer.replay_saved, trainer.replay_chunks
+    )  # before `last` commits it
     state = trainer.state_dict()
-    state["replay"] = {"size": replay.size, "stored": replay.stored, "chunks": committed,
-                       "future_keys": replay.data["future_keys"][replay.rows(oldest, replay.stored)]}
+    state["replay"] = {
+        "size": replay.size,
+        "stored": replay.stored,
+        "chunks": committed,
+        "future_keys": replay.data["future_keys"][replay.rows(oldest, replay.stored)],
+    }
 
     def write_last(folder: Path) -> None:
         save_state(folder, state)
@@ -86,7 +122,11 @@ def save_checkpoint(trainer: Trainer) -> None:
     trainer.replay_saved, trainer.replay_chunks = replay.stored, committed
     prune_replay_chunks(chunks, committed)
     write_progress(trainer.run, trainer.history)
-    plot_curves({"run": trainer.history}, trainer.run / "curves.png", f"{trainer.cfg.env_id} ca={trainer.cfg.ca} her={trainer.cfg.her}")
+    plot_curves(
+        {"run": trainer.history},
+        trainer.run / "curves.png",
+        f"{trainer.cfg.env_id} ca={trainer.cfg.ca} her={trainer.cfg.her}",
+    )
 
 
 def restore_checkpoint(trainer: Trainer, folder: Path) -> None:
@@ -98,8 +138,9 @@ def restore_checkpoint(trainer: Trainer, folder: Path) -> None:
         load_buffer_chunks(trainer.run / "checkpoints" / "replay", trainer.replay, replay, replay["future_keys"])
         trainer.replay_chunks = [[int(a), int(b)] for a, b in replay["chunks"]]
     except CheckpointError:
-        raise   # a replay chunk's own one line, naming its file
+        raise  # a replay chunk's own one line, naming its file
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
-        raise CheckpointError(f"{folder / 'trainer.json'}: not the trainer state this version writes "
-                              f"({type(e).__name__}: {str(e)[:100]})") from None
+        raise CheckpointError(
+            f"{folder / 'trainer.json'}: not the trainer state this version writes ({type(e).__name__}: {str(e)[:100]})"
+        ) from None
     trainer.replay_saved = trainer.replay.stored

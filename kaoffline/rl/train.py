@@ -24,21 +24,22 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kaoffline.credit import CreditConfig, strategy
 from kaoffline.collect.rollout import rollout_episodes
+from kaoffline.credit import CreditConfig, strategy
 from kaoffline.data.atomic import write_json_atomic
 from kaoffline.envs import compute_reward, make_env
 from kaoffline.locks import writer_lock
 from kaoffline.policies.trained import TrainedPolicy
+from kaoffline.rl.buffer import EpisodeBuffer, contract_to_rows
+from kaoffline.rl.config import PolicyTrainConfig, TrainError
 from kaoffline.rl.datasets import load_replay_dataset
 from kaoffline.rl.ddpg import DDPG, DDPGConfig
 from kaoffline.rl.her import relabel_probability, sample_her_transitions
-from kaoffline.rl.objectives import objective
 from kaoffline.rl.minibatch_credit import lookup_rewards, predicted_rewards, variant_rewards
-from kaoffline.rl.config import PolicyTrainConfig, TrainError
-from kaoffline.rl.buffer import EpisodeBuffer, contract_to_rows
+from kaoffline.rl.objectives import objective
 from kaoffline.rl.progress import write_progress
 from kaoffline.rl.rundir import check_resumable, last_checkpoint, restore_checkpoint, save_checkpoint
+
 
 # -- the trainer --------------------------------------------------------------------------------
 class Trainer:
@@ -46,9 +47,9 @@ class Trainer:
 
     def __init__(self, cfg: PolicyTrainConfig):
         cfg.validate()
-        cfg.precision = cfg.resolved_precision()   # config.json records what ran
+        cfg.precision = cfg.resolved_precision()  # config.json records what ran
         self.objective = objective(cfg.objective)
-        self.threads_auto = cfg.learner_threads == 0   # a continued run keeps the count it started with
+        self.threads_auto = cfg.learner_threads == 0  # a continued run keeps the count it started with
         cfg.learner_threads = cfg.resolved_learner_threads()
         self.cfg, self.run = cfg, Path(cfg.out)
         # the rollouts run in other processes (or between the updates): the updates may have the cores
@@ -56,7 +57,7 @@ class Trainer:
         n_envs = cfg.workers * max(cfg.episodes_per_worker, cfg.test_episodes)
         self.procs = procs = cfg.rollout_processes()
         self.envs = [make_env(cfg.env_id, zone=cfg.zone) for _ in range(n_envs if procs == 1 else 1)]
-        for env in self.envs:   # contact ground truth is for recorded datasets; training never reads it
+        for env in self.envs:  # contact ground truth is for recorded datasets; training never reads it
             env.track_contact = bool(cfg.record)
         self.obs_dim = self.envs[0].obs_dim
         self.threshold = self.envs[0].distance_threshold
@@ -65,11 +66,15 @@ class Trainer:
         # one buffer_size buffer per worker, as the reference's one per MPI process: a 4-worker
         # 200-epoch Slide run never overwrites (its size: docs/training.md)
         self.replay = EpisodeBuffer(self.obs_dim, capacity=cfg.buffer_size * cfg.workers)
-        self.replay_saved, self.replay_chunks = 0, []   # episodes already in chunks on disk; the chunks committed
-        self.credits = strategy(cfg.ca).credits   # False for `none`: HER's rewards, no predictor
-        self.acfg = CreditConfig(strategy=cfg.ca, distribution_length=cfg.distribution_length,
-                                 offset_length=cfg.offset_length, min_nominations=cfg.min_nominations,
-                                 threshold=self.threshold)
+        self.replay_saved, self.replay_chunks = 0, []  # episodes already in chunks on disk; the chunks committed
+        self.credits = strategy(cfg.ca).credits  # False for `none`: HER's rewards, no predictor
+        self.acfg = CreditConfig(
+            strategy=cfg.ca,
+            distribution_length=cfg.distribution_length,
+            offset_length=cfg.offset_length,
+            min_nominations=cfg.min_nominations,
+            threshold=self.threshold,
+        )
         self.predictor_sha256 = None
         self.predict_tables = self._load_predictor() if cfg.predictor else None
         self.rng = np.random.default_rng([cfg.seed, 2])
@@ -77,11 +82,13 @@ class Trainer:
         self.epoch, self.env_steps, self.rollouts, self.history, self.best, self.best_epoch = 0, 0, 0, [], -1.0, 0
         self.wall = 0.0
         self.recorder = None
-        self.pool = None   # started last, after everything that can refuse the run: no processes left behind
+        self.pool = None  # started last, after everything that can refuse the run: no processes left behind
         if procs > 1:
             from kaoffline.collect.parallel import RolloutPool
 
-            self.pool = RolloutPool(cfg.env_id, cfg.zone, procs, math.ceil(n_envs / procs), track_contact=bool(cfg.record))
+            self.pool = RolloutPool(
+                cfg.env_id, cfg.zone, procs, math.ceil(n_envs / procs), track_contact=bool(cfg.record)
+            )
 
     def _load_predictor(self):
         from kaoffline.predictor import load_predictor, model_inputs
@@ -90,9 +97,13 @@ class Trainer:
         model = load_predictor(path)
         self.predictor_sha256 = hashlib.sha256((path / "model.safetensors").read_bytes()).hexdigest()
         if model.cfg.obs_dim != self.obs_dim:
-            raise TrainError(f"{path / 'config.json'}: obs_dim is {model.cfg.obs_dim}, {self.cfg.env_id} observations have {self.obs_dim}")
+            raise TrainError(
+                f"{path / 'config.json'}: obs_dim is {model.cfg.obs_dim}, {self.cfg.env_id} observations have {self.obs_dim}"
+            )
         if model.cfg.env_id and model.cfg.env_id != self.cfg.env_id:
-            raise TrainError(f"{path / 'config.json'}: env_id is {model.cfg.env_id!r}, but this run trains on {self.cfg.env_id!r}")
+            raise TrainError(
+                f"{path / 'config.json'}: env_id is {model.cfg.env_id!r}, but this run trains on {self.cfg.env_id!r}"
+            )
         return lambda s, g, a: model.predict_table(model_inputs(s, g, a))
 
     # -- filling the buffer -----------------------------------------------------------------------
@@ -111,20 +122,27 @@ class Trainer:
     def load_datasets(self) -> None:
         cfg, need = self.cfg, None
         if self.credits and cfg.her == "final":
-            need = {"strategy": cfg.ca, "distribution_length": cfg.distribution_length, "offset_length": cfg.offset_length,
-                    "min_nominations": cfg.min_nominations, "predictor_sha256": self.predictor_sha256}
+            need = {
+                "strategy": cfg.ca,
+                "distribution_length": cfg.distribution_length,
+                "offset_length": cfg.offset_length,
+                "min_nominations": cfg.min_nominations,
+                "predictor_sha256": self.predictor_sha256,
+            }
         n_episodes, n_successes = 0, 0
         for path in self.cfg.datasets:
             episodes, rows, _ = load_replay_dataset(path, self.cfg.env_id, self.obs_dim, need_annotation=need)
             n_episodes += len(rows["u"])
             n_successes += int((self.reward_fn(rows["ag"][:, 1:], rows["g"]) == 0).any(axis=1).sum())
-            for start in range(0, len(rows["u"]), 1000):   # normaliser updates in rollout-sized pieces
+            for start in range(0, len(rows["u"]), 1000):  # normaliser updates in rollout-sized pieces
                 part = slice(start, start + 1000)
                 self.store({k: v[part] for k, v in episodes.items()}, {k: v[part] for k, v in rows.items()})
         if cfg.mode == "offline" and self.credits and n_episodes and not n_successes:
             # offline no other episodes come: the strategy has no success under the episodes' own goals to credit
-            raise TrainError(f"--ca {cfg.ca}: none of the {n_episodes} episodes of {', '.join(cfg.datasets)} reaches "
-                             "its goal, so there is no success to credit offline; add a dataset with successes, or use --ca none")
+            raise TrainError(
+                f"--ca {cfg.ca}: none of the {n_episodes} episodes of {', '.join(cfg.datasets)} reaches "
+                "its goal, so there is no success to credit offline; add a dataset with successes, or use --ca none"
+            )
 
     # -- one minibatch --------------------------------------------------------------------------
     def sample(self) -> dict[str, np.ndarray]:
@@ -143,7 +161,10 @@ class Trainer:
     # -- rollouts -------------------------------------------------------------------------------
     def collect_episodes(self, n: int, explore: bool, first_index: int, stream: int) -> list[dict]:
         d = self.agent.cfg
-        tensors, config = self.agent.policy_tensors(), {"clip_obs": d.clip_obs, "clip_norm": d.clip_norm, "max_u": d.max_u}
+        tensors, config = (
+            self.agent.policy_tensors(),
+            {"clip_obs": d.clip_obs, "clip_norm": d.clip_norm, "max_u": d.max_u},
+        )
         noise_std, random_eps = (self.cfg.noise_eps, self.cfg.random_eps) if explore else (0.0, 0.0)
         if self.pool is not None:
             return self.pool.rollout(tensors, config, self.cfg.seed + stream, first_index, n, noise_std, random_eps)
@@ -177,21 +198,32 @@ class Trainer:
             self.agent.update_targets()
             if on_cycle:
                 on_cycle(cycle + 1, np.mean(train_success) if train_success else float("nan"))
-        test = self.collect_episodes(cfg.workers * cfg.test_episodes, explore=False, first_index=self.epoch * cfg.workers * cfg.test_episodes,
-                             stream=1_000_003)
+        test = self.collect_episodes(
+            cfg.workers * cfg.test_episodes,
+            explore=False,
+            first_index=self.epoch * cfg.workers * cfg.test_episodes,
+            stream=1_000_003,
+        )
         self.env_steps += sum(len(e["action"]) for e in test)
         o = np.concatenate([e["observation.state"] for e in test])
         g = np.concatenate([e["observation.desired_goal"] for e in test])
         self.epoch += 1
         self.wall += time.perf_counter() - start
         loss = np.asarray(losses) if losses else np.full((1, 2), np.nan)
-        row = {"epoch": self.epoch, "test_success_rate": float(np.mean([e["next.success"][-1, 0] for e in test])),
-               "train_success_rate": float(np.mean(train_success)) if train_success else float("nan"),
-               "mean_q": float(np.mean(self.agent.q_values(o, g))), "actor_loss": float(loss[:, 1].mean()),
-               "critic_loss": float(loss[:, 0].mean()), "env_steps": self.env_steps, "wall_time_s": round(self.wall, 2),
-               "episodes_stored": self.replay.stored, "credited_share": float(np.mean(credited)) if credited else 0.0,
-               # per epoch, not per run: a resumed run may have other processes (the CPU-hours are their sum)
-               "rollout_procs": self.procs}
+        row = {
+            "epoch": self.epoch,
+            "test_success_rate": float(np.mean([e["next.success"][-1, 0] for e in test])),
+            "train_success_rate": float(np.mean(train_success)) if train_success else float("nan"),
+            "mean_q": float(np.mean(self.agent.q_values(o, g))),
+            "actor_loss": float(loss[:, 1].mean()),
+            "critic_loss": float(loss[:, 0].mean()),
+            "env_steps": self.env_steps,
+            "wall_time_s": round(self.wall, 2),
+            "episodes_stored": self.replay.stored,
+            "credited_share": float(np.mean(credited)) if credited else 0.0,
+            # per epoch, not per run: a resumed run may have other processes (the CPU-hours are their sum)
+            "rollout_procs": self.procs,
+        }
         self.history.append(row)
         self._recorded = recorded
         return row
@@ -200,9 +232,17 @@ class Trainer:
     def state_dict(self) -> dict:
         """The trainer's own state: the agent's, the counters, the best epoch, the sampler's RNG and
         the history (the replay buffer is saved beside it, in chunks, by `kaoffline.rl.rundir`)."""
-        return {"agent": self.agent.state_dict(), "epoch": self.epoch, "env_steps": self.env_steps,
-                "rollouts": self.rollouts, "best": self.best, "best_epoch": self.best_epoch, "wall": self.wall,
-                "rng": self.rng.bit_generator.state, "history": self.history}
+        return {
+            "agent": self.agent.state_dict(),
+            "epoch": self.epoch,
+            "env_steps": self.env_steps,
+            "rollouts": self.rollouts,
+            "best": self.best,
+            "best_epoch": self.best_epoch,
+            "wall": self.wall,
+            "rng": self.rng.bit_generator.state,
+            "history": self.history,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.agent.load_state_dict(state["agent"])
@@ -223,10 +263,16 @@ class Trainer:
         from kaoffline.collect.sinks import open_recording, rollout_provenance
 
         cfg = self.cfg
-        policy = {"spec": "ka train policy", "name": "ddpg-her exploration", "noise_std": cfg.noise_eps,
-                  "random_eps": cfg.random_eps, "run": str(self.run)}
-        self.recorder = open_recording(cfg.record, rollout_provenance(cfg.env_id, cfg.zone, cfg.seed, self.envs[0], policy),
-                                       self.obs_dim)
+        policy = {
+            "spec": "ka train policy",
+            "name": "ddpg-her exploration",
+            "noise_std": cfg.noise_eps,
+            "random_eps": cfg.random_eps,
+            "run": str(self.run),
+        }
+        self.recorder = open_recording(
+            cfg.record, rollout_provenance(cfg.env_id, cfg.zone, cfg.seed, self.envs[0], policy), self.obs_dim
+        )
 
     def record(self, episodes: list[dict]) -> None:
         # a run interrupted after recording an epoch but before its checkpoint redoes that epoch:
@@ -248,7 +294,7 @@ def train_policy(cfg: PolicyTrainConfig, on_epoch=None, on_cycle=None) -> dict:
 def _train(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle) -> dict:
     run = trainer.run
     new_run = last_checkpoint(run) is None
-    if new_run:   # a new run: its datasets are inputs, checked (in memory) before the lock and the run directory
+    if new_run:  # a new run: its datasets are inputs, checked (in memory) before the lock and the run directory
         _check_new_run_dir(run)
         trainer.load_datasets()
     # the run directory (and --record) locked before it is read for continuing (kaoffline.locks)
@@ -276,21 +322,27 @@ def record_cpu(run: Path, from_epoch: int, kernels: str) -> None:
 
 
 def _check_new_run_dir(run: Path) -> None:
-    if run.exists() and any(p.name not in ("checkpoints",) for p in run.iterdir()) and not (run / "config.json").exists():
+    if (
+        run.exists()
+        and any(p.name not in ("checkpoints",) for p in run.iterdir())
+        and not (run / "config.json").exists()
+    ):
         raise TrainError(f"{run}: exists and is not a `ka train policy` run directory; choose another --out")
 
 
 def _train_locked(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle, datasets_loaded: bool) -> dict:
     run = trainer.run
-    last = last_checkpoint(run)   # again: the look before the lock may be stale
+    last = last_checkpoint(run)  # again: the look before the lock may be stale
     if last is not None:
         if datasets_loaded:
-            raise TrainError(f"{run}: another trainer started this run while this command loaded its datasets; "
-                             "run the command again to continue it")
+            raise TrainError(
+                f"{run}: another trainer started this run while this command loaded its datasets; "
+                "run the command again to continue it"
+            )
         check_resumable(run, cfg, trainer.threads_auto)
         trainer.restore(last)
         resumed = trainer.epoch
-        write_progress(run, trainer.history)   # a kill between `last` and progress.csv left it an epoch short
+        write_progress(run, trainer.history)  # a kill between `last` and progress.csv left it an epoch short
     else:
         _check_new_run_dir(run)
         if not datasets_loaded:
@@ -299,7 +351,7 @@ def _train_locked(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle, 
     if cfg.mode == "offline" and trainer.replay.size == 0:
         raise TrainError("--mode offline: the datasets hold no episodes")
     if cfg.record:
-        trainer.open_recorder()   # may refuse (a dataset of another run): before a new run directory
+        trainer.open_recorder()  # may refuse (a dataset of another run): before a new run directory
     if last is None:
         run.mkdir(parents=True, exist_ok=True)
         # no checkpoint to continue: whatever an attempt killed before its first one left is not this run's
@@ -312,5 +364,11 @@ def _train_locked(trainer: Trainer, cfg: PolicyTrainConfig, on_epoch, on_cycle, 
         if on_epoch:
             on_epoch(row)
     best = max((h["test_success_rate"] for h in trainer.history), default=None)
-    return {"out": str(run), "epochs": trainer.epoch, "resumed_from_epoch": resumed, "history": trainer.history,
-            "best_test_success_rate": best, "replay_episodes": trainer.replay.size}
+    return {
+        "out": str(run),
+        "epochs": trainer.epoch,
+        "resumed_from_epoch": resumed,
+        "history": trainer.history,
+        "best_test_success_rate": best,
+        "replay_episodes": trainer.replay.size,
+    }

@@ -36,13 +36,28 @@ def configs():
 
     # (subcommand, config class, the required options, the config those give, options that are no field)
     return [
-        (("collect",), CollectConfig, ["--env", "FetchPush-v4", "--out", "o", "--episodes", "3"],
-         dict(env_id="FetchPush-v4", out="o", episodes=3), {"no_progress"}),
+        (
+            ("collect",),
+            CollectConfig,
+            ["--env", "FetchPush-v4", "--out", "o", "--episodes", "3"],
+            dict(env_id="FetchPush-v4", out="o", episodes=3),
+            {"no_progress"},
+        ),
         (("train", "predictor"), TrainConfig, ["--dataset", "d", "--out", "o"], {}, {"dataset", "out", "no_progress"}),
-        (("train", "policy"), PolicyTrainConfig, ["--env", "FetchPush-v4", "--out", "o"],
-         dict(env_id="FetchPush-v4", out="o"), {"no_progress"}),
-        (("annotate",), (CreditConfig, DecisiveConfig), ["--dataset", "d", "--predictor", "p", "--strategy", "ca2", "--out", "o"],
-         (dict(strategy="ca2"), {}), {"dataset", "predictor", "out", "no_progress"}),
+        (
+            ("train", "policy"),
+            PolicyTrainConfig,
+            ["--env", "FetchPush-v4", "--out", "o"],
+            dict(env_id="FetchPush-v4", out="o"),
+            {"no_progress"},
+        ),
+        (
+            ("annotate",),
+            (CreditConfig, DecisiveConfig),
+            ["--dataset", "d", "--predictor", "p", "--strategy", "ca2", "--out", "o"],
+            (dict(strategy="ca2"), {}),
+            {"dataset", "predictor", "out", "no_progress"},
+        ),
     ]
 
 
@@ -50,16 +65,23 @@ def configs():
 DEST_FIELD = {"dataset": "datasets", "no_hindsight": "hindsight"}
 
 
-@pytest.mark.parametrize("path, cls, required, given, run_options", configs(), ids=lambda v: " ".join(v) if isinstance(v, tuple) and all(isinstance(x, str) for x in v) else None)
+@pytest.mark.parametrize(
+    "path, cls, required, given, run_options",
+    configs(),
+    ids=lambda v: " ".join(v) if isinstance(v, tuple) and all(isinstance(x, str) for x in v) else None,
+)
 def test_every_option_is_a_field_with_the_fields_default(path, cls, required, given, run_options):
     p = subparser(*path)
     args = p.parse_args(required)
-    classes, givens = (cls, given) if isinstance(cls, tuple) else ((cls,), (given,))   # a command may read several
+    classes, givens = (cls, given) if isinstance(cls, tuple) else ((cls,), (given,))  # a command may read several
     for c, g in zip(classes, givens):
-        assert config_from_args(c, args) == c(**g)          # every default the dataclass's
+        assert config_from_args(c, args) == c(**g)  # every default the dataclass's
     every = [f for c in classes for f in dataclasses.fields(c)]
-    defaults = {f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
-                for f in every if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING}
+    defaults = {
+        f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        for f in every
+        if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+    }
     names = " + ".join(c.__name__ for c in classes)
     for action in p._actions:
         if isinstance(action, argparse._HelpAction) or action.dest in run_options:
@@ -70,7 +92,7 @@ def test_every_option_is_a_field_with_the_fields_default(path, cls, required, gi
             continue
         value = getattr(args, action.dest)
         expected = defaults[name]
-        if action.dest == "no_hindsight":   # `--no-hindsight` sets hindsight False
+        if action.dest == "no_hindsight":  # `--no-hindsight` sets hindsight False
             value = not value
         assert value == expected, f"{action.option_strings}: {value!r}, {names}.{name} = {expected!r}"
 
@@ -78,22 +100,63 @@ def test_every_option_is_a_field_with_the_fields_default(path, cls, required, gi
 # the flags (and dests) of each command before they came from the dataclasses: scripts/, tests/,
 # the docs and experiments call them
 FLAGS = {
-    ("collect",): {"--env": "env_id", "--zone": "zone", "--policy": "policy", "--episodes": "episodes", "--seed": "seed",
-                   "--out": "out", "--format": "format", "--workers": "workers", "--noise-std": "noise_std",
-                   "--random-eps": "random_eps", "--flush-every": "flush_every", "--no-progress": "no_progress"},
-    ("train", "predictor"): {"--dataset": "dataset", "--out": "out", "--horizon": "horizon", "--epochs": "epochs",
-                             "--batch-size": "batch_size", "--lr": "lr", "--seed": "seed", "--no-hindsight": "no_hindsight",
-                             "--no-progress": "no_progress"},
-    ("train", "policy"): {"--env": "env_id", "--zone": "zone", "--out": "out", "--dataset": "dataset",
-                          "--predictor": "predictor", "--ca": "ca", "--her": "her", "--epochs": "epochs",
-                          "--workers": "workers", "--mode": "mode", "--record": "record", "--seed": "seed",
-                          "--cycles": "cycles", "--batch-size": "batch_size", "--precision": "precision",
-                          "--rollout-procs": "rollout_procs", "--learner-threads": "learner_threads",
-                          "--distribution-length": "distribution_length", "--offset-length": "offset_length",
-                          "--min-nominations": "min_nominations", "--no-progress": "no_progress"},
-    ("annotate",): {"--dataset": "dataset", "--predictor": "predictor", "--strategy": "strategy",
-                    "--distribution-length": "distribution_length", "--offset-length": "offset_length",
-                    "--min-nominations": "min_nominations", "--out": "out"},
+    ("collect",): {
+        "--env": "env_id",
+        "--zone": "zone",
+        "--policy": "policy",
+        "--episodes": "episodes",
+        "--seed": "seed",
+        "--out": "out",
+        "--format": "format",
+        "--workers": "workers",
+        "--noise-std": "noise_std",
+        "--random-eps": "random_eps",
+        "--flush-every": "flush_every",
+        "--no-progress": "no_progress",
+    },
+    ("train", "predictor"): {
+        "--dataset": "dataset",
+        "--out": "out",
+        "--horizon": "horizon",
+        "--epochs": "epochs",
+        "--batch-size": "batch_size",
+        "--lr": "lr",
+        "--seed": "seed",
+        "--no-hindsight": "no_hindsight",
+        "--no-progress": "no_progress",
+    },
+    ("train", "policy"): {
+        "--env": "env_id",
+        "--zone": "zone",
+        "--out": "out",
+        "--dataset": "dataset",
+        "--predictor": "predictor",
+        "--ca": "ca",
+        "--her": "her",
+        "--epochs": "epochs",
+        "--workers": "workers",
+        "--mode": "mode",
+        "--record": "record",
+        "--seed": "seed",
+        "--cycles": "cycles",
+        "--batch-size": "batch_size",
+        "--precision": "precision",
+        "--rollout-procs": "rollout_procs",
+        "--learner-threads": "learner_threads",
+        "--distribution-length": "distribution_length",
+        "--offset-length": "offset_length",
+        "--min-nominations": "min_nominations",
+        "--no-progress": "no_progress",
+    },
+    ("annotate",): {
+        "--dataset": "dataset",
+        "--predictor": "predictor",
+        "--strategy": "strategy",
+        "--distribution-length": "distribution_length",
+        "--offset-length": "offset_length",
+        "--min-nominations": "min_nominations",
+        "--out": "out",
+    },
 }
 
 
@@ -108,13 +171,38 @@ def test_values_map_to_the_config():
     from kaoffline.predictor.train import TrainConfig
     from kaoffline.rl.config import PolicyTrainConfig
 
-    args = subparser("train", "policy").parse_args(["--env", "FetchSlide-v4", "--out", "o", "--dataset", "a", "--dataset", "b",
-                                                    "--offset-length", "7", "--ca", "zone", "--noise-eps", "0.1"])
+    args = subparser("train", "policy").parse_args(
+        [
+            "--env",
+            "FetchSlide-v4",
+            "--out",
+            "o",
+            "--dataset",
+            "a",
+            "--dataset",
+            "b",
+            "--offset-length",
+            "7",
+            "--ca",
+            "zone",
+            "--noise-eps",
+            "0.1",
+        ]
+    )
     cfg = config_from_args(PolicyTrainConfig, args)
     assert cfg.datasets == ["a", "b"] and cfg.offset_length == 7 and cfg.ca == "zone" and cfg.noise_eps == 0.1
-    assert config_from_args(PolicyTrainConfig, subparser("train", "policy").parse_args(
-        ["--env", "FetchSlide-v4", "--out", "o", "--offset-length", "auto"])).offset_length is None
-    tcfg = config_from_args(TrainConfig, subparser("train", "predictor").parse_args(["--dataset", "d", "--out", "o", "--no-hindsight"]))
+    assert (
+        config_from_args(
+            PolicyTrainConfig,
+            subparser("train", "policy").parse_args(
+                ["--env", "FetchSlide-v4", "--out", "o", "--offset-length", "auto"]
+            ),
+        ).offset_length
+        is None
+    )
+    tcfg = config_from_args(
+        TrainConfig, subparser("train", "predictor").parse_args(["--dataset", "d", "--out", "o", "--no-hindsight"])
+    )
     assert tcfg.hindsight is False
 
 
@@ -122,7 +210,9 @@ def _has_default(action) -> bool:
     return not (action.required or action.nargs == 0 or action.default in (None, argparse.SUPPRESS, [], ""))
 
 
-@pytest.mark.parametrize("path, parser", list(all_subcommands()), ids=lambda v: " ".join(v) if isinstance(v, tuple) else "")
+@pytest.mark.parametrize(
+    "path, parser", list(all_subcommands()), ids=lambda v: " ".join(v) if isinstance(v, tuple) else ""
+)
 def test_help_shows_every_default(path, parser):
     text = parser.format_help()
     for action in parser._actions:
@@ -138,7 +228,13 @@ def test_help_shows_every_default(path, parser):
 
 def test_defaults_are_shown_by_value():
     text = " ".join(subparser("train", "policy").format_help().split())
-    for shown in ("--epochs EPOCHS epochs to train", "(default: 50)", "(default: auto)", "(default: 1000000)", "(default: none)"):
+    for shown in (
+        "--epochs EPOCHS epochs to train",
+        "(default: 50)",
+        "(default: auto)",
+        "(default: 1000000)",
+        "(default: none)",
+    ):
         assert shown in text, shown
 
 
@@ -169,23 +265,58 @@ def test_the_helper_on_a_dataclass_of_every_kind():
     p = argparse.ArgumentParser(formatter_class=HelpFormatter)
     assert add_dataclass_arguments(p, Toy) == ["name", "count", "rate", "tags", "limit", "path", "fast", "safe", "mode"]
     assert {s for a in p._actions for s in a.option_strings} == {
-        "-h", "--help", "--name", "--count", "--rate", "--tags", "--limit", "--path", "--fast", "--no-safe", "--mode"}
+        "-h",
+        "--help",
+        "--name",
+        "--count",
+        "--rate",
+        "--tags",
+        "--limit",
+        "--path",
+        "--fast",
+        "--no-safe",
+        "--mode",
+    }
     assert config_from_args(Toy, p.parse_args(["--name", "x"])) == Toy(name="x")
-    argv = ["--name", "x", "--tags", "a", "--tags", "b", "--limit", "4", "--fast", "--no-safe", "--mode", "b", "--rate", "0.25"]
-    assert config_from_args(Toy, p.parse_args(argv)) == Toy(name="x", tags=["a", "b"], limit=4, fast=True, safe=False,
-                                                            mode="b", rate=0.25)
+    argv = [
+        "--name",
+        "x",
+        "--tags",
+        "a",
+        "--tags",
+        "b",
+        "--limit",
+        "4",
+        "--fast",
+        "--no-safe",
+        "--mode",
+        "b",
+        "--rate",
+        "0.25",
+    ]
+    assert config_from_args(Toy, p.parse_args(argv)) == Toy(
+        name="x", tags=["a", "b"], limit=4, fast=True, safe=False, mode="b", rate=0.25
+    )
     assert config_from_args(Toy, p.parse_args(["--name", "x"]), hidden=7).hidden == 7
     text = " ".join(p.format_help().split())
-    for shown in ("a count (default: 3)", "a rate (default: 0.5)", "a limit or none (default: auto)", "a mode (default: a)",
-                  "--mode {a,b}", "go fast --no-safe turn safety off --mode"):
+    for shown in (
+        "a count (default: 3)",
+        "a rate (default: 0.5)",
+        "a limit or none (default: auto)",
+        "a mode (default: a)",
+        "--mode {a,b}",
+        "go fast --no-safe turn safety off --mode",
+    ):
         assert shown in text, shown
-    assert "required: no default --count" in text and "a path --fast" in text   # no default to show
+    assert "required: no default --count" in text and "a path --fast" in text  # no default to show
     check_fields(Toy(name="x"))
-    for kw, message in [({"count": 0}, "--count 0: expected a positive whole number"),
-                        ({"count": 1.5}, "--count 1.5: expected a positive whole number"),
-                        ({"rate": 2.0}, "--rate 2.0: expected a number from 0 to 1"),
-                        ({"limit": 0}, "--limit 0: expected auto or a positive whole number"),
-                        ({"mode": "c"}, "--mode c: expected one of a, b")]:
+    for kw, message in [
+        ({"count": 0}, "--count 0: expected a positive whole number"),
+        ({"count": 1.5}, "--count 1.5: expected a positive whole number"),
+        ({"rate": 2.0}, "--rate 2.0: expected a number from 0 to 1"),
+        ({"limit": 0}, "--limit 0: expected auto or a positive whole number"),
+        ({"mode": "c"}, "--mode c: expected one of a, b"),
+    ]:
         with pytest.raises(SettingsError) as e:
             check_fields(Toy(name="x", **kw))
         assert str(e.value) == message

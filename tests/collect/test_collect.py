@@ -7,14 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import ka, load_lerobot, tree_bytes
+
 from kaoffline.collect import CollectConfig, collect
 from kaoffline.data import frames_to_episodes, read_frames, read_provenance
 from kaoffline.envs import compute_reward
 
-
-FLUSH_WAIT_S = 300   # generous: the first flush of a loaded machine's child can take minutes
+FLUSH_WAIT_S = 300  # generous: the first flush of a loaded machine's child can take minutes
 
 
 def wait_for_flush(proc: subprocess.Popen, out: Path, n_files: int, timeout: float = FLUSH_WAIT_S) -> None:
@@ -23,7 +22,9 @@ def wait_for_flush(proc: subprocess.Popen, out: Path, n_files: int, timeout: flo
     deadline = time.monotonic() + timeout
     while len(list((out / "data").glob("*/*.parquet"))) < n_files:
         if proc.poll() is not None:
-            pytest.fail(f"collect exited (code {proc.returncode}) before writing {n_files} parquet file(s) under {out / 'data'}")
+            pytest.fail(
+                f"collect exited (code {proc.returncode}) before writing {n_files} parquet file(s) under {out / 'data'}"
+            )
         if time.monotonic() > deadline:
             proc.kill()
             proc.wait()
@@ -34,8 +35,19 @@ def wait_for_flush(proc: subprocess.Popen, out: Path, n_files: int, timeout: flo
 @pytest.fixture(scope="module")
 def push_dataset(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("collect") / "push"
-    collect(CollectConfig(env_id="FetchPush-v4", out=str(out), episodes=12, policy="scripted", seed=3,
-                          noise_std=0.1, flush_every=5, format="both"), progress=False)
+    collect(
+        CollectConfig(
+            env_id="FetchPush-v4",
+            out=str(out),
+            episodes=12,
+            policy="scripted",
+            seed=3,
+            noise_std=0.1,
+            flush_every=5,
+            format="both",
+        ),
+        progress=False,
+    )
     return out
 
 
@@ -49,12 +61,16 @@ def test_loads_with_plain_lerobot_dataset(push_dataset):
     assert read_provenance(push_dataset)["env_id"] == "FetchPush-v4"
     # what LeRobot reads equals what our reader reads
     frames = read_frames(push_dataset)
-    np.testing.assert_array_equal(ds.hf_dataset.with_format("numpy")[:]["next.observation.state"], frames["next.observation.state"])
+    np.testing.assert_array_equal(
+        ds.hf_dataset.with_format("numpy")[:]["next.observation.state"], frames["next.observation.state"]
+    )
 
 
 def test_rewards_and_transitions_are_consistent(push_dataset):
     f = read_frames(push_dataset)
-    np.testing.assert_array_equal(f["next.reward"][:, 0], compute_reward(f["next.observation.achieved_goal"], f["observation.desired_goal"]))
+    np.testing.assert_array_equal(
+        f["next.reward"][:, 0], compute_reward(f["next.observation.achieved_goal"], f["observation.desired_goal"])
+    )
     for ep in frames_to_episodes(f, f.keys()):
         np.testing.assert_array_equal(ep["next.observation.state"][:-1], ep["observation.state"][1:])
         np.testing.assert_array_equal(ep["next.observation.achieved_goal"][:-1], ep["observation.achieved_goal"][1:])
@@ -104,11 +120,27 @@ def test_mcap_only_recording_resumes_to_the_requested_count(tmp_path):
 
 def test_kill_9_then_resume_gives_exactly_n_whole_episodes(tmp_path):
     out = tmp_path / "killed"
-    args = ["collect", "--env", "FetchPush-v4", "--episodes", "60", "--seed", "2", "--out", out,
-            "--flush-every", "4", "--no-progress"]
+    args = [
+        "collect",
+        "--env",
+        "FetchPush-v4",
+        "--episodes",
+        "60",
+        "--seed",
+        "2",
+        "--out",
+        out,
+        "--flush-every",
+        "4",
+        "--no-progress",
+    ]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "kaoffline.cli.main", *map(str, args)], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kaoffline.cli.main", *map(str, args)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     wait_for_flush(proc, out, 2)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
@@ -126,13 +158,29 @@ def test_kill_9_then_resume_gives_exactly_n_whole_episodes(tmp_path):
 def test_ctrl_c_keeps_every_completed_episode_then_resume(tmp_path):
     out = tmp_path / "interrupted"
     # enough episodes that the child cannot finish before the signal on a loaded machine (80 once did)
-    args = ["collect", "--env", "FetchPush-v4", "--episodes", "200", "--seed", "4", "--out", out,
-            "--flush-every", "7", "--no-progress"]
+    args = [
+        "collect",
+        "--env",
+        "FetchPush-v4",
+        "--episodes",
+        "200",
+        "--seed",
+        "4",
+        "--out",
+        out,
+        "--flush-every",
+        "7",
+        "--no-progress",
+    ]
     # the child starts with Ctrl-C's default action whatever this process inherited or set (an
     # ignored SIGINT is inherited across exec, and Python then installs no KeyboardInterrupt)
-    proc = subprocess.Popen([sys.executable, "-m", "kaoffline.cli.main", *map(str, args)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kaoffline.cli.main", *map(str, args)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     wait_for_flush(proc, out, 1)
     time.sleep(0.3)
     proc.send_signal(signal.SIGINT)

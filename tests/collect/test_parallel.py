@@ -19,8 +19,17 @@ def test_rollouts_in_processes_are_the_same_training_run(tmp_path):
     weights as with every env stepped in this process."""
     runs = []
     for procs in (1, 2):
-        cfg = PolicyTrainConfig(env_id="FetchPush-v4", out=str(tmp_path / f"p{procs}"), epochs=1, cycles=2, batches=2,
-                                test_episodes=2, workers=2, seed=5, rollout_procs=procs)
+        cfg = PolicyTrainConfig(
+            env_id="FetchPush-v4",
+            out=str(tmp_path / f"p{procs}"),
+            epochs=1,
+            cycles=2,
+            batches=2,
+            test_episodes=2,
+            workers=2,
+            seed=5,
+            rollout_procs=procs,
+        )
         t = Trainer(cfg)
         try:
             assert (t.pool is None) == (procs == 1)
@@ -33,7 +42,9 @@ def test_rollouts_in_processes_are_the_same_training_run(tmp_path):
         np.testing.assert_array_equal(a.replay.episodes()[k], b.replay.episodes()[k])
     for p, q in zip(a.agent.actor.parameters(), b.agent.actor.parameters()):
         assert (p == q).all()
-    assert {k: row_a[k] for k in ("test_success_rate", "mean_q", "env_steps")} == {k: row_b[k] for k in ("test_success_rate", "mean_q", "env_steps")}
+    assert {k: row_a[k] for k in ("test_success_rate", "mean_q", "env_steps")} == {
+        k: row_b[k] for k in ("test_success_rate", "mean_q", "env_steps")
+    }
 
 
 def test_rollouts_are_the_same_with_onednn_and_mkl_on_their_avx2_code(tmp_path):
@@ -45,7 +56,12 @@ def test_rollouts_are_the_same_with_onednn_and_mkl_on_their_avx2_code(tmp_path):
 
     env = {**os.environ, "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"}
     test = f"{__file__}::test_rollouts_in_processes_are_the_same_training_run"
-    done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", test, "--basetemp",
-                           str(tmp_path / "t")], env=env, capture_output=True, text=True, timeout=600)
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", test, "--basetemp", str(tmp_path / "t")],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "1 passed" in done.stdout

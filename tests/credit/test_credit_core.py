@@ -26,10 +26,26 @@ REWARDS = np.array([-1, -1, -1, -1, 0, 0, 0], dtype=np.float32)  # Fig. 3: succe
 
 def paper_table() -> np.ndarray:
     """A 7 x 5 predicted-reward table holding the values of Fig. 5 that the text quotes."""
-    p = {(0, 4): 0.68, (1, 4): 0.75, (2, 4): 0.95, (3, 4): 0.89, (4, 4): 0.96,
-         (1, 1): -0.36, (1, 2): 0.15, (1, 3): 0.53, (1, 5): 0.81,
-         (2, 5): 0.98, (3, 5): 0.92, (4, 5): 0.97, (5, 5): 0.99,
-         (2, 6): 0.90, (3, 6): 0.85, (4, 6): 0.97, (5, 6): 0.98, (6, 6): 0.99}
+    p = {
+        (0, 4): 0.68,
+        (1, 4): 0.75,
+        (2, 4): 0.95,
+        (3, 4): 0.89,
+        (4, 4): 0.96,
+        (1, 1): -0.36,
+        (1, 2): 0.15,
+        (1, 3): 0.53,
+        (1, 5): 0.81,
+        (2, 5): 0.98,
+        (3, 5): 0.92,
+        (4, 5): 0.97,
+        (5, 5): 0.99,
+        (2, 6): 0.90,
+        (3, 6): 0.85,
+        (4, 6): 0.97,
+        (5, 6): 0.98,
+        (6, 6): 0.99,
+    }
     table = np.full((7, 5), 0.1)
     for (t, i), v in p.items():
         table[t, i - t] = v
@@ -76,8 +92,8 @@ def test_key_action_ties_go_to_the_later_timestep():
     cands = key_action_candidates(table, r01)
     assert cands == {4: 3, 5: 3}
     table2 = np.zeros((6, 6))
-    table2[1, 3] = 1.0   # i = 4 nominates t = 1
-    table2[3, 2] = 1.0   # i = 5 nominates t = 3
+    table2[1, 3] = 1.0  # i = 4 nominates t = 1
+    table2[3, 2] = 1.0  # i = 5 nominates t = 3
     # by hand (eq. 1, dP[t, j] = table2[t, j] - table2[t-1, j+1]):
     #  i = 4: dP_{t, r4} for t = 0..4 = 0, table2[1,3] - table2[0,4] = 1, table2[2,2] - table2[1,3] = -1, 0, 0 -> t = 1
     #  i = 5: dP_{t, r5} for t = 0..5 = 0, 0, 0, table2[3,2] - table2[2,3] = 1, table2[4,1] - table2[3,2] = -1, 0 -> t = 3
@@ -105,7 +121,7 @@ def test_ca2_when_the_key_action_is_itself_a_success_step():
     assert assign_ca2(r, 1).tolist() == r.tolist()
     assert ca2_steps(r, 1).tolist() == [1]
     assert assign_ca2(r, 3).tolist() == [-1, 0, 0, 0, 0]
-    assert ca2_steps(r, 3).tolist() == [3]           # k = 3, f = 4: the actions 3 .. 3
+    assert ca2_steps(r, 3).tolist() == [3]  # k = 3, f = 4: the actions 3 .. 3
     # the batched form marks the key action alone as credited and changes nothing at k = 1
     out, credited = assign_ca2_batch(r[None].repeat(2, 0), np.array([1, 3]))
     assert out.tolist() == [[-1, 0, 0, -1, 0], [-1, 0, 0, 0, 0]]
@@ -120,12 +136,21 @@ def test_ca2_offset_length_caps_the_credited_actions():
     assert assign_ca2(r, 1).tolist() == [-1, 0, 0, 0, 0, 0]
     assert ca2_steps(r, 1, offset_length=2).tolist() == [1, 2]
     assert ca2_steps(r, 1, offset_length=1).tolist() == [1]
-    assert ca2_steps(r, 1).tolist() == ca2_steps(r, 1, offset_length=4).tolist() == ca2_steps(r, 1, offset_length=9).tolist() == [1, 2, 3, 4]
+    assert (
+        ca2_steps(r, 1).tolist()
+        == ca2_steps(r, 1, offset_length=4).tolist()
+        == ca2_steps(r, 1, offset_length=9).tolist()
+        == [1, 2, 3, 4]
+    )
     rows = r[None].repeat(5, 0)
     keys = np.array([1, 1, 1, 1, 1])
-    hand = {2: ([-1, 0, 0, -1, -1, 0], [0, 1, 1, 0, 0, 0]), 1: ([-1, 0, -1, -1, -1, 0], [0, 1, 0, 0, 0, 0]),
-            4: ([-1, 0, 0, 0, 0, 0], [0, 1, 1, 1, 1, 0]), 9: ([-1, 0, 0, 0, 0, 0], [0, 1, 1, 1, 1, 0]),
-            None: ([-1, 0, 0, 0, 0, 0], [0, 1, 1, 1, 1, 0])}
+    hand = {
+        2: ([-1, 0, 0, -1, -1, 0], [0, 1, 1, 0, 0, 0]),
+        1: ([-1, 0, -1, -1, -1, 0], [0, 1, 0, 0, 0, 0]),
+        4: ([-1, 0, 0, 0, 0, 0], [0, 1, 1, 1, 1, 0]),
+        9: ([-1, 0, 0, 0, 0, 0], [0, 1, 1, 1, 1, 0]),
+        None: ([-1, 0, 0, 0, 0, 0], [0, 1, 1, 1, 1, 0]),
+    }
     for o, (rewards, mask) in hand.items():
         out, credited = assign_ca2_batch(rows, keys, offset_length=o)
         assert out.dtype == np.float32 and credited.dtype == bool
@@ -136,9 +161,9 @@ def test_ca2_offset_length_caps_the_credited_actions():
 def test_horizon_shorter_than_the_episode():
     # dyadic values: every differential is exact, so the candidate is unique
     table = np.full((10, 3), 0.25)
-    table[7, 1] = 0.75   # P_{7, r8}
-    table[8, 0] = 0.5    # P_{8, r8}
-    table[5, 1] = 1.0    # P_{5, r6}: the largest jump of the table, but input 5 cannot predict reward 8 (p = 3)
+    table[7, 1] = 0.75  # P_{7, r8}
+    table[8, 0] = 0.5  # P_{8, r8}
+    table[5, 1] = 1.0  # P_{5, r6}: the largest jump of the table, but input 5 cannot predict reward 8 (p = 3)
     d = differential_table(table)
     assert (d[0] == 0).all() and (d[:, -1] == 0).all()
     assert d[5, 1] == table[5, 1] - table[4, 2] == 0.75
@@ -149,7 +174,7 @@ def test_horizon_shorter_than_the_episode():
     assert [d[t, 8 - t] for t in (6, 7, 8)] == [0.0, 0.5, -0.25]
     assert key_action_candidates(table, r01) == {8: 7}
     assert detect_key_action(table, r01, min_nominations=1) == 7
-    assert detect_key_action(table, r01) is None   # one nomination, below the paper's 2
+    assert detect_key_action(table, r01) is None  # one nomination, below the paper's 2
 
 
 def test_zone_strategy_uses_ca1_near_and_ca2_far():

@@ -9,17 +9,20 @@ from kaoffline.credit.strategies import CreditError
 F, T = False, True
 
 
-@pytest.mark.parametrize("seq, want", [
-    ([T, T, T, T], Decisive(0, True, 0)),           # success from the first step
-    ([F, F, F, F], Decisive(None, True, None)),     # no continuation succeeds (nor the episode)
-    ([F, F, T, T], Decisive(2, True, 2)),
-    ([F, F, F, T], Decisive(3, True, 3)),           # only the episode itself: decisive at the last step
-    ([T], Decisive(0, True, 0)),
-    ([F, T, F, T, T], Decisive(1, False, 3)),       # undone at t=2, achieved again at t=3
-    ([T, F, F, T], Decisive(0, False, 3)),
-    ([F, T, T, F], Decisive(1, False, None)),       # succeeds, then the last step fails
-    ([T, F], Decisive(0, False, None)),
-])
+@pytest.mark.parametrize(
+    "seq, want",
+    [
+        ([T, T, T, T], Decisive(0, True, 0)),  # success from the first step
+        ([F, F, F, F], Decisive(None, True, None)),  # no continuation succeeds (nor the episode)
+        ([F, F, T, T], Decisive(2, True, 2)),
+        ([F, F, F, T], Decisive(3, True, 3)),  # only the episode itself: decisive at the last step
+        ([T], Decisive(0, True, 0)),
+        ([F, T, F, T, T], Decisive(1, False, 3)),  # undone at t=2, achieved again at t=3
+        ([T, F, F, T], Decisive(0, False, 3)),
+        ([F, T, T, F], Decisive(1, False, None)),  # succeeds, then the last step fails
+        ([T, F], Decisive(0, False, None)),
+    ],
+)
 def test_decisive_step_of_hand_worked_sequences(seq, want):
     assert decisive_step(np.array(seq)) == want
     assert decisive_step([int(x) for x in seq]) == want  # 0/1 integers read as bool
@@ -47,12 +50,15 @@ def test_every_short_sequence_against_the_definitions():
         assert b == (min(t for t in range(6) if s[t:].all()) if s[-1] else -1)
 
 
-@pytest.mark.parametrize("bad, match", [
-    (np.zeros((2, 3), bool), r"shape \(2, 3\), expected \(T,\)"),
-    (np.zeros(0, bool), r"shape \(0,\), expected \(T,\) with T >= 1"),
-    (np.array([0, 2, 1]), r"int64 values \[0, 1, 2\], expected bool"),
-    (np.array([0.0, 1.0]), r"float64 values"),
-])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (np.zeros((2, 3), bool), r"shape \(2, 3\), expected \(T,\)"),
+        (np.zeros(0, bool), r"shape \(0,\), expected \(T,\) with T >= 1"),
+        (np.array([0, 2, 1]), r"int64 values \[0, 1, 2\], expected bool"),
+        (np.array([0.0, 1.0]), r"float64 values"),
+    ],
+)
 def test_bad_input_is_one_line(bad, match):
     with pytest.raises(CreditError, match=match) as e:
         decisive_step(bad)

@@ -31,7 +31,9 @@ def test_the_strategies_and_the_settings_each_reads():
     assert tuple(CREDITING_STRATEGIES) == ("ca1", "ca2", "zone", "oracle-ca1", "oracle-ca2")
     # the oracles credit the decisive step found by replay: no key action is detected, no nominations
     assert [strategy(n).keys for n in STRATEGY_NAMES] == ["predicted"] * 4 + ["decisive"] * 2
-    assert strategy("oracle-ca1").params == ("distribution_length",) and strategy("oracle-ca2").params == ("offset_length",)
+    assert strategy("oracle-ca1").params == ("distribution_length",) and strategy("oracle-ca2").params == (
+        "offset_length",
+    )
     # section III-B: CA_1 spreads over D actions, CA_2 runs at most O; both need a key action
     assert strategy("none").params == ()
     assert set(strategy("ca1").params) == {"distribution_length", "min_nominations"}
@@ -53,7 +55,9 @@ def test_each_entry_equals_the_single_episode_reference(name, offset):
     assert near.any() and (~near).any() and (keys >= 0).any() and (keys < 0).any()
     x = reach_x(y) + side
     goals = np.broadcast_to(np.stack([x, y, np.full(e, 0.42)], -1)[:, None, :], (e, t_len, 3))
-    out, credited = assign(rewards, keys, goals, CreditConfig(strategy=name, distribution_length=3, offset_length=offset))
+    out, credited = assign(
+        rewards, keys, goals, CreditConfig(strategy=name, distribution_length=3, offset_length=offset)
+    )
     assert out.dtype == np.float32 and credited.dtype == bool
     for n in range(e):
         k = int(keys[n])
@@ -79,10 +83,14 @@ def test_each_entry_equals_the_single_episode_reference(name, offset):
 ZONE_X = [1.2, 1.4264, 1.6, 1.4263]
 ZONE_KEYS = [3, 3, -1, 1]
 ZONE_HAND = {  # offset_length: (rewards, credited) of the four episodes
-    None: ([[-1, -2 / 3, -1 / 3, 0, -1, 0], [-1, -1, -1, 0, 0, 0], [-1, -1, -1, -1, -1, 0], [-1 / 3, 0, -1, -1, -1, 0]],
-           [[0, 1, 1, 1, 0, 0], [0, 0, 0, 1, 1, 0], [0, 0, 0, 0, 0, 0], [1, 1, 0, 0, 0, 0]]),
-    1: ([[-1, -2 / 3, -1 / 3, 0, -1, 0], [-1, -1, -1, 0, -1, 0], [-1, -1, -1, -1, -1, 0], [-1 / 3, 0, -1, -1, -1, 0]],
-        [[0, 1, 1, 1, 0, 0], [0, 0, 0, 1, 0, 0], [0, 0, 0, 0, 0, 0], [1, 1, 0, 0, 0, 0]]),
+    None: (
+        [[-1, -2 / 3, -1 / 3, 0, -1, 0], [-1, -1, -1, 0, 0, 0], [-1, -1, -1, -1, -1, 0], [-1 / 3, 0, -1, -1, -1, 0]],
+        [[0, 1, 1, 1, 0, 0], [0, 0, 0, 1, 1, 0], [0, 0, 0, 0, 0, 0], [1, 1, 0, 0, 0, 0]],
+    ),
+    1: (
+        [[-1, -2 / 3, -1 / 3, 0, -1, 0], [-1, -1, -1, 0, -1, 0], [-1, -1, -1, -1, -1, 0], [-1 / 3, 0, -1, -1, -1, 0]],
+        [[0, 1, 1, 1, 0, 0], [0, 0, 0, 1, 0, 0], [0, 0, 0, 0, 0, 0], [1, 1, 0, 0, 0, 0]],
+    ),
 }
 
 
@@ -93,21 +101,25 @@ def test_zone_by_hand_near_rows_are_ca1_far_rows_ca2(offset):
     goals = np.zeros((4, 6, 3))
     goals[..., 0] = np.array(ZONE_X)[:, None]
     goals[..., 1], goals[..., 2] = 0.75, 0.42
-    out, credited = assign(rewards, np.array(ZONE_KEYS), goals,
-                           CreditConfig(strategy="zone", distribution_length=3, offset_length=offset))
+    out, credited = assign(
+        rewards, np.array(ZONE_KEYS), goals, CreditConfig(strategy="zone", distribution_length=3, offset_length=offset)
+    )
     hand_rewards, hand_credited = ZONE_HAND[offset]
     np.testing.assert_allclose(out, hand_rewards, rtol=0, atol=1e-7)
     assert credited.astype(int).tolist() == hand_credited
 
 
-@pytest.mark.parametrize("kw, words", [
-    ({"distribution_length": 0}, ["--distribution-length 0", "positive whole number"]),
-    ({"offset_length": 0}, ["--offset-length 0", "auto or a positive whole number"]),
-    ({"offset_length": "x"}, ["--offset-length x", "auto or"]),
-    ({"min_nominations": -1}, ["--min-nominations -1", "positive whole number"]),
-    ({"strategy": "none"}, ["--strategy none", "expected one of ca1, ca2, zone"]),
-    ({"strategy": "ca3"}, ["--strategy ca3", "expected one of ca1, ca2, zone"]),
-])
+@pytest.mark.parametrize(
+    "kw, words",
+    [
+        ({"distribution_length": 0}, ["--distribution-length 0", "positive whole number"]),
+        ({"offset_length": 0}, ["--offset-length 0", "auto or a positive whole number"]),
+        ({"offset_length": "x"}, ["--offset-length x", "auto or"]),
+        ({"min_nominations": -1}, ["--min-nominations -1", "positive whole number"]),
+        ({"strategy": "none"}, ["--strategy none", "expected one of ca1, ca2, zone"]),
+        ({"strategy": "ca3"}, ["--strategy ca3", "expected one of ca1, ca2, zone"]),
+    ],
+)
 def test_bad_settings_are_one_line_errors(kw, words):
     with pytest.raises(CreditError) as e:
         CreditConfig(**kw).validate()
@@ -120,8 +132,11 @@ def test_the_policy_config_takes_the_same_defaults_and_checks():
     from kaoffline.rl.config import PolicyTrainConfig, TrainError
 
     c, p = CreditConfig(), PolicyTrainConfig(env_id="FetchPush-v4", out="x")
-    assert (p.distribution_length, p.offset_length, p.min_nominations) == (c.distribution_length, c.offset_length,
-                                                                           c.min_nominations) == (5, None, 2)
+    assert (
+        (p.distribution_length, p.offset_length, p.min_nominations)
+        == (c.distribution_length, c.offset_length, c.min_nominations)
+        == (5, None, 2)
+    )
     with pytest.raises(TrainError, match="^--offset-length 0: expected auto or a positive whole number$"):
         PolicyTrainConfig(env_id="FetchPush-v4", out="x", offset_length=0).validate()
 
@@ -162,19 +177,22 @@ def test_a_registered_strategy_annotates(toy):
 
     rng = np.random.default_rng(0)
     e, t_len, p = 6, 50, 50
-    ep = {"observation.state": rng.random((e, t_len, 25)), "action": rng.random((e, t_len, 4)),
-          "observation.desired_goal": np.tile([1.2, 0.7, 0.42], (e, t_len, 1)),
-          "next.observation.achieved_goal": np.tile([1.0, 0.7, 0.42], (e, t_len, 1))}
+    ep = {
+        "observation.state": rng.random((e, t_len, 25)),
+        "action": rng.random((e, t_len, 4)),
+        "observation.desired_goal": np.tile([1.2, 0.7, 0.42], (e, t_len, 1)),
+        "next.observation.achieved_goal": np.tile([1.0, 0.7, 0.42], (e, t_len, 1)),
+    }
     rewards = -np.ones((e, t_len, 1), np.float32)
     rewards[:3, 30:] = 0.0
     ep["next.reward"] = rewards
     tables = rng.random((e, t_len, p))
     cols, summary = annotate_episodes(ep, lambda s, g, a: tables, CreditConfig(strategy="toy", min_nominations=1))
-    assert toy   # the registered function ran
+    assert toy  # the registered function ran
     for n in range(e):
         r = rewards[n, :, 0].copy()
         k = detect_key_action(tables[n], (r == 0).astype(np.float32), 1) if n < 3 else None
-        assert (k is not None) == (n < 3)    # min_nominations = 1: every successful episode has a key
+        assert (k is not None) == (n < 3)  # min_nominations = 1: every successful episode has a key
         if k is not None:
             r[k] = 0.0
         np.testing.assert_array_equal(cols["annotation.orig.reward"][n, :, 0], r)
@@ -189,7 +207,9 @@ TOY_T, TOY_P = 6, 4
 
 
 def toy_tables(states, goals, actions):
-    return np.broadcast_to((np.arange(TOY_T) >= 1).astype(np.float32)[None, :, None], (len(states), TOY_T, TOY_P)).copy()
+    return np.broadcast_to(
+        (np.arange(TOY_T) >= 1).astype(np.float32)[None, :, None], (len(states), TOY_T, TOY_P)
+    ).copy()
 
 
 def test_a_registered_strategy_credits_the_trainers_minibatch(toy):
@@ -198,16 +218,29 @@ def test_a_registered_strategy_credits_the_trainers_minibatch(toy):
 
     ag = np.zeros((1, TOY_T + 1, 3), np.float32)
     ag[0, :, 0] = TOY_AG
-    episodes = {"o": np.zeros((1, TOY_T + 1, 4), np.float32), "ag": ag, "u": np.zeros((1, TOY_T, 4), np.float32),
-                "g": np.full((1, TOY_T, 3), 5.0, np.float32), "r_orig": np.full((1, TOY_T), -0.5, np.float32)}
-    assert detect_key_action(toy_tables(episodes["o"][:, :TOY_T], None, None)[0],
-                             np.array([0, 0, 1, 1, 1, 1], np.float32)) == 1
+    episodes = {
+        "o": np.zeros((1, TOY_T + 1, 4), np.float32),
+        "ag": ag,
+        "u": np.zeros((1, TOY_T, 4), np.float32),
+        "g": np.full((1, TOY_T, 3), 5.0, np.float32),
+        "r_orig": np.full((1, TOY_T), -0.5, np.float32),
+    }
+    assert (
+        detect_key_action(toy_tables(episodes["o"][:, :TOY_T], None, None)[0], np.array([0, 0, 1, 1, 1, 1], np.float32))
+        == 1
+    )
     t = np.array([0, 1, 2, 4])
     relabelled = np.array([True, True, True, False])
     g = np.zeros((4, 3), np.float32)
     g[:, 0] = 0.6
-    batch = {"r": compute_reward(ag[0, t + 1], g).astype(np.float32), "relabelled": relabelled, "ep": np.zeros(4, np.int64),
-             "t": t, "g": g, "goal_t": np.where(relabelled, 3, -1)}
+    batch = {
+        "r": compute_reward(ag[0, t + 1], g).astype(np.float32),
+        "relabelled": relabelled,
+        "ep": np.zeros(4, np.int64),
+        "t": t,
+        "g": g,
+        "goal_t": np.where(relabelled, 3, -1),
+    }
     np.testing.assert_array_equal(batch["r"], [-1, -1, 0, 0])
     r = predicted_rewards(batch, episodes, toy_tables, CreditConfig(strategy="toy"), compute_reward)
     # key 1 gets r_s; step 0 keeps its HER reward (CA_1 with D = 5 would give it -1/5); step 2 is
@@ -220,16 +253,27 @@ def test_a_registered_strategy_reaches_the_trainer(toy, tmp_path):
     from kaoffline.rl import PolicyTrainConfig, Trainer
 
     save_predictor(RewardPredictor(PredictorConfig(obs_dim=10, horizon=5, env_id="FetchReach-v4")), tmp_path / "pred")
-    cfg = PolicyTrainConfig(env_id="FetchReach-v4", out=str(tmp_path / "run"), ca="toy", her="future", predictor=str(tmp_path / "pred"),
-                            episodes_per_worker=1, test_episodes=1, cycles=1, batches=1, batch_size=32, seed=1)
+    cfg = PolicyTrainConfig(
+        env_id="FetchReach-v4",
+        out=str(tmp_path / "run"),
+        ca="toy",
+        her="future",
+        predictor=str(tmp_path / "pred"),
+        episodes_per_worker=1,
+        test_episodes=1,
+        cycles=1,
+        batches=1,
+        batch_size=32,
+        seed=1,
+    )
     t = Trainer(cfg)
     try:
         eps = t.collect_episodes(1, explore=True, first_index=0, stream=0)
         t.store({k: np.stack([e[k] for e in eps]) for k in eps[0]})
         stored = len(toy)
-        assert stored == 2                   # the two goal variants of the stored episode
+        assert stored == 2  # the two goal variants of the stored episode
         t.sample()
-        assert len(toy) == stored + 1        # the relabelled goals of the minibatch
+        assert len(toy) == stored + 1  # the relabelled goals of the minibatch
     finally:
         t.close()
 
@@ -241,13 +285,17 @@ def test_the_annotated_dataset_check_compares_what_the_strategy_reads(toy, tmp_p
     frames = {"annotation.orig.reward": None, "annotation.final.reward": None}
     made = {"annotation": {"strategy": "toy", "distribution_length": 9, "offset_length": 9, "min_nominations": 2}}
     run = {"strategy": "toy", "distribution_length": 5, "offset_length": None, "min_nominations": 2}
-    check_annotation(Path(tmp_path), frames, made, run)      # D and O differ: the toy reads neither
+    check_annotation(Path(tmp_path), frames, made, run)  # D and O differ: the toy reads neither
     with pytest.raises(DataError, match="annotation.min_nominations is 2, but this run has --min-nominations 3"):
         check_annotation(Path(tmp_path), frames, made, {**run, "min_nominations": 3})
     # CA_1 reads D: the same dataset settings refused
     with pytest.raises(DataError, match="annotation.distribution_length is 9"):
-        check_annotation(Path(tmp_path), frames, {"annotation": {**made["annotation"], "strategy": "ca1"}},
-                         {**run, "strategy": "ca1"})
+        check_annotation(
+            Path(tmp_path),
+            frames,
+            {"annotation": {**made["annotation"], "strategy": "ca1"}},
+            {**run, "strategy": "ca1"},
+        )
 
 
 def test_a_registered_strategy_is_a_choice_of_the_command_line(toy):
@@ -257,11 +305,15 @@ def test_a_registered_strategy_is_a_choice_of_the_command_line(toy):
     from kaoffline.settings import config_from_args
 
     parser = build_parser()
-    args = parser.parse_args(["train", "policy", "--env", "FetchPush-v4", "--out", "x", "--ca", "toy", "--predictor", "p"])
+    args = parser.parse_args(
+        ["train", "policy", "--env", "FetchPush-v4", "--out", "x", "--ca", "toy", "--predictor", "p"]
+    )
     cfg = config_from_args(PolicyTrainConfig, args)
     assert cfg.ca == "toy"
     cfg.validate()
-    args = build_parser().parse_args(["annotate", "--dataset", "d", "--predictor", "p", "--strategy", "toy", "--out", "o"])
+    args = build_parser().parse_args(
+        ["annotate", "--dataset", "d", "--predictor", "p", "--strategy", "toy", "--out", "o"]
+    )
     acfg = config_from_args(CreditConfig, args)
     acfg.validate()
     assert acfg.strategy == "toy"

@@ -2,8 +2,8 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-
 from conftest import ka, load_lerobot
+
 from kaoffline.data import read_frames
 
 EVAL = Path(__file__).parents[2] / "datasets/sample-evals/push-ca1-final-s0"
@@ -22,12 +22,12 @@ def test_card_reflects_the_data_and_follows_every_write(tmp_path):
     k = int(frames["next.success"][last, 0].sum())
     assert "episodes: 4, frames: 200" in card and f"successful at the last step: {k} (" in card
     assert "`FetchPush-v4`" in card and "`scripted`" in card
-    collect(d, 7)                                            # continue: the card follows
+    collect(d, 7)  # continue: the card follows
     assert "episodes: 7, frames: 350" in (d / "README.md").read_text()
     before = (d / "README.md").read_bytes()
     ka("card", d)
-    assert (d / "README.md").read_bytes() == before          # same data, same card bytes
-    assert load_lerobot(d).num_episodes == 7                 # the card does not disturb LeRobot
+    assert (d / "README.md").read_bytes() == before  # same data, same card bytes
+    assert load_lerobot(d).num_episodes == 7  # the card does not disturb LeRobot
 
 
 def test_copied_dataset_loads_and_reannotates(tmp_path):
@@ -37,10 +37,20 @@ def test_copied_dataset_loads_and_reannotates(tmp_path):
     ka("annotate", "--dataset", d, "--predictor", tmp_path / "pred", "--strategy", "ca1", "--out", tmp_path / "ann")
     elsewhere = tmp_path / "other-machine" / "copy"
     shutil.copytree(tmp_path / "ann", elsewhere)
-    shutil.rmtree(d)                                         # nothing may point back at the source
+    shutil.rmtree(d)  # nothing may point back at the source
     shutil.rmtree(tmp_path / "ann")
     assert load_lerobot(elsewhere).num_episodes == 6
-    ka("annotate", "--dataset", elsewhere, "--predictor", tmp_path / "pred", "--strategy", "ca2", "--out", tmp_path / "re")
+    ka(
+        "annotate",
+        "--dataset",
+        elsewhere,
+        "--predictor",
+        tmp_path / "pred",
+        "--strategy",
+        "ca2",
+        "--out",
+        tmp_path / "re",
+    )
     card = (tmp_path / "re/README.md").read_text()
     assert "strategy: `ca2`" in card and "episodes: 6" in card
     assert load_lerobot(tmp_path / "re").num_episodes == 6
@@ -64,7 +74,7 @@ def test_push_goes_through_lerobot_up_to_the_upload(tmp_path, monkeypatch):
     assert upload["repo_id"] == "someone/push-sample" and str(upload["folder_path"]) == str(tmp_path / "d")
     assert "# someone/push-sample" in (tmp_path / "d/README.md").read_text()
     card = dict(calls)["card"]["text"]
-    assert "kaoffline" in card and "episodes: 3" in card       # our card inside LeRobot's
+    assert "kaoffline" in card and "episodes: 3" in card  # our card inside LeRobot's
 
 
 def test_info_on_datasets_runs_and_other_things(tmp_path):
@@ -73,14 +83,17 @@ def test_info_on_datasets_runs_and_other_things(tmp_path):
     assert "episodes: 2" in r.stdout
     (tmp_path / "junk").mkdir()
     # the folder, then what it is not: the kinds of input `ka info` reads
-    assert _one_line_exit_2("info", tmp_path / "junk") == (f"ka info: error: {tmp_path / 'junk'}: not a kaoffline dataset, "
-                                                          "MCAP recording, run directory, predictor or eval output")
+    assert _one_line_exit_2("info", tmp_path / "junk") == (
+        f"ka info: error: {tmp_path / 'junk'}: not a kaoffline dataset, "
+        "MCAP recording, run directory, predictor or eval output"
+    )
     # `ka card` writes dataset cards only: an eval output is refused as no dataset, and no card is written
     ev = tmp_path / "ev"
     shutil.copytree(EVAL, ev)
     before = sorted(p.name for p in ev.iterdir())
-    assert _one_line_exit_2("card", ev) == (f"ka card: error: {ev}: not a kaoffline LeRobot dataset "
-                                            "(ka card writes dataset cards)")
+    assert _one_line_exit_2("card", ev) == (
+        f"ka card: error: {ev}: not a kaoffline LeRobot dataset (ka card writes dataset cards)"
+    )
     assert sorted(p.name for p in ev.iterdir()) == before
 
 
@@ -93,27 +106,51 @@ def _one_line_exit_2(*argv) -> str:
 
 def test_card_on_a_folder_of_no_kind_says_it_wants_a_dataset(tmp_path):
     (tmp_path / "junk").mkdir()
-    assert _one_line_exit_2("card", tmp_path / "junk") == (f"ka card: error: {tmp_path / 'junk'}: not a kaoffline "
-                                                           "LeRobot dataset (ka card writes dataset cards)")
-    assert not list((tmp_path / "junk").iterdir())   # no card written
+    assert _one_line_exit_2("card", tmp_path / "junk") == (
+        f"ka card: error: {tmp_path / 'junk'}: not a kaoffline LeRobot dataset (ka card writes dataset cards)"
+    )
+    assert not list((tmp_path / "junk").iterdir())  # no card written
 
 
 def test_accuracy_phrases_from_a_hand_written_summary():
     from kaoffline.data.card import accuracy_phrases
 
     # 8 successful episodes touch the object; 6 keys within +-1 of the last contact, 7 inside the span
-    acc = {"episodes": 8, "within_tolerance": 6, "accuracy": 0.75, "tolerance_steps": 1,
-           "within_contact_span": 7, "span_accuracy": 0.875}
-    dec = {"episodes": 5, "with_key_action": 4, "tolerance_steps": 1, "exact": 1, "exact_share": 0.25,
-           "within_tolerance": 3, "accuracy": 0.75, "contact": {"episodes": 5, "decisive_within_last_contact": 4,
-                                                                  "agreement": 0.8}}
+    acc = {
+        "episodes": 8,
+        "within_tolerance": 6,
+        "accuracy": 0.75,
+        "tolerance_steps": 1,
+        "within_contact_span": 7,
+        "span_accuracy": 0.875,
+    }
+    dec = {
+        "episodes": 5,
+        "with_key_action": 4,
+        "tolerance_steps": 1,
+        "exact": 1,
+        "exact_share": 0.25,
+        "within_tolerance": 3,
+        "accuracy": 0.75,
+        "contact": {"episodes": 5, "decisive_within_last_contact": 4, "agreement": 0.8},
+    }
     contact, decisive = accuracy_phrases({"key_action_accuracy": acc, "decisive_accuracy": dec}, "hold")
-    assert contact == ("of 8 successful episodes that touch the object, key action within +-1 step of the last "
-                       "contact in 6 (75.0%), inside the contact span in 7 (87.5%)")
-    assert decisive == ("against the decisive step (`hold` continuation, 5 episodes, 4 with a key action): exactly "
-                        "on it 1 (25.0%), within +-1 3 (75.0%); decisive step within +-1 of the last contact in "
-                        "4/5 (80.0%)")
+    assert contact == (
+        "of 8 successful episodes that touch the object, key action within +-1 step of the last "
+        "contact in 6 (75.0%), inside the contact span in 7 (87.5%)"
+    )
+    assert decisive == (
+        "against the decisive step (`hold` continuation, 5 episodes, 4 with a key action): exactly "
+        "on it 1 (25.0%), within +-1 3 (75.0%); decisive step within +-1 of the last contact in "
+        "4/5 (80.0%)"
+    )
     # nothing to score (no successful episode touched the object): no phrase, not "0 of 0"
-    empty = {"episodes": 0, "within_tolerance": 0, "accuracy": None, "tolerance_steps": 1,
-             "within_contact_span": 0, "span_accuracy": None}
+    empty = {
+        "episodes": 0,
+        "within_tolerance": 0,
+        "accuracy": None,
+        "tolerance_steps": 1,
+        "within_contact_span": 0,
+        "span_accuracy": None,
+    }
     assert accuracy_phrases({"key_action_accuracy": empty}) == (None, None)

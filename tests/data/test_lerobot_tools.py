@@ -13,8 +13,8 @@ import shutil
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-
 from conftest import load_lerobot
+
 from kaoffline.data import frames_to_episodes, read_frames, read_info
 from kaoffline.data.layout import DEFAULT_FEATURES
 from kaoffline.data.schema import FPS, TASK
@@ -37,8 +37,10 @@ def made(tmp_path_factory):
     out = {}
     c = [root / "collected-a", root / "collected-b"]
     for path, episodes, seed in zip(c, (2, 3), (1, 2)):
-        collect(CollectConfig(env_id="FetchReach-v4", out=str(path), episodes=episodes, policy="random", seed=seed),
-                progress=False)
+        collect(
+            CollectConfig(env_id="FetchReach-v4", out=str(path), episodes=episodes, policy="random", seed=seed),
+            progress=False,
+        )
     out["collected"] = tuple(c)
     train_predictor([str(c[0])], str(root / "pred"), TrainConfig(horizon=50, epochs=1))
     out["annotated"] = tuple(root / f"annotated-{x}" for x in "ab")
@@ -46,8 +48,18 @@ def made(tmp_path_factory):
         annotate_dataset(str(src), str(root / "pred"), str(dst), AnnotateConfig(strategy="ca1"))
     out["recorded"] = tuple(root / f"recorded-{x}" for x in "ab")
     for dst, seed in zip(out["recorded"], (3, 4)):  # 1 worker x 1 cycle x 2 episodes
-        train_policy(PolicyTrainConfig(env_id="FetchReach-v4", out=str(root / f"run-{seed}"), epochs=1, cycles=1,
-                                       batches=1, test_episodes=1, seed=seed, record=str(dst)))
+        train_policy(
+            PolicyTrainConfig(
+                env_id="FetchReach-v4",
+                out=str(root / f"run-{seed}"),
+                epochs=1,
+                cycles=1,
+                batches=1,
+                test_episodes=1,
+                seed=seed,
+                record=str(dst),
+            )
+        )
     out["converted"] = tuple(root / f"converted-{x}" for x in "ab")
     for src, dst in zip(c, out["converted"]):  # LeRobot -> MCAP -> LeRobot
         convert(src, root / f"{src.name}.mcap")
@@ -87,8 +99,9 @@ def _tasks(root) -> list:
 
 # recorded and converted datasets come from the same writer with the collected features: their meta
 # files' schemas are checked below in every run, LeRobot's tools on them only with -m slow
-@pytest.mark.parametrize("kind", ["collected", "annotated", *(pytest.param(k, marks=pytest.mark.slow)
-                                                             for k in ("recorded", "converted"))])
+@pytest.mark.parametrize(
+    "kind", ["collected", "annotated", *(pytest.param(k, marks=pytest.mark.slow) for k in ("recorded", "converted"))]
+)
 def test_lerobots_dataset_tools_accept_the_dataset(made, kind, tmp_path):
     from lerobot.datasets import dataset_tools as dt
 
@@ -115,7 +128,9 @@ def test_lerobots_dataset_tools_accept_the_dataset(made, kind, tmp_path):
 
     fewer = dt.remove_feature(ds_a, DROPPED, output_dir=tmp_path / "removed", repo_id="kaoffline/removed")
     assert DROPPED not in fewer.meta.features and len(fewer) == sum(len(e["frame_index"]) for e in ea)
-    assert DROPPED not in read_info(tmp_path / "removed")["features"] and DROPPED not in read_frames(tmp_path / "removed")
+    assert DROPPED not in read_info(tmp_path / "removed")["features"] and DROPPED not in read_frames(
+        tmp_path / "removed"
+    )
     _assert_holds(tmp_path / "removed", [{k: v for k, v in e.items() if k != DROPPED} for e in ea])
 
     # recompute_stats rewrites stats.json in place from the data: LeRobot's numbers vs the ones we wrote
@@ -153,7 +168,9 @@ def _assert_same_stats(ours: dict, theirs: dict, key: str, episodes: list[dict])
     for name in (s for s in o if s[0] == "q" and s[1:].isdigit()):
         exact = sum(n * np.quantile(v, int(name[1:]) / 100, axis=0) for n, v in zip(counts, values)) / counts.sum()
         np.testing.assert_allclose(o[name].reshape(-1), exact, rtol=1e-6, atol=1e-9, err_msg=f"{key} {name}")
-        assert (np.abs(t[name].reshape(-1) - exact) <= gap + 1e-6).all(), f"{key} {name}: LeRobot's {t[name]}, numpy's {exact}"
+        assert (np.abs(t[name].reshape(-1) - exact) <= gap + 1e-6).all(), (
+            f"{key} {name}: LeRobot's {t[name]}, numpy's {exact}"
+        )
 
 
 def _lerobot_written(root, info: dict) -> None:
@@ -162,12 +179,24 @@ def _lerobot_written(root, info: dict) -> None:
 
     features = {k: {**v, "shape": tuple(v["shape"])} for k, v in info["features"].items() if k not in DEFAULT_FEATURES}
     rng = np.random.default_rng(0)
-    ds = LeRobotDataset.create("lerobot/reference", FPS, features, root=root, robot_type=info["robot_type"],
-                               use_videos=False)
+    ds = LeRobotDataset.create(
+        "lerobot/reference", FPS, features, root=root, robot_type=info["robot_type"], use_videos=False
+    )
     for t_len in (3, 4):
         for _ in range(t_len):
-            ds.add_frame({"task": TASK, **{k: (rng.random(v["shape"]) > 0.5 if v["dtype"] == "bool"
-                                               else rng.random(v["shape"]).astype(v["dtype"])) for k, v in features.items()}})
+            ds.add_frame(
+                {
+                    "task": TASK,
+                    **{
+                        k: (
+                            rng.random(v["shape"]) > 0.5
+                            if v["dtype"] == "bool"
+                            else rng.random(v["shape"]).astype(v["dtype"])
+                        )
+                        for k, v in features.items()
+                    },
+                }
+            )
         ds.save_episode()
     ds.finalize()
 
@@ -188,7 +217,9 @@ def test_every_meta_file_has_the_schema_lerobots_own_writer_gives(made, kind, tm
     tasks, ref_tasks = pq.read_schema(ours / "meta/tasks.parquet"), pq.read_schema(ref / "meta/tasks.parquet")
     assert b"pandas" in ref_tasks.metadata  # LeRobot writes its tasks table with pandas' to_parquet
     assert tasks.equals(ref_tasks, check_metadata=True), f"{tasks.metadata} != {ref_tasks.metadata}"
-    pd.testing.assert_frame_equal(pd.read_parquet(ours / "meta/tasks.parquet"), pd.read_parquet(ref / "meta/tasks.parquet"))
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(ours / "meta/tasks.parquet"), pd.read_parquet(ref / "meta/tasks.parquet")
+    )
 
     ref_episodes = pq.read_schema(ref / "meta/episodes/chunk-000/file-000.parquet")
     files = sorted((ours / "meta/episodes").glob("*/*.parquet"))
@@ -215,7 +246,9 @@ def test_every_meta_file_has_the_schema_lerobots_own_writer_gives(made, kind, tm
     stats, ref_stats = (json.loads((d / "meta/stats.json").read_text()) for d in (ours, ref))
     assert stats.keys() == ref_stats.keys()
     for key in ref_stats:
-        assert {s: np.shape(v) for s, v in stats[key].items()} == {s: np.shape(v) for s, v in ref_stats[key].items()}, key
+        assert {s: np.shape(v) for s, v in stats[key].items()} == {s: np.shape(v) for s, v in ref_stats[key].items()}, (
+            key
+        )
 
 
 @pytest.mark.slow
@@ -226,9 +259,23 @@ def test_lerobot_edit_dataset_command_merges_two_collected_datasets(made, tmp_pa
 
     a, b = made["collected"]
     cmd = Path(sys.executable).parent / "lerobot-edit-dataset"
-    r = subprocess.run([str(cmd), "--new_repo_id", "kaoffline/merged", "--new_root", str(tmp_path / "m"),
-                        "--operation.type", "merge", "--operation.repo_ids", "['kaoffline/a', 'kaoffline/b']",
-                        "--operation.roots", f"['{a}', '{b}']"], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            str(cmd),
+            "--new_repo_id",
+            "kaoffline/merged",
+            "--new_root",
+            str(tmp_path / "m"),
+            "--operation.type",
+            "merge",
+            "--operation.repo_ids",
+            "['kaoffline/a', 'kaoffline/b']",
+            "--operation.roots",
+            f"['{a}', '{b}']",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     _assert_holds(tmp_path / "m", _episodes(a) + _episodes(b))
 
@@ -236,8 +283,8 @@ def test_lerobot_edit_dataset_command_merges_two_collected_datasets(made, tmp_pa
 def test_variable_size_lists_read_like_fixed_ones_and_a_short_one_is_refused(tmp_path):
     """LeRobot's merge writes vectors through pandas as list<float>; one of the wrong length is bad input."""
     import pyarrow as pa
-
     from conftest import tiny_dataset
+
     from kaoffline.data import DataError
 
     tiny_dataset(tmp_path / "d", obs_dim=10)

@@ -1,19 +1,28 @@
 import numpy as np
 import pytest
+from conftest import load_lerobot
 
 import kaoffline.data.layout as layout
 import kaoffline.data.stats as stats
 import kaoffline.data.writer as writer
-from conftest import load_lerobot
 from kaoffline.data import LeRobotWriter, collect_features, read_frames
 
 
 def _episodes(n, start=0, t=50):
     rng = np.random.default_rng(start)
     feats = collect_features(25)
-    eps = [{k: (rng.random((t, *v["shape"])) > 0.5 if v["dtype"] == "bool" else rng.random((t, *v["shape"])).astype(np.float32))
-            for k, v in feats.items()} for _ in range(n)]
-    for ep in eps:   # the sparse reward the reader checks for
+    eps = [
+        {
+            k: (
+                rng.random((t, *v["shape"])) > 0.5
+                if v["dtype"] == "bool"
+                else rng.random((t, *v["shape"])).astype(np.float32)
+            )
+            for k, v in feats.items()
+        }
+        for _ in range(n)
+    ]
+    for ep in eps:  # the sparse reward the reader checks for
         ep["next.reward"] = -(ep["next.reward"] > 0.5).astype(np.float32)
     return eps
 
@@ -54,7 +63,7 @@ def test_schema_info_and_stats_aggregation_equal_lerobots_own():
     theirs = create_empty_dataset_info("v3.0", 25, layout.json_features(feats), use_videos=False).to_dict()
     assert layout.empty_info(feats) == theirs
     rng = np.random.default_rng(0)
-    rows = [stats.episode_stats(rng.random((1, t, 4)))for t in (50, 20, 7)]
+    rows = [stats.episode_stats(rng.random((1, t, 4))) for t in (50, 20, 7)]
     rows = [{k: v[0] for k, v in r.items()} for r in rows]
     ours, ref = stats.aggregate_feature(rows), aggregate_feature_stats(rows)
     assert ours.keys() == ref.keys()
@@ -62,7 +71,7 @@ def test_schema_info_and_stats_aggregation_equal_lerobots_own():
         np.testing.assert_allclose(ours[k], ref[k], rtol=1e-12, err_msg=k)
 
 
-QUANTILE_KEYS = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}   # LeRobot's DEFAULT_QUANTILES
+QUANTILE_KEYS = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}  # LeRobot's DEFAULT_QUANTILES
 
 
 def _stat_episodes() -> list[np.ndarray]:
@@ -71,8 +80,16 @@ def _stat_episodes() -> list[np.ndarray]:
     rng = np.random.default_rng(3)
     out = []
     for t in (50, 7, 2, 1):
-        x = np.stack([rng.random(t), np.round(rng.random(t) * 4) / 4, rng.standard_normal(t), np.full(t, 0.25),
-                      -10 * rng.random(t)], axis=1)
+        x = np.stack(
+            [
+                rng.random(t),
+                np.round(rng.random(t) * 4) / 4,
+                rng.standard_normal(t),
+                np.full(t, 0.25),
+                -10 * rng.random(t),
+            ],
+            axis=1,
+        )
         x[t // 2, 2] = 40.0
         out.append(x.astype(np.float32))
     return out
@@ -87,24 +104,25 @@ def test_episode_stats_quantiles_are_numpys_linear_quantiles():
     got = [float(s[k][0, 0]) for k in QUANTILE_KEYS]
     np.testing.assert_allclose(got, [0.09, 0.9, 4.5, 8.1, 8.91], rtol=0, atol=1e-12)
     assert float(s["mean"][0, 0]) == 4.5 and s["count"].tolist() == [[10]]
-    np.testing.assert_allclose(s["std"][0, 0], np.sqrt(8.25), rtol=1e-15)   # population std: (10^2 - 1) / 12
+    np.testing.assert_allclose(s["std"][0, 0], np.sqrt(8.25), rtol=1e-15)  # population std: (10^2 - 1) / 12
 
     episodes = _stat_episodes()
     lengths = [len(x) for x in episodes]
     per_ep = per_episode_stats(np.concatenate(episodes), lengths)
-    batched = episode_stats(np.stack([episodes[0], episodes[0][::-1]]))   # one (E, T, D) call, two episodes
+    batched = episode_stats(np.stack([episodes[0], episodes[0][::-1]]))  # one (E, T, D) call, two episodes
     for e, x in enumerate(episodes):
         x64 = x.astype(np.float64)
         tol = 4 * np.finfo(np.float64).eps * np.abs(x64).max()
         for k, q in QUANTILE_KEYS.items():
-            np.testing.assert_allclose(per_ep[k][e], np.quantile(x64, q, axis=0, method="linear"), rtol=0, atol=tol,
-                                       err_msg=f"episode {e} {k}")
+            np.testing.assert_allclose(
+                per_ep[k][e], np.quantile(x64, q, axis=0, method="linear"), rtol=0, atol=tol, err_msg=f"episode {e} {k}"
+            )
         np.testing.assert_array_equal(per_ep["min"][e], x64.min(axis=0))
         np.testing.assert_array_equal(per_ep["max"][e], x64.max(axis=0))
         np.testing.assert_allclose(per_ep["mean"][e], x64.mean(axis=0), rtol=1e-14, atol=tol)
         np.testing.assert_allclose(per_ep["std"][e], x64.std(axis=0), rtol=1e-12, atol=tol)
         assert per_ep["count"][e].tolist() == [len(x)]
-    for k, q in QUANTILE_KEYS.items():   # the order of an episode's frames does not matter
+    for k, q in QUANTILE_KEYS.items():  # the order of an episode's frames does not matter
         want = np.quantile(episodes[0].astype(np.float64), q, axis=0)
         np.testing.assert_allclose(batched[k], [want, want], rtol=0, atol=1e-12, err_msg=k)
 
@@ -125,7 +143,9 @@ def test_episode_stats_quantiles_against_lerobots_compute_episode_stats():
     ours = per_episode_stats(np.concatenate(episodes), [len(x) for x in episodes])
     checked = 0
     for e, x in enumerate(episodes):
-        theirs = compute_episode_stats({"x": x}, {"x": {"dtype": "float32", "shape": (x.shape[1],), "names": None}})["x"]
+        theirs = compute_episode_stats({"x": x}, {"x": {"dtype": "float32", "shape": (x.shape[1],), "names": None}})[
+            "x"
+        ]
         assert set(QUANTILE_KEYS) <= set(theirs)
         v = np.sort(x.astype(np.float64), axis=0)
         t_len = len(v)

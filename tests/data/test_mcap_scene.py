@@ -15,18 +15,31 @@ SEED = 5
 
 def _collect(root: Path, env_id: str, episodes: int, policy: str) -> Path:
     out = root / env_id
-    collect(CollectConfig(env_id=env_id, out=str(out), episodes=episodes, policy=policy, seed=SEED, noise_std=0.1,
-                          flush_every=1, format="both"), progress=False)
+    collect(
+        CollectConfig(
+            env_id=env_id,
+            out=str(out),
+            episodes=episodes,
+            policy=policy,
+            seed=SEED,
+            noise_std=0.1,
+            flush_every=1,
+            format="both",
+        ),
+        progress=False,
+    )
     return out
 
 
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("scene")
-    return {"FetchSlide-v4": _collect(root, "FetchSlide-v4", 2, "scripted"),
-            "FetchPush-v4": _collect(root, "FetchPush-v4", 1, "scripted"),
-            "FetchPickAndPlace-v4": _collect(root, "FetchPickAndPlace-v4", 1, "random"),
-            "FetchReach-v4": _collect(root, "FetchReach-v4", 1, "random")}
+    return {
+        "FetchSlide-v4": _collect(root, "FetchSlide-v4", 2, "scripted"),
+        "FetchPush-v4": _collect(root, "FetchPush-v4", 1, "scripted"),
+        "FetchPickAndPlace-v4": _collect(root, "FetchPickAndPlace-v4", 1, "random"),
+        "FetchReach-v4": _collect(root, "FetchReach-v4", 1, "random"),
+    }
 
 
 def _decoder(schema):
@@ -68,8 +81,12 @@ def test_foxglove_channels_carry_the_official_schemas(recordings):
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
     by_topic = {c.topic: (c, summary.schemas[c.schema_id]) for c in summary.channels.values()}
-    for topic, official in {"/scene": fm.SceneUpdate.get_schema(), "/scene/goal": fm.PoseInFrame.get_schema(),
-                            "/scene/object": fm.PoseInFrame.get_schema(), "/scene/gripper": fm.PoseInFrame.get_schema()}.items():
+    for topic, official in {
+        "/scene": fm.SceneUpdate.get_schema(),
+        "/scene/goal": fm.PoseInFrame.get_schema(),
+        "/scene/object": fm.PoseInFrame.get_schema(),
+        "/scene/gripper": fm.PoseInFrame.get_schema(),
+    }.items():
         channel, schema = by_topic[topic]
         assert (schema.name, schema.encoding, schema.data) == (official.name, official.encoding, official.data), topic
         assert channel.message_encoding == "protobuf"
@@ -120,7 +137,9 @@ def test_object_orientation_is_the_observed_rotation(recordings):
         np.testing.assert_allclose(mat2euler(mat.reshape(3, 3)), euler[i], atol=1e-6)
 
 
-@pytest.mark.parametrize("env_id,shape", [("FetchSlide-v4", "cylinders"), ("FetchPush-v4", "cubes"), ("FetchReach-v4", None)])
+@pytest.mark.parametrize(
+    "env_id,shape", [("FetchSlide-v4", "cylinders"), ("FetchPush-v4", "cubes"), ("FetchReach-v4", None)]
+)
 def test_table_and_object_have_the_mujoco_models_geometry(recordings, env_id, shape):
     import mujoco
 
@@ -170,7 +189,9 @@ def test_gripper_fingers_sit_where_the_simulator_has_them(recordings):
     obs, _ = env.reset(seed=episode_seeds(SEED, 0)[0])
     m = env.model
     grip = m.site("robot0:grip").id
-    fingers = [int(np.flatnonzero(m.geom_bodyid == m.body(f"robot0:{side}_gripper_finger_link").id)[0]) for side in "rl"]
+    fingers = [
+        int(np.flatnonzero(m.geom_bodyid == m.body(f"robot0:{side}_gripper_finger_link").id)[0]) for side in "rl"
+    ]
     for t, (_, update) in enumerate(_messages(recordings["FetchPickAndPlace-v4"], "/scene")):
         np.testing.assert_allclose(obs["observation"], frames["observation.state"][t], atol=1e-6)  # a faithful replay
         d = copy.copy(env.data)
@@ -189,14 +210,19 @@ def test_gripper_fingers_sit_where_the_simulator_has_them(recordings):
 
 def test_a_bad_success_threshold_is_a_one_line_error_before_writing(tmp_path):
     from conftest import ka
+
     from kaoffline.data import LeRobotWriter, collect_features
 
     features = collect_features(25)
     rng = np.random.default_rng(0)
-    episode = {k: (np.zeros((50, 1), bool) if v["dtype"] == "bool" else rng.random((50, *v["shape"])).astype(np.float32))
-               for k, v in features.items()}
-    episode["next.reward"] = -np.ones((50, 1), np.float32)   # in the contract: only the threshold is bad
-    LeRobotWriter(tmp_path / "src", features, "t/x", meta={"env_id": "FetchPush-v4", "distance_threshold": "far"}).append([episode])
+    episode = {
+        k: (np.zeros((50, 1), bool) if v["dtype"] == "bool" else rng.random((50, *v["shape"])).astype(np.float32))
+        for k, v in features.items()
+    }
+    episode["next.reward"] = -np.ones((50, 1), np.float32)  # in the contract: only the threshold is bad
+    LeRobotWriter(
+        tmp_path / "src", features, "t/x", meta={"env_id": "FetchPush-v4", "distance_threshold": "far"}
+    ).append([episode])
     for dst in (tmp_path / "one.mcap", tmp_path / "folder"):
         r = ka("convert", tmp_path / "src", dst, check=False)
         assert r.returncode == 2, r.stderr

@@ -15,7 +15,7 @@ import pytest
 from kaoffline.collect import CollectConfig, collect
 
 EPISODES, FLUSH, T_LEN = 3, 2, 50
-STEP_NS = 40_000_000   # 25 fps: 1 s / 25 = 0.04 s per step
+STEP_NS = 40_000_000  # 25 fps: 1 s / 25 = 0.04 s per step
 # LeRobot's own columns, and the state at reset, which MCAP recordings leave out (collect/sinks.py)
 NOT_IN_MCAP = {"timestamp", "index", "task_index", "complementary_info.initial_sim_state"}
 
@@ -23,8 +23,19 @@ NOT_IN_MCAP = {"timestamp", "index", "task_index", "complementary_info.initial_s
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("transitions") / "push"
-    collect(CollectConfig(env_id="FetchPush-v4", out=str(out), episodes=EPISODES, policy="scripted", seed=11,
-                          noise_std=0.1, flush_every=FLUSH, format="both"), progress=False)
+    collect(
+        CollectConfig(
+            env_id="FetchPush-v4",
+            out=str(out),
+            episodes=EPISODES,
+            policy="scripted",
+            seed=11,
+            noise_std=0.1,
+            flush_every=FLUSH,
+            format="both",
+        ),
+        progress=False,
+    )
     return out
 
 
@@ -43,7 +54,9 @@ def _transitions(path: Path) -> list:
 def test_each_message_holds_to_the_files_schema_and_the_parquets_values(recording):
     table = _parquet(recording)
     columns = [c for c in table.column_names if c not in NOT_IN_MCAP]
-    rows = {(e, t): i for i, (e, t) in enumerate(zip(table["episode_index"].to_pylist(), table["frame_index"].to_pylist()))}
+    rows = {
+        (e, t): i for i, (e, t) in enumerate(zip(table["episode_index"].to_pylist(), table["frame_index"].to_pylist()))
+    }
     values = {c: table[c].to_pylist() for c in columns}
     files = sorted((recording / "mcap").glob("*.mcap"))
     # one file per flushed batch, named by its first episode
@@ -54,12 +67,16 @@ def test_each_message_holds_to_the_files_schema_and_the_parquets_values(recordin
         messages = _transitions(path)
         assert len(messages) == T_LEN * min(FLUSH, EPISODES - first), path.name
         schema, channel, _ = messages[0]
-        assert (schema.name, schema.encoding, channel.message_encoding) == ("kaoffline.Transition", "jsonschema", "json")
+        assert (schema.name, schema.encoding, channel.message_encoding) == (
+            "kaoffline.Transition",
+            "jsonschema",
+            "json",
+        )
         spec = json.loads(schema.data)
         validator = jsonschema.validators.validator_for(spec)
         validator.check_schema(spec)
         validator = validator(spec)
-        assert set(spec["required"]) == set(columns)   # every column of the dataset but those left out, named
+        assert set(spec["required"]) == set(columns)  # every column of the dataset but those left out, named
         for s, c, message in messages:
             assert (s.id, c.id) == (schema.id, channel.id)
             msg = json.loads(message.data)
@@ -69,7 +86,7 @@ def test_each_message_holds_to_the_files_schema_and_the_parquets_values(recordin
             # the step's time in the recording: (episode * T + frame) steps of 1/25 s
             assert message.log_time == message.publish_time == (e * T_LEN + t) * STEP_NS
             row = rows[(e, t)]
-            assert message.log_time == table["index"][row].as_py() * STEP_NS   # LeRobot's global frame index
+            assert message.log_time == table["index"][row].as_py() * STEP_NS  # LeRobot's global frame index
             for k in columns:
                 want = np.asarray(values[k][row]).reshape(-1)
                 got = np.asarray(msg[k]).reshape(-1)
@@ -78,10 +95,12 @@ def test_each_message_holds_to_the_files_schema_and_the_parquets_values(recordin
                 else:
                     # float32 in the parquet (pyarrow widens it to python floats exactly); in JSON the float64
                     # of that float32 (mcap_io's docstring), so the float32s are equal and so are the float64s
-                    np.testing.assert_array_equal(got.astype(np.float32), want.astype(np.float32), err_msg=f"{k} at {(e, t)}")
+                    np.testing.assert_array_equal(
+                        got.astype(np.float32), want.astype(np.float32), err_msg=f"{k} at {(e, t)}"
+                    )
                     assert got.tolist() == want.astype(np.float32).astype(np.float64).tolist(), (e, t, k)
             seen.append((e, t))
-    assert sorted(seen) == sorted(rows) and len(seen) == len(rows) == EPISODES * T_LEN   # each step once
+    assert sorted(seen) == sorted(rows) and len(seen) == len(rows) == EPISODES * T_LEN  # each step once
     # hand-worked: episode 2's first step is 100 steps in, 100 * 0.04 s = 4 s
     assert _transitions(files[-1])[0][2].log_time == 4_000_000_000
     # the values moved and the flags take both values, so the comparisons above could fail
@@ -95,11 +114,13 @@ def test_the_files_schema_refuses_a_message_off_the_contract(recording):
     validator = jsonschema.validators.validator_for(spec)(spec)
     msg = json.loads(message.data)
     validator.validate(msg)
-    for bad in ({**msg, "action": msg["action"][:3]},              # 3 of 4 values
-                {**msg, "observation.state": msg["observation.state"] + [0.0]},   # 26 of 25
-                {**msg, "next.success": [1.0]},                     # a number for a boolean
-                {**msg, "next.reward": ["-1"]},                     # a string for a number
-                {**msg, "episode_index": 1.5},
-                {k: v for k, v in msg.items() if k != "next.observation.achieved_goal"}):
+    for bad in (
+        {**msg, "action": msg["action"][:3]},  # 3 of 4 values
+        {**msg, "observation.state": msg["observation.state"] + [0.0]},  # 26 of 25
+        {**msg, "next.success": [1.0]},  # a number for a boolean
+        {**msg, "next.reward": ["-1"]},  # a string for a number
+        {**msg, "episode_index": 1.5},
+        {k: v for k, v in msg.items() if k != "next.observation.achieved_goal"},
+    ):
         with pytest.raises(jsonschema.ValidationError):
             validator.validate(bad)

@@ -26,8 +26,14 @@ def _far(goal) -> bool:
 
 
 def test_the_six_ids_are_registered():
-    assert IDS == ["kaoffline/FetchReach-v4", "kaoffline/FetchPush-v4", "kaoffline/FetchPickAndPlace-v4",
-                   "kaoffline/FetchSlide-v4", "kaoffline/FetchSlideNear-v4", "kaoffline/FetchSlideFar-v4"]
+    assert IDS == [
+        "kaoffline/FetchReach-v4",
+        "kaoffline/FetchPush-v4",
+        "kaoffline/FetchPickAndPlace-v4",
+        "kaoffline/FetchSlide-v4",
+        "kaoffline/FetchSlideNear-v4",
+        "kaoffline/FetchSlideFar-v4",
+    ]
     assert all(i in gym.registry for i in IDS)
 
 
@@ -42,7 +48,8 @@ def test_gymnasium_check_env_passes(gym_id):
     # only the infinite bounds of the observation Box, which gymnasium-robotics' spaces share
     assert {str(w.message) for w in caught} <= {
         "\x1b[33mWARN: A Box observation space minimum value is -infinity. This is probably too low.\x1b[0m",
-        "\x1b[33mWARN: A Box observation space maximum value is infinity. This is probably too high.\x1b[0m"}
+        "\x1b[33mWARN: A Box observation space maximum value is infinity. This is probably too high.\x1b[0m",
+    }
     env.close()
 
 
@@ -84,8 +91,16 @@ def _reference_reset(ref, env_id: str, zone: str, seed: int):
 
 
 @pytest.mark.parametrize("path", ["gymnasium.make", "make_env"])
-@pytest.mark.parametrize("gym_id", ["kaoffline/FetchReach-v4", "kaoffline/FetchPush-v4", "kaoffline/FetchPickAndPlace-v4",
-                                    "kaoffline/FetchSlide-v4", "kaoffline/FetchSlideFar-v4"])
+@pytest.mark.parametrize(
+    "gym_id",
+    [
+        "kaoffline/FetchReach-v4",
+        "kaoffline/FetchPush-v4",
+        "kaoffline/FetchPickAndPlace-v4",
+        "kaoffline/FetchSlide-v4",
+        "kaoffline/FetchSlideFar-v4",
+    ],
+)
 def test_tuple_api_equals_gymnasium_robotics_to_the_bit(gym_id, path):
     env_id, zone = GYMNASIUM_IDS[gym_id]
     env = gym.make(gym_id) if path == "gymnasium.make" else make_env(env_id, zone=zone)
@@ -136,7 +151,10 @@ def test_compute_reward_on_batches_equals_gymnasium_robotics():
 
 
 def test_rgb_frames_equal_gymnasium_robotics():
-    env, ref = gym.make("kaoffline/FetchPush-v4", render_mode="rgb_array"), _ref("FetchPush-v4", render_mode="rgb_array")
+    env, ref = (
+        gym.make("kaoffline/FetchPush-v4", render_mode="rgb_array"),
+        _ref("FetchPush-v4", render_mode="rgb_array"),
+    )
     try:
         env.reset(seed=4)
         ref.reset(seed=4)
@@ -161,11 +179,19 @@ def test_sb3_her_buffer_samples_far_goals_from_a_zoned_env():
     from stable_baselines3 import DDPG, HerReplayBuffer
 
     env = gym.make("kaoffline/FetchSlideFar-v4")
-    model = DDPG("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, buffer_size=1000, learning_starts=10_000,
-                 replay_buffer_kwargs={"n_sampled_goal": 4, "goal_selection_strategy": "future"}, seed=0, device="cpu")
+    model = DDPG(
+        "MultiInputPolicy",
+        env,
+        replay_buffer_class=HerReplayBuffer,
+        buffer_size=1000,
+        learning_starts=10_000,
+        replay_buffer_kwargs={"n_sampled_goal": 4, "goal_selection_strategy": "future"},
+        seed=0,
+        device="cpu",
+    )
     model.learn(3 * EPISODE_LENGTH)
     buf = model.replay_buffer
-    assert buf.pos == 3 * EPISODE_LENGTH and (buf.ep_length[:buf.pos, 0] == EPISODE_LENGTH).all()
+    assert buf.pos == 3 * EPISODE_LENGTH and (buf.ep_length[: buf.pos, 0] == EPISODE_LENGTH).all()
 
     batch_size = 400
     s = buf.sample(batch_size)
@@ -176,10 +202,10 @@ def test_sb3_her_buffer_samples_far_goals_from_a_zoned_env():
     real, virtual = slice(0, n_real), slice(n_real, None)
     assert 0 < n_real < batch_size
     assert all(_far(g) for g in goal[real])
-    stored_goals = {tuple(g) for g in buf.observations["desired_goal"][:buf.pos, 0]}
+    stored_goals = {tuple(g) for g in buf.observations["desired_goal"][: buf.pos, 0]}
     assert {tuple(g) for g in goal[real]} <= stored_goals
     # relabelled goals are achieved goals of the buffer, not the env's goals
-    achieved = {tuple(g) for g in buf.next_observations["achieved_goal"][:buf.pos, 0]}
+    achieved = {tuple(g) for g in buf.next_observations["achieved_goal"][: buf.pos, 0]}
     assert {tuple(g) for g in goal[virtual]} <= achieved
     ref = _ref("FetchSlide-v4").unwrapped
     np.testing.assert_array_equal(reward, ref.compute_reward(next_achieved, goal, {}))

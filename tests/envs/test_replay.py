@@ -10,8 +10,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
-
 from conftest import load_lerobot
+
 from kaoffline.annotate.continuations import continuation_success, success_after
 from kaoffline.collect import CollectConfig, collect, episode_seeds, rollout
 from kaoffline.data import read_frames, read_info
@@ -31,8 +31,18 @@ def datasets(tmp_path_factory):
     out = {}
     for env_id, noise in (("FetchPush-v4", 0.3), ("FetchSlide-v4", 0.1)):
         out[env_id] = root / env_id
-        collect(CollectConfig(env_id=env_id, out=str(out[env_id]), episodes=4, policy="scripted", seed=5,
-                              noise_std=noise, flush_every=2), progress=False)
+        collect(
+            CollectConfig(
+                env_id=env_id,
+                out=str(out[env_id]),
+                episodes=4,
+                policy="scripted",
+                seed=5,
+                noise_std=noise,
+                flush_every=2,
+            ),
+            progress=False,
+        )
     return out
 
 
@@ -46,9 +56,18 @@ def test_replay_reproduces_every_recorded_column_to_the_bit(datasets, env_id):
     root = datasets[env_id]
     data = load_replayable_episodes(root)
     assert data.env_id == env_id and data.initial_states.shape == (4, 76) and data.initial_states.dtype == np.float64
-    rec = {k: _by_episode(root, k) for k in ("observation.state", "observation.achieved_goal", "next.observation.state",
-                                             "next.observation.achieved_goal", "next.reward", "next.success",
-                                             "complementary_info.contact")}
+    rec = {
+        k: _by_episode(root, k)
+        for k in (
+            "observation.state",
+            "observation.achieved_goal",
+            "next.observation.state",
+            "next.observation.achieved_goal",
+            "next.reward",
+            "next.success",
+            "complementary_info.contact",
+        )
+    }
     env = make_env(env_id)
     for e in range(4):
         r = replay_episode(env_id, "all", data.initial_states[e], data.actions[e], env=env)
@@ -61,7 +80,9 @@ def test_replay_reproduces_every_recorded_column_to_the_bit(datasets, env_id):
         np.testing.assert_array_equal(r["success"], rec["next.success"][e, :, 0])
         np.testing.assert_array_equal(r["contact"], rec["complementary_info.contact"][e, :, 0])
         check_replay(data, e, r)
-    assert rec["complementary_info.contact"].any()  # the episodes touch the object: the replay has something to get wrong
+    assert rec[
+        "complementary_info.contact"
+    ].any()  # the episodes touch the object: the replay has something to get wrong
 
 
 def test_replay_without_the_goal_or_a_wrong_action_does_not_reproduce(datasets):
@@ -83,7 +104,9 @@ def test_the_state_layout_is_mujocos_and_round_trips():
         assert len(names) == env.sim_state_dim == mujoco.mj_stateSize(env.model, spec) + 3
         assert not spec & (mujoco.mjtState.mjSTATE_QFRC_APPLIED | mujoco.mjtState.mjSTATE_XFRC_APPLIED)
         state = env.get_sim_state()
-        np.testing.assert_array_equal(state[names.index("qpos.0"):names.index("qpos.0") + env.model.nq], env.data.qpos)
+        np.testing.assert_array_equal(
+            state[names.index("qpos.0") : names.index("qpos.0") + env.model.nq], env.data.qpos
+        )
         np.testing.assert_array_equal(state[-3:], env.goal)
         other = make_env(env_id, seed=4)
         obs = other.set_sim_state(state)
@@ -106,10 +129,10 @@ def test_a_state_after_any_step_restores_exactly_and_needs_the_warmstart(env_id)
             o = other.step(ep["action"][k])[0]["observation"].astype(np.float32)
             np.testing.assert_array_equal(o, ep["next.observation.state"][k], err_msg=f"from t={t}, step {k}")
         cold = states[t].copy()
-        cold[warm:warm + env.model.nv] = 0.0
+        cold[warm : warm + env.model.nv] = 0.0
         other.set_sim_state(cold, t + 1)
         replayed = np.array([other.step(ep["action"][k])[0]["observation"] for k in range(t + 1, 50)], np.float32)
-        zeroed_differs += (replayed != ep["next.observation.state"][t + 1:]).any()
+        zeroed_differs += (replayed != ep["next.observation.state"][t + 1 :]).any()
     assert zeroed_differs > 0  # without qacc_warmstart the same state replays differently
 
 
@@ -134,15 +157,19 @@ def test_datasets_without_the_state_name_it_and_the_collect_command(tmp_path):
     assert "\n" not in msg and f"no {SIM_STATE_KEY!r} feature" in msg and "meta/info.json" in msg
     meta = json.loads((SAMPLE / "meta/kaoffline.json").read_text())
     episodes = read_info(SAMPLE)["total_episodes"]
-    assert (f"`ka collect --env FetchPush-v4 --policy scripted --noise-std 0.3 --seed 11 --episodes {episodes} --out DIR`"
-            in msg), msg
+    assert (
+        f"`ka collect --env FetchPush-v4 --policy scripted --noise-std 0.3 --seed 11 --episodes {episodes} --out DIR`"
+        in msg
+    ), msg
     assert meta["behaviour_policy"]["noise_std"] == 0.3 and meta["seed"] == 11
 
 
 def test_a_float32_state_or_another_layout_is_refused(datasets, tmp_path):
     src = datasets["FetchPush-v4"]
-    for change, match in ((lambda f: f.update(dtype="float32"), r"is float32\(76,\), expected float64\(76,\)"),
-                          (lambda f: f.update(names=["x"] * 76), "another value layout than this MuJoCo's")):
+    for change, match in (
+        (lambda f: f.update(dtype="float32"), r"is float32\(76,\), expected float64\(76,\)"),
+        (lambda f: f.update(names=["x"] * 76), "another value layout than this MuJoCo's"),
+    ):
         dst = tmp_path / match[:8].replace(" ", "_").replace("\\", "")
         shutil.copytree(src, dst)
         info = json.loads((dst / "meta/info.json").read_text())
@@ -165,11 +192,16 @@ def test_lerobot_loads_the_state_and_its_tools_keep_it_with_its_episode(datasets
     np.testing.assert_array_equal(column.flatten().to_numpy().reshape(-1, 76)[3 * 50 + 7], data.initial_states[3])
     kept = dt.delete_episodes(ds, [0, 2], output_dir=tmp_path / "deleted", repo_id="kaoffline/deleted")
     assert kept.num_episodes == 2
-    merged = dt.merge_datasets([load_lerobot(tmp_path / "deleted"), load_lerobot(datasets["FetchSlide-v4"])],
-                               "kaoffline/merged", output_dir=tmp_path / "merged")
+    merged = dt.merge_datasets(
+        [load_lerobot(tmp_path / "deleted"), load_lerobot(datasets["FetchSlide-v4"])],
+        "kaoffline/merged",
+        output_dir=tmp_path / "merged",
+    )
     assert merged.num_episodes == 6
     for root, rows in ((tmp_path / "deleted", [1, 3]), (tmp_path / "merged", [1, 3, 0, 1, 2, 3])):
-        shutil.copy(src / "meta/kaoffline.json", root / "meta/kaoffline.json")  # LeRobot's tools keep only their own meta
+        shutil.copy(
+            src / "meta/kaoffline.json", root / "meta/kaoffline.json"
+        )  # LeRobot's tools keep only their own meta
         got = load_replayable_episodes(root)
         np.testing.assert_array_equal(got.initial_states, data.initial_states[rows])
         env = make_env("FetchSlide-v4")
@@ -192,8 +224,15 @@ def scanned():
                 continue
             found += 1
             args = (env, ep[SIM_STATE_KEY][0], ep["action"], True)
-            out.append((env_id, ep, args, success_after(*args, search="scan", early_exit=False),
-                        success_after(*args, search="scan")))
+            out.append(
+                (
+                    env_id,
+                    ep,
+                    args,
+                    success_after(*args, search="scan", early_exit=False),
+                    success_after(*args, search="scan"),
+                )
+            )
     return out
 
 
@@ -201,7 +240,9 @@ def test_the_early_stop_gives_the_full_rollouts_outcome_at_every_step(scanned):
     saved = 0
     for env_id, _, _, full, early in scanned:
         for kind in full:
-            np.testing.assert_array_equal(early[kind].success_after, full[kind].success_after, err_msg=f"{env_id} {kind}")
+            np.testing.assert_array_equal(
+                early[kind].success_after, full[kind].success_after, err_msg=f"{env_id} {kind}"
+            )
             saved += full[kind].steps - early[kind].steps
         assert full["hold"].steps == sum(range(1, 50))  # every continuation ran to the last step
     assert saved > 0
@@ -227,7 +268,7 @@ def test_continuations_end_as_a_plain_step_loop_does(scanned):
     other = make_env(env_id)
     for t in (5, 20, 40):
         other.set_sim_state(state)
-        for a in actions[:t + 1]:
+        for a in actions[: t + 1]:
             other.step(a)
         for kind, action in (("hold", np.zeros(4, np.float32)), ("lift", np.array([0, 0, 1, 0], np.float32))):
             other_state = other.get_sim_state()
@@ -246,8 +287,8 @@ def test_searches_find_the_scans_earliest_success(scanned):
             d = decisive_step(full[kind].success_after.astype(bool))
             assert d.step is not None and early[kind].step == d.step
             first = success_after(*args, kinds=(kind,), search="first")[kind]
-            assert first.step == d.step and (first.success_after[d.step + 1:-1] == -1).all()  # [-1]: the episode
-            assert (first.success_after[:d.step] == 0).all()
+            assert first.step == d.step and (first.success_after[d.step + 1 : -1] == -1).all()  # [-1]: the episode
+            assert (first.success_after[: d.step] == 0).all()
             if d.monotone:
                 assert success_after(*args, kinds=(kind,), search="bisect")[kind].step == d.step
 

@@ -36,18 +36,29 @@ def test_zones_imports_no_simulator_module():
     tree = ast.parse(inspect.getsource(zones))
     names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
     names += [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
-    assert names and not [m for m in names if m.startswith("kaoffline") or m in ("mujoco", "gymnasium", "gymnasium_robotics")]
+    assert names and not [
+        m for m in names if m.startswith("kaoffline") or m in ("mujoco", "gymnasium", "gymnasium_robotics")
+    ]
 
 
 # docs/benchmarks.md "Goal zones of FetchSlide-v4": the measured reach, to the millimetre
-DOCS_REACH = {0.40: 1.379, 0.50: 1.403, 0.60: 1.418, 0.70: 1.426, 0.75: 1.426, 0.80: 1.425, 0.90: 1.417,
-              1.00: 1.400, 1.10: 1.375}
+DOCS_REACH = {
+    0.40: 1.379,
+    0.50: 1.403,
+    0.60: 1.418,
+    0.70: 1.426,
+    0.75: 1.426,
+    0.80: 1.425,
+    0.90: 1.417,
+    1.00: 1.400,
+    1.10: 1.375,
+}
 
 
 def test_reach_at_the_table_ys_is_the_documented_one():
     for y, x in DOCS_REACH.items():
         assert float(reach_x(y)) == pytest.approx(x, abs=5e-4), y
-    assert float(reach_x(0.75)) == 1.4263   # the measurement itself at a table y, not interpolated
+    assert float(reach_x(0.75)) == 1.4263  # the measurement itself at a table y, not interpolated
 
 
 def test_reach_between_and_beyond_the_table_ys():
@@ -60,8 +71,15 @@ def test_reach_between_and_beyond_the_table_ys():
 
 
 def test_goal_zone_at_the_reach_boundary():
-    goals = np.array([[1.4263, 0.75, 0.42], [1.4263 + 1e-4, 0.75, 0.42],
-                      [1.4257 - 1e-6, 0.775, 0.42], [1.4257 + 1e-4, 0.775, 0.42],
-                      [1.3786, 0.20, 0.42], [1.3787, 0.20, 0.42]])
+    goals = np.array(
+        [
+            [1.4263, 0.75, 0.42],
+            [1.4263 + 1e-4, 0.75, 0.42],
+            [1.4257 - 1e-6, 0.775, 0.42],
+            [1.4257 + 1e-4, 0.775, 0.42],
+            [1.3786, 0.20, 0.42],
+            [1.3787, 0.20, 0.42],
+        ]
+    )
     assert list(goal_zone(goals)) == ["near", "far", "near", "far", "near", "far"]
-    assert goal_zone(np.array([1.4263, 0.75, 0.42])) == "near"   # one goal (3,) as well as (n, 3)
+    assert goal_zone(np.array([1.4263, 0.75, 0.42])) == "near"  # one goal (3,) as well as (n, 3)

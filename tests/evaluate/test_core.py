@@ -36,7 +36,7 @@ def test_paired_difference_is_narrower_than_two_separate_intervals():
     # 60/100: (61.920729 -+ 1.959964 x sqrt(24 + 0.960365)) / 103.841459 = 0.502003, 0.690599
     assert wa == pytest.approx((0.604151, 0.781051), abs=1e-6)
     assert wb == pytest.approx((0.502003, 0.690599), abs=1e-6)
-    assert wa[0] < wb[1]   # the separate intervals overlap, the paired one does not reach 0
+    assert wa[0] < wb[1]  # the separate intervals overlap, the paired one does not reach 0
     assert hi - lo < min(wa[1] - wa[0], wb[1] - wb[0])
 
 
@@ -90,7 +90,7 @@ def test_success_summary_at_the_reach_and_without_failures():
     goals = np.array([[1.4263, 0.75, 0.42], [1.4264, 0.75, 0.42]])
     s = success_summary(np.array([True, True]), goals, np.array([0.01, 0.02]))
     assert s["zones"]["near"]["n_episodes"] == s["zones"]["far"]["n_episodes"] == 1
-    assert s["ci95"] == pytest.approx([2 / (2 + 3.841459), 1.0], abs=1e-6)   # 2 of 2: (n / (n + z^2), 1)
+    assert s["ci95"] == pytest.approx([2 / (2 + 3.841459), 1.0], abs=1e-6)  # 2 of 2: (n / (n + z^2), 1)
     assert s["failure_final_distance"] == {"median": None, "share_below_0.2m": None}
     # no goal in a zone: that zone's rate and interval are None, not 0
     s = success_summary(np.array([False]), goals[:1], np.array([0.3]))

@@ -30,8 +30,16 @@ def push():
 
 @pytest.fixture(scope="module")
 def slide_frames():
-    return read_frames(SLIDE, columns=["annotation.orig.decisive", "annotation.final.decisive", "annotation.orig.key_action",
-                                       "observation.state", "observation.achieved_goal"])
+    return read_frames(
+        SLIDE,
+        columns=[
+            "annotation.orig.decisive",
+            "annotation.final.decisive",
+            "annotation.orig.key_action",
+            "observation.state",
+            "observation.achieved_goal",
+        ],
+    )
 
 
 @pytest.fixture(autouse=True)
@@ -47,7 +55,7 @@ def _stored(frames, name: str, episode: int):
 
 def _decisive_stored(frames, variant: str, episode: int):
     flags = _stored(frames, f"annotation.{variant}.decisive", episode)[:, 0].astype(bool)
-    assert flags.sum() <= 1   # one decisive frame at most per episode
+    assert flags.sum() <= 1  # one decisive frame at most per episode
     return int(np.argmax(flags)) if flags.any() else None
 
 
@@ -96,7 +104,7 @@ def test_plots_mark_the_decisive_step(slide, slide_frames):
     axes = figures.plot_tables(view)
     for ax in axes:
         (line,) = _marks(ax)
-        assert isinstance(line, Line2D) and list(line.get_ydata()) == [d, d]   # row t = d of the table
+        assert isinstance(line, Line2D) and list(line.get_ydata()) == [d, d]  # row t = d of the table
     assert any(t.get_text().startswith(LABEL) for t in axes[1].get_legend().get_texts())
     for plot in (figures.plot_nominations, figures.plot_rewards):
         (line,) = _marks(plot(view))
@@ -116,16 +124,24 @@ def test_no_mark_where_the_episode_has_no_decisive_step(slide, slide_frames):
     _, e = _with_and_without(slide, slide_frames)
     view = figures.episode_view(slide, e)
     assert view["key"] is not None and view["decisive"] is None
-    axes = [*figures.plot_tables(view), figures.plot_nominations(view), figures.plot_rewards(view),
-            figures.plot_trajectory(view)]
+    axes = [
+        *figures.plot_tables(view),
+        figures.plot_nominations(view),
+        figures.plot_rewards(view),
+        figures.plot_trajectory(view),
+    ]
     assert not any(_marks(ax) for ax in axes)
 
 
 def test_plots_without_the_column_draw_no_mark(push):
     for e in figures.successful_episodes(push)[:3]:
         view = figures.episode_view(push, int(e))
-        axes = [*figures.plot_tables(view), figures.plot_nominations(view), figures.plot_rewards(view),
-                figures.plot_trajectory(view)]
+        axes = [
+            *figures.plot_tables(view),
+            figures.plot_nominations(view),
+            figures.plot_rewards(view),
+            figures.plot_trajectory(view),
+        ]
         assert not any(_marks(ax) for ax in axes)
         assert any(str(a.get_label()).startswith("key action") for ax in axes for a in [*ax.lines, *ax.collections])
     ax = figures.plot_key_decisive_histogram(push)

@@ -23,9 +23,9 @@ def eval_folder(path, success, goals=GOALS):
 
 
 def test_the_report_pairs_evaluations_of_the_same_goals(tmp_path):
-    a = eval_folder(tmp_path / "a", [1] * 8 + [0, 0])                 # goals 0-7
-    b = eval_folder(tmp_path / "b", [1] * 5 + [0, 0, 0, 1, 0])        # goals 0-4 and 8
-    c = eval_folder(tmp_path / "c", [1] * 8 + [0, 1])                 # goals 0-7 and 9
+    a = eval_folder(tmp_path / "a", [1] * 8 + [0, 0])  # goals 0-7
+    b = eval_folder(tmp_path / "b", [1] * 5 + [0, 0, 0, 1, 0])  # goals 0-4 and 8
+    c = eval_folder(tmp_path / "c", [1] * 8 + [0, 1])  # goals 0-7 and 9
     other = eval_folder(tmp_path / "other", [1] * 10, goals=GOALS + [0, 0.01, 0])
     md = write_report(tmp_path / "report", {}, {"a": a, "b": b, "c": c, "other": other}).read_text()
     # a - b: only a on goals 5, 6, 7, only b on goal 8: d = 2/10 = +20 points, half width
@@ -68,9 +68,24 @@ def run_folder(path, success_per_epoch):
 
     path.mkdir(parents=True)
     write_json_atomic(path / "config.json", {"ca": "ca1", "her": "final", "test_episodes": 10, "workers": 2})
-    write_progress(path, [{"epoch": e, "test_success_rate": s, "train_success_rate": 0.0, "mean_q": -1.5,
-                           "actor_loss": 0.0, "critic_loss": 0.0, "env_steps": 100 * e, "wall_time_s": 3.0 * e,
-                           "episodes_stored": e, "credited_share": 0.0} for e, s in enumerate(success_per_epoch, 1)])
+    write_progress(
+        path,
+        [
+            {
+                "epoch": e,
+                "test_success_rate": s,
+                "train_success_rate": 0.0,
+                "mean_q": -1.5,
+                "actor_loss": 0.0,
+                "critic_loss": 0.0,
+                "env_steps": 100 * e,
+                "wall_time_s": 3.0 * e,
+                "episodes_stored": e,
+                "credited_share": 0.0,
+            }
+            for e, s in enumerate(success_per_epoch, 1)
+        ],
+    )
     return str(path)
 
 

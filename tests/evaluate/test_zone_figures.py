@@ -12,8 +12,17 @@ from kaoffline.plotting import pyplot
 GOALS = np.array([[1.30, 0.60, 0.42], [1.45, 0.75, 0.42], [1.40, 0.90, 0.42]])
 SUCCESS = np.array([True, False, True])
 # the reach table (y, x): the boundary is drawn through these points, 0.1 beyond each end
-REACH = [(0.40, 1.3786), (0.50, 1.4025), (0.60, 1.4181), (0.70, 1.4256), (0.75, 1.4263),
-         (0.80, 1.4251), (0.90, 1.4167), (1.00, 1.4002), (1.10, 1.3752)]
+REACH = [
+    (0.40, 1.3786),
+    (0.50, 1.4025),
+    (0.60, 1.4181),
+    (0.70, 1.4256),
+    (0.75, 1.4263),
+    (0.80, 1.4251),
+    (0.90, 1.4167),
+    (1.00, 1.4002),
+    (1.10, 1.3752),
+]
 
 
 @pytest.fixture(autouse=True)
@@ -60,15 +69,20 @@ def test_dot_map_limits_keep_the_reach_in_view():
 
 
 def test_plot_dot_maps_success_above_failure():
-    fig = figures.plot_dot_maps([{"name": "run", "goal": GOALS, "success": SUCCESS},
-                                 {"name": "other", "goal": GOALS, "success": ~SUCCESS}])
+    fig = figures.plot_dot_maps(
+        [{"name": "run", "goal": GOALS, "success": SUCCESS}, {"name": "other", "goal": GOALS, "success": ~SUCCESS}]
+    )
     (s1, s2), (f1, f2) = np.asarray(fig.axes).reshape(2, 2)
     np.testing.assert_array_equal(_scatter(s1), [[1.30, 0.60], [1.40, 0.90]])
     np.testing.assert_array_equal(_scatter(f1), [[1.45, 0.75]])
     np.testing.assert_array_equal(_scatter(s2), [[1.45, 0.75]])
     np.testing.assert_array_equal(_scatter(f2), [[1.30, 0.60], [1.40, 0.90]])
-    assert [a.get_title() for a in (s1, s2, f1, f2)] == ["run success (2)", "other success (1)",
-                                                         "run failure (1)", "other failure (2)"]
+    assert [a.get_title() for a in (s1, s2, f1, f2)] == [
+        "run success (2)",
+        "other success (1)",
+        "run failure (1)",
+        "other failure (2)",
+    ]
     for ax in (s1, s2, f1, f2):
         assert ax.get_xlim() == pytest.approx((1.25, 1.50)) and ax.get_ylim() == pytest.approx((0.55, 0.95))
         _check_boundary(ax)
@@ -96,8 +110,9 @@ def test_plot_success_by_goal_x_draws_the_rates_and_the_reach():
 
 def _run(name, near_wins, near_n, far_wins, far_n):
     goals = np.array([[1.30, 0.75, 0.42]] * near_n + [[1.50, 0.75, 0.42]] * far_n)
-    success = np.array([True] * near_wins + [False] * (near_n - near_wins)
-                       + [True] * far_wins + [False] * (far_n - far_wins))
+    success = np.array(
+        [True] * near_wins + [False] * (near_n - near_wins) + [True] * far_wins + [False] * (far_n - far_wins)
+    )
     return {"name": name, "goal": goals, "success": success}
 
 
@@ -105,12 +120,20 @@ def test_zone_table_winners_need_20_episodes():
     # a: near 15/20 = 0.75, far 5/5 = 1.0 (too few far episodes to win); b: near 20/25 = 0.8, far 12/30 = 0.4
     rows = figures.zone_table([_run("a", 15, 20, 5, 5), _run("b", 20, 25, 12, 30)])
     got = [(r["run"], r["zone"], r["episodes"], r["success_rate"], r["wins_zone"]) for r in rows]
-    assert got == [("a", "near", 20, pytest.approx(0.75), False), ("a", "far", 5, pytest.approx(1.0), False),
-                   ("b", "near", 25, pytest.approx(0.8), True), ("b", "far", 30, pytest.approx(0.4), True)]
+    assert got == [
+        ("a", "near", 20, pytest.approx(0.75), False),
+        ("a", "far", 5, pytest.approx(1.0), False),
+        ("b", "near", 25, pytest.approx(0.8), True),
+        ("b", "far", 30, pytest.approx(0.4), True),
+    ]
     # exactly 20 episodes are enough: a's near 15/20 wins over b's 19/19, one episode short of 20
     rows = figures.zone_table([_run("a", 15, 20, 0, 0), _run("b", 19, 19, 0, 0)])
     assert [(r["run"], r["zone"], r["wins_zone"]) for r in rows] == [
-        ("a", "near", True), ("a", "far", False), ("b", "near", False), ("b", "far", False)]
+        ("a", "near", True),
+        ("a", "far", False),
+        ("b", "near", False),
+        ("b", "far", False),
+    ]
     # no far goal at all: its rate is None and nobody wins the zone
     assert [r["success_rate"] for r in rows if r["zone"] == "far"] == [None, None]
 

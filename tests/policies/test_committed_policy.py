@@ -21,7 +21,12 @@ def test_the_weights_are_the_ones_its_provenance_names():
     assert cfg["env_id"] == prov["train_config"]["env_id"] == "FetchPush-v4" and cfg["epoch"] == prov["epoch"]
     assert prov["train_config"]["epochs"] == prov["epochs_trained"] == 200
     assert (POLICY / "policy.safetensors").stat().st_size < 1_000_000
-    assert sorted(p.name for p in POLICY.iterdir()) == ["README.md", "config.json", "policy.safetensors", "provenance.json"]
+    assert sorted(p.name for p in POLICY.iterdir()) == [
+        "README.md",
+        "config.json",
+        "policy.safetensors",
+        "provenance.json",
+    ]
 
 
 def test_it_pushes(tmp_path):
@@ -33,7 +38,7 @@ def test_it_pushes(tmp_path):
     with np.load(tmp_path / "eval" / "episodes.npz", allow_pickle=False) as z:
         success, d = z["success"], z["final_distance"]
     assert success.shape == d.shape == (30,)
-    at_threshold = np.abs(d - 0.05) < 1e-9   # float rounding could tip a distance this close either way
+    at_threshold = np.abs(d - 0.05) < 1e-9  # float rounding could tip a distance this close either way
     np.testing.assert_array_equal(success[~at_threshold], (d < 0.05)[~at_threshold])
     k, n = int(success.sum()), len(success)
     assert (s["successes"], s["success_rate"]) == (k, pytest.approx(success.mean()))

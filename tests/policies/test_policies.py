@@ -45,8 +45,10 @@ def test_random_striker_hits_once_with_a_strength_drawn_at_the_hit():
 
 def test_unknown_scripted_variants_are_refused():
     # the variant, the env asked for, and which envs each variant exists for
-    where = ("scripted exists for FetchPush-v4 and FetchSlide-v4, "
-             "scripted-strike and scripted-random-strike for FetchSlide-v4")
+    where = (
+        "scripted exists for FetchPush-v4 and FetchSlide-v4, "
+        "scripted-strike and scripted-random-strike for FetchSlide-v4"
+    )
     with pytest.raises(PolicyError, match=f"^no scripted-strike expert for FetchPush-v4: {where}$"):
         make_policy("scripted-strike", "FetchPush-v4")
     with pytest.raises(PolicyError, match=f"^no scripted expert for FetchReach-v4: {where}$"):

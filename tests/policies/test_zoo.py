@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from conftest import ka
+
 from kaoffline.policies.trained import read_policy
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -27,7 +27,7 @@ def test_each_policy_is_its_provenance(folder):
     cfg = json.loads((folder / "config.json").read_text())
     t = prov["train_config"]
     assert cfg["env_id"] == t["env_id"] and cfg["epoch"] == prov["epoch"] <= t["epochs"]
-    policy = read_policy(folder, t["env_id"])   # the checked loader: shapes, finite weights, positive scales
+    policy = read_policy(folder, t["env_id"])  # the checked loader: shapes, finite weights, positive scales
     assert len(policy.weights) == 4
     ev = prov.get("evaluation")
     if ev is not None:
@@ -36,7 +36,9 @@ def test_each_policy_is_its_provenance(folder):
 
 
 def test_the_table_is_the_folders(tmp_path):
-    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "zoo_table.py"), "--check"], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "zoo_table.py"), "--check"], capture_output=True, text=True
+    )
     assert r.returncode == 0, r.stderr
     text = (ROOT / "policies" / "README.md").read_text()
     assert all(f"| `{p.name}` |" in text for p in ZOO)

@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 import safetensors.numpy as safetensors_numpy
-
 from conftest import ka, tiny_dataset
+
 from kaoffline.collect import CollectConfig, collect
 from kaoffline.data import read_frames
 from kaoffline.predictor import episodes_by_index, load_predictor, model_inputs, training_examples
@@ -14,7 +14,10 @@ from kaoffline.predictor.train import auroc, train_val_split
 @pytest.fixture(scope="module")
 def push_small(tmp_path_factory):
     out = tmp_path_factory.mktemp("pred") / "push"
-    collect(CollectConfig(env_id="FetchPush-v4", out=str(out), episodes=16, policy="scripted", noise_std=0.2, seed=0), progress=False)
+    collect(
+        CollectConfig(env_id="FetchPush-v4", out=str(out), episodes=16, policy="scripted", noise_std=0.2, seed=0),
+        progress=False,
+    )
     return out
 
 
@@ -38,35 +41,57 @@ def test_training_examples_follow_fig4_and_hindsight_makes_successes(push_small)
     np.testing.assert_array_equal(y[:50, 0], r01)
     np.testing.assert_array_equal(y[49], np.full(10, r01[-1]))  # last reward repeated past the end
     # every step and offset of every episode, under the episode goal
-    np.testing.assert_array_equal(y.reshape(n_ep, 50, 10), fig4_labels((ep["next.reward"][..., 0] == 0).astype(np.float32), 10))
-    np.testing.assert_array_equal(x.reshape(n_ep, 50, -1), np.concatenate(
-        [ep["observation.state"], ep["observation.desired_goal"], ep["action"]], axis=-1).astype(np.float32))
+    np.testing.assert_array_equal(
+        y.reshape(n_ep, 50, 10), fig4_labels((ep["next.reward"][..., 0] == 0).astype(np.float32), 10)
+    )
+    np.testing.assert_array_equal(
+        x.reshape(n_ep, 50, -1),
+        np.concatenate([ep["observation.state"], ep["observation.desired_goal"], ep["action"]], axis=-1).astype(
+            np.float32
+        ),
+    )
     xh, yh = training_examples(ep, horizon=10, hindsight=True)
     assert len(xh) == 2 * len(x)
-    np.testing.assert_array_equal(xh[:len(x)], x)
-    np.testing.assert_array_equal(yh[:len(x)], y)
-    assert yh[len(x):].reshape(16, 50, 10)[:, -1, 0].all()  # every relabelled episode ends in success
+    np.testing.assert_array_equal(xh[: len(x)], x)
+    np.testing.assert_array_equal(yh[: len(x)], y)
+    assert yh[len(x) :].reshape(16, 50, 10)[:, -1, 0].all()  # every relabelled episode ends in success
     # the hindsight half: the goal is the episode's final achieved goal, at every step
     nag = ep["next.observation.achieved_goal"].astype(np.float64)
     final = nag[:, -1]
-    hx = xh[len(x):].reshape(n_ep, 50, -1)
+    hx = xh[len(x) :].reshape(n_ep, 50, -1)
     np.testing.assert_array_equal(hx[..., :25], ep["observation.state"])
     np.testing.assert_array_equal(hx[..., 25:28], np.broadcast_to(final[:, None].astype(np.float32), (n_ep, 50, 3)))
     np.testing.assert_array_equal(hx[..., 28:], ep["action"])
     # its labels: success where the next achieved goal is within 0.05 of the final one
     d = np.sqrt(((nag - final[:, None]) ** 2).sum(axis=-1))
-    assert (np.abs(d - 0.05) > 1e-6).all()   # none on the threshold, where float32 rounding could decide
+    assert (np.abs(d - 0.05) > 1e-6).all()  # none on the threshold, where float32 rounding could decide
     hind = fig4_labels((d <= 0.05).astype(np.float32), 10)
     assert 0 < hind.mean() < 1
-    np.testing.assert_array_equal(yh[len(x):].reshape(n_ep, 50, 10), hind)
+    np.testing.assert_array_equal(yh[len(x) :].reshape(n_ep, 50, 10), hind)
 
 
 def test_train_save_load_and_metrics(push_small, tmp_path):
-    r = ka("train", "predictor", "--dataset", push_small, "--out", tmp_path / "p", "--epochs", "2", "--horizon", "8", "--no-progress")
+    r = ka(
+        "train",
+        "predictor",
+        "--dataset",
+        push_small,
+        "--out",
+        tmp_path / "p",
+        "--epochs",
+        "2",
+        "--horizon",
+        "8",
+        "--no-progress",
+    )
     assert "AUROC" in r.stdout
     model = load_predictor(tmp_path / "p")
     cfg = json.loads((tmp_path / "p" / "config.json").read_text())
-    assert cfg["horizon"] == 8 and cfg["source"]["env_id"] == "FetchPush-v4" and len(cfg["source"]["datasets"][0]["fingerprint"]) == 64
+    assert (
+        cfg["horizon"] == 8
+        and cfg["source"]["env_id"] == "FetchPush-v4"
+        and len(cfg["source"]["datasets"][0]["fingerprint"]) == 64
+    )
     metrics = json.loads((tmp_path / "p" / "metrics.json").read_text())
     assert len(metrics["held_out"]["brier"]) == 8 and len(metrics["history"]["train_loss"]) == 2
     assert (tmp_path / "p" / "loss.png").stat().st_size > 1000
@@ -89,11 +114,14 @@ def test_train_save_load_and_metrics(push_small, tmp_path):
     ep = episodes_by_index(f)
     n_ep = len(ep["action"])
     order = np.random.default_rng(training["seed"]).permutation(n_ep)
-    val = np.sort(order[:max(1, int(round(n_ep * training["val_fraction"])))])
+    val = np.sort(order[: max(1, int(round(n_ep * training["val_fraction"])))])
     assert len(val) == 2 and metrics["held_out_episodes"] == 2
     np.testing.assert_array_equal(train_val_split(n_ep, training["val_fraction"], training["seed"])[1], val)
-    x_val = np.concatenate([ep["observation.state"][val], ep["observation.desired_goal"][val], ep["action"][val]],
-                           axis=-1).astype(np.float32).reshape(-1, 32)
+    x_val = (
+        np.concatenate([ep["observation.state"][val], ep["observation.desired_goal"][val], ep["action"][val]], axis=-1)
+        .astype(np.float32)
+        .reshape(-1, 32)
+    )
     y_val = fig4_labels((ep["next.reward"][val, :, 0] == 0).astype(np.float32), 8).reshape(-1, 8)
     p = model.predict_table(x_val).astype(np.float64)
     held = metrics["held_out"]
@@ -107,7 +135,7 @@ def test_train_save_load_and_metrics(push_small, tmp_path):
             continue
         wins = sum(1.0 if a > b else 0.5 if a == b else 0.0 for a in pos for b in neg)
         pairs.append(wins / (len(pos) * len(neg)))
-    assert np.isfinite(pairs).sum() >= 4   # both classes held out at most offsets: the AUROC check bites
+    assert np.isfinite(pairs).sum() >= 4  # both classes held out at most offsets: the AUROC check bites
     np.testing.assert_allclose(held["auroc"], pairs, rtol=1e-9, atol=1e-12, equal_nan=True)
 
 
@@ -121,11 +149,14 @@ def test_auroc():
     assert auroc(np.array([0.2, 0.5, 0.5, 0.9]), np.array([0, 1, 0, 1])) == pytest.approx(0.875, abs=1e-12)
 
 
-@pytest.mark.parametrize("mutate, words", [
-    (lambda ep, f: ep["next.reward"].__setitem__(slice(0, 3), 0.5), ["next.reward", "two values"]),
-    (lambda ep, f: ep["observation.state"].__setitem__((4, 2), np.nan), ["observation.state", "NaN"]),
-    (lambda ep, f: (f.pop("action"), ep.pop("action")), ["action"]),
-])
+@pytest.mark.parametrize(
+    "mutate, words",
+    [
+        (lambda ep, f: ep["next.reward"].__setitem__(slice(0, 3), 0.5), ["next.reward", "two values"]),
+        (lambda ep, f: ep["observation.state"].__setitem__((4, 2), np.nan), ["observation.state", "NaN"]),
+        (lambda ep, f: (f.pop("action"), ep.pop("action")), ["action"]),
+    ],
+)
 def test_bad_training_data_gives_one_line_errors(tmp_path, mutate, words):
     tiny_dataset(tmp_path / "bad", mutate)
     r = ka("train", "predictor", "--dataset", tmp_path / "bad", "--out", tmp_path / "p", "--no-progress", check=False)

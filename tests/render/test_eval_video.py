@@ -16,12 +16,16 @@ POLICY = Path(__file__).resolve().parents[2] / "policies" / "fetchpush-ca1-200ep
 
 def test_videos_beside_the_same_evaluation(tmp_path):
     plain = evaluate_policy(str(POLICY), "FetchPush-v4", str(tmp_path / "plain"), episodes=2, seed=7)
-    filmed = evaluate_policy(str(POLICY), "FetchPush-v4", str(tmp_path / "filmed"), episodes=2, seed=7, video=2,
-                            video_size=160)
+    filmed = evaluate_policy(
+        str(POLICY), "FetchPush-v4", str(tmp_path / "filmed"), episodes=2, seed=7, video=2, video_size=160
+    )
     for name in ("eval.json", "episodes.npz"):
         assert (tmp_path / "plain" / name).read_bytes() == (tmp_path / "filmed" / name).read_bytes(), name
     assert "videos" not in plain and filmed["videos"] == [str(tmp_path / "filmed" / f"episode-{i}.mp4") for i in (0, 1)]
-    assert sorted(p.name for p in (tmp_path / "filmed").iterdir() if p.suffix == ".mp4") == ["episode-0.mp4", "episode-1.mp4"]
+    assert sorted(p.name for p in (tmp_path / "filmed").iterdir() if p.suffix == ".mp4") == [
+        "episode-0.mp4",
+        "episode-1.mp4",
+    ]
     # episode 1's first frame is that episode's reset, rendered afresh from its seed
     env = open_render_env("FetchPush-v4", size=160)
     try:
@@ -35,7 +39,7 @@ def test_videos_beside_the_same_evaluation(tmp_path):
     # and goal markers in another episode's
     off = lambda frame: int((np.abs(frame[40:160].astype(int) - expected[40:160]).max(axis=2) > 60).sum())  # noqa: E731
     own, other = off(video[0]), off(read_mp4(tmp_path / "filmed" / "episode-0.mp4")[0])
-    assert own * 5 < other and other > 100   # own: a few edge pixels chroma subsampling blurs (17 against 250)
+    assert own * 5 < other and other > 100  # own: a few edge pixels chroma subsampling blurs (17 against 250)
 
 
 def test_bad_video_requests_are_one_line(tmp_path, capsys):
@@ -48,10 +52,31 @@ def test_bad_video_requests_are_one_line(tmp_path, capsys):
     out = tmp_path / "ev"
     assert main(["eval", "--policy", str(POLICY), "--env", "FetchPush-v4", "--video", "-1", "--out", str(out)]) == 2
     o, err = capsys.readouterr()
-    assert o == "" and err.strip().splitlines() == ["ka eval: error: --video -1: expected a number of episodes to record, 0 or more"]
+    assert o == "" and err.strip().splitlines() == [
+        "ka eval: error: --video -1: expected a number of episodes to record, 0 or more"
+    ]
     env = {**os.environ, "MUJOCO_GL": "egl", "__EGL_VENDOR_LIBRARY_FILENAMES": str(tmp_path / "none.json")}
-    r = subprocess.run([sys.executable, "-m", "kaoffline.cli.main", "eval", "--policy", str(POLICY), "--env", "FetchPush-v4",
-                        "--episodes", "2", "--video", "1", "--out", str(out)], capture_output=True, text=True, env=env)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "kaoffline.cli.main",
+            "eval",
+            "--policy",
+            str(POLICY),
+            "--env",
+            "FetchPush-v4",
+            "--episodes",
+            "2",
+            "--video",
+            "1",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
     if r.returncode == 0:
         pytest.skip("this machine's libEGL is not glvnd's: an empty vendor list does not take EGL away")
     lines = r.stderr.strip().splitlines()

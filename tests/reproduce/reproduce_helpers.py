@@ -98,13 +98,23 @@ def ka_env(ray_tmp: str) -> dict:
 
 
 def ka_reproduce(ray_tmp: str, *args, timeout: float = 400) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "kaoffline.cli.main", "reproduce", *map(str, args)], capture_output=True,
-                          text=True, env=ka_env(ray_tmp), timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "kaoffline.cli.main", "reproduce", *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=ka_env(ray_tmp),
+        timeout=timeout,
+    )
 
 
 def start_ka_reproduce(ray_tmp: str, *args) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "kaoffline.cli.main", "reproduce", *map(str, args)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ka_env(ray_tmp))
+    return subprocess.Popen(
+        [sys.executable, "-m", "kaoffline.cli.main", "reproduce", *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=ka_env(ray_tmp),
+    )
 
 
 def epochs_of(run_dir: Path) -> list[int]:
@@ -142,9 +152,16 @@ def near_far(near: int, far: int) -> np.ndarray:
     return np.array([True] * near + [False] * (20 - near) + [True] * far + [False] * (20 - far))
 
 
-def fake_run(run, epochs_done: int, success: np.ndarray | None, wall_per_epoch: float = 2.0,
-             procs: list[int] | None = None, where: str | Path | None = None, episodes: bool = True,
-             config: dict | None = None) -> None:
+def fake_run(
+    run,
+    epochs_done: int,
+    success: np.ndarray | None,
+    wall_per_epoch: float = 2.0,
+    procs: list[int] | None = None,
+    where: str | Path | None = None,
+    episodes: bool = True,
+    config: dict | None = None,
+) -> None:
     """A run directory as the trainer and the evaluator leave it (`procs`: each epoch's rollout
     processes, as progress.csv records them; None: a progress.csv from before that column).
     `where`: another folder (a record); `episodes=False`: no episodes.npz nor evaluated.json (a
@@ -156,17 +173,34 @@ def fake_run(run, epochs_done: int, success: np.ndarray | None, wall_per_epoch: 
     d = Path(where or run.dir)
     d.mkdir(parents=True)
     write_json_atomic(d / "config.json", {**run.train, "rollout_procs": 2, **(config or {})})
-    write_progress(d, [{"epoch": e, "test_success_rate": e / 10, "train_success_rate": 0.0, "mean_q": -e / 2, "actor_loss": 0.0,
-                        "critic_loss": 0.0, "env_steps": 100 * e, "wall_time_s": wall_per_epoch * e, "episodes_stored": e,
-                        "credited_share": 0.0, **({"rollout_procs": procs[e - 1]} if procs else {})}
-                       for e in range(1, epochs_done + 1)])
+    write_progress(
+        d,
+        [
+            {
+                "epoch": e,
+                "test_success_rate": e / 10,
+                "train_success_rate": 0.0,
+                "mean_q": -e / 2,
+                "actor_loss": 0.0,
+                "critic_loss": 0.0,
+                "env_steps": 100 * e,
+                "wall_time_s": wall_per_epoch * e,
+                "episodes_stored": e,
+                "credited_share": 0.0,
+                **({"rollout_procs": procs[e - 1]} if procs else {}),
+            }
+            for e in range(1, epochs_done + 1)
+        ],
+    )
     if success is None:
         return
     for which, s in (("best", success), ("last", success[::-1] & False)):
         out = d / f"eval-{which}"
         out.mkdir()
         distance = np.where(s, 0.01, 0.3)
-        write_json_atomic(out / "eval.json", {"env_id": run.env, "zone": run.zone, **success_summary(s, GOALS, distance)})
+        write_json_atomic(
+            out / "eval.json", {"env_id": run.env, "zone": run.zone, **success_summary(s, GOALS, distance)}
+        )
         if episodes:
             np.savez(out / "episodes.npz", goal=GOALS, success=s, final_distance=distance)
             write_json_atomic(out / "evaluated.json", {"epochs_trained": epochs_done, "checkpoint": which})

@@ -33,13 +33,12 @@ import time
 from pathlib import Path
 
 import pytest
-
 from reproduce_helpers import epochs_of, wait_for, write_spec
 
 pytestmark = pytest.mark.slow
 
 EPOCHS = 12
-KILL_AFTER = 3   # epochs of the worker node's run before its raylet is killed (the first ones reported by then)
+KILL_AFTER = 3  # epochs of the worker node's run before its raylet is killed (the first ones reported by then)
 RUNS = ("reach/none-s0", "reach/none-s1")
 
 # FetchReach, 1 method x 2 seeds of 1 CPU each (no predictor to build), a few seconds an epoch
@@ -96,7 +95,7 @@ def _port_block(size: int) -> int:
 
 def _die_with_parent() -> None:
     """In a child before exec: SIGKILL when the test process dies, however it dies."""
-    ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
 def _cmdline(pid: int) -> list[str]:
@@ -167,7 +166,7 @@ def _locks_held(pids: list[int], out: Path) -> set[str]:
             except OSError:
                 continue
             if target.parent.parent == out.resolve() and target.name.startswith(".") and target.name.endswith(".lock"):
-                runs.add(f"{target.parent.name}/{target.name[1:-len('.lock')]}")
+                runs.add(f"{target.parent.name}/{target.name[1 : -len('.lock')]}")
     return runs
 
 
@@ -178,7 +177,7 @@ def _results(out: Path, run: str) -> list[dict]:
         for line in f.read_text().splitlines():
             try:
                 rows.append(json.loads(line))
-            except json.JSONDecodeError:   # a line being written
+            except json.JSONDecodeError:  # a line being written
                 pass
     return rows
 
@@ -194,9 +193,11 @@ def cluster_run(tmp_path_factory):
         pytest.skip("unshare and nsenter (util-linux) are needed to run `ray stop` beside other Ray sessions")
     probe = subprocess.run(["unshare", "--pid", "--fork", "--mount-proc", "true"], capture_output=True, text=True)
     if probe.returncode != 0:
-        pytest.skip(f"a PID namespace of its own is needed to run `ray stop` beside other Ray sessions: "
-                    f"unshare --pid: {probe.stderr.strip()}")
-    root = tempfile.mkdtemp(prefix="krc", dir="/tmp")   # short: Ray's socket paths must stay under 108 characters
+        pytest.skip(
+            f"a PID namespace of its own is needed to run `ray stop` beside other Ray sessions: "
+            f"unshare --pid: {probe.stderr.strip()}"
+        )
+    root = tempfile.mkdtemp(prefix="krc", dir="/tmp")  # short: Ray's socket paths must stay under 108 characters
     head_tmp, worker_tmp = os.path.join(root, "head"), os.path.join(root, "worker")
     work = tmp_path_factory.mktemp("cluster")
     spec, out = write_spec(work, SPEC), work / "out"
@@ -204,8 +205,10 @@ def cluster_run(tmp_path_factory):
     seen = {"root": root, "out": out}
 
     # --kill-child: the namespace ends with unshare, and unshare with this process
-    ns = subprocess.Popen(["unshare", "--pid", "--fork", "--mount-proc", "--kill-child", sys.executable, "-c", REAPER],
-                          preexec_fn=_die_with_parent)
+    ns = subprocess.Popen(
+        ["unshare", "--pid", "--fork", "--mount-proc", "--kill-child", sys.executable, "-c", REAPER],
+        preexec_fn=_die_with_parent,
+    )
     driver = log = None
     try:
         wait_for(lambda: _child(ns.pid) is not None, 30, "the namespace's first process")
@@ -213,53 +216,112 @@ def cluster_run(tmp_path_factory):
         seen["init"] = init
 
         def inside(*cmd, timeout: float) -> subprocess.CompletedProcess:
-            return subprocess.run(["nsenter", "--target", str(init), "--pid", "--mount", "--", *cmd], cwd=REPO, env=env,
-                                  capture_output=True, text=True, timeout=timeout)
+            return subprocess.run(
+                ["nsenter", "--target", str(init), "--pid", "--mount", "--", *cmd],
+                cwd=REPO,
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=timeout,
+            )
 
         base = _port_block(200)
-        head_ports = {"--port": base, "--dashboard-port": base + 2,
-                      "--node-manager-port": base + 3, "--object-manager-port": base + 4,
-                      "--dashboard-agent-listen-port": base + 5, "--dashboard-agent-grpc-port": base + 6,
-                      "--metrics-export-port": base + 7, "--runtime-env-agent-port": base + 8,
-                      "--min-worker-port": base + 100, "--max-worker-port": base + 149}
-        worker_ports = {"--node-manager-port": base + 13, "--object-manager-port": base + 14,
-                        "--dashboard-agent-listen-port": base + 15, "--dashboard-agent-grpc-port": base + 16,
-                        "--metrics-export-port": base + 17, "--runtime-env-agent-port": base + 18,
-                        "--min-worker-port": base + 150, "--max-worker-port": base + 199}
+        head_ports = {
+            "--port": base,
+            "--dashboard-port": base + 2,
+            "--node-manager-port": base + 3,
+            "--object-manager-port": base + 4,
+            "--dashboard-agent-listen-port": base + 5,
+            "--dashboard-agent-grpc-port": base + 6,
+            "--metrics-export-port": base + 7,
+            "--runtime-env-agent-port": base + 8,
+            "--min-worker-port": base + 100,
+            "--max-worker-port": base + 149,
+        }
+        worker_ports = {
+            "--node-manager-port": base + 13,
+            "--object-manager-port": base + 14,
+            "--dashboard-agent-listen-port": base + 15,
+            "--dashboard-agent-grpc-port": base + 16,
+            "--metrics-export-port": base + 17,
+            "--runtime-env-agent-port": base + 18,
+            "--min-worker-port": base + 150,
+            "--max-worker-port": base + 199,
+        }
         common = ["--num-cpus", "1", "--object-store-memory", str(100 * 2**20), "--disable-usage-stats"]
 
         def flags(ports: dict) -> list[str]:
             return [str(x) for kv in ports.items() for x in kv]
 
-        r = inside(RAY, "start", "--head", "--include-dashboard", "false", "--temp-dir", head_tmp, *common,
-                   *flags(head_ports), timeout=240)
+        r = inside(
+            RAY,
+            "start",
+            "--head",
+            "--include-dashboard",
+            "false",
+            "--temp-dir",
+            head_tmp,
+            *common,
+            *flags(head_ports),
+            timeout=240,
+        )
         assert r.returncode == 0, r.stdout + r.stderr
         address = Path(head_tmp, "ray_current_cluster").read_text().strip()
         assert address.endswith(f":{base}"), address
-        r = inside(RAY, "start", "--address", address, "--temp-dir", worker_tmp, *common, *flags(worker_ports), timeout=240)
+        r = inside(
+            RAY, "start", "--address", address, "--temp-dir", worker_tmp, *common, *flags(worker_ports), timeout=240
+        )
         assert r.returncode == 0, r.stdout + r.stderr
         head, worker = _raylet(head_tmp), _raylet(worker_tmp)
         assert head and worker, (head, worker)
         seen.update(address=address, head=head[1], worker=worker[1])
         # both nodes registered with the GCS, one CPU each (asked of the cluster as any driver would)
-        r = subprocess.run([sys.executable, "-c", "import json, ray; ray.init(address=%r, log_to_driver=False); "
-                            "print(json.dumps({n['NodeID']: n['Resources'].get('CPU') for n in ray.nodes() if n['Alive']}))"
-                            % address], env=env, capture_output=True, text=True, timeout=180)
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                "import json, ray; ray.init(address=%r, log_to_driver=False); "
+                "print(json.dumps({n['NodeID']: n['Resources'].get('CPU') for n in ray.nodes() if n['Alive']}))"
+                % address,
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=180,
+        )
         assert r.returncode == 0, r.stdout + r.stderr
         assert json.loads(r.stdout.strip().splitlines()[-1]) == {head[1]: 1.0, worker[1]: 1.0}
 
         log = open(work / "ka.log", "w")
         started = time.monotonic()
-        driver = subprocess.Popen([sys.executable, "-m", "kaoffline.cli.main", "reproduce", str(spec), "--out", str(out),
-                                   "--address", address, "--no-progress"], stdout=log, stderr=subprocess.STDOUT,
-                                  cwd=REPO, env=env, preexec_fn=_die_with_parent)
+        driver = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "kaoffline.cli.main",
+                "reproduce",
+                str(spec),
+                "--out",
+                str(out),
+                "--address",
+                address,
+                "--no-progress",
+            ],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            cwd=REPO,
+            env=env,
+            preexec_fn=_die_with_parent,
+        )
 
         def on_worker() -> str | None:
             """The run the worker node trains once it has KILL_AFTER epochs: the one whose lock a
             process of that node holds (Tune's result.json reaches --out/ray only when Tune syncs it)."""
             if driver.poll() is not None:
-                raise AssertionError(f"ka reproduce ended (rc {driver.returncode}) before a run trained "
-                                     f"{KILL_AFTER} epochs on the worker node:\n{(work / 'ka.log').read_text()}")
+                raise AssertionError(
+                    f"ka reproduce ended (rc {driver.returncode}) before a run trained "
+                    f"{KILL_AFTER} epochs on the worker node:\n{(work / 'ka.log').read_text()}"
+                )
             for run in _locks_held(_descendants(worker[0]), out):
                 if len(epochs_of(out / run)) >= KILL_AFTER:
                     return run
@@ -267,7 +329,7 @@ def cluster_run(tmp_path_factory):
 
         wait_for(on_worker, 600, f"{KILL_AFTER} epochs of a run on the worker node", poll=0.1)
         killed = on_worker()
-        assert killed and _raylet(worker_tmp) == worker   # still that node's raylet, and nothing else is killed
+        assert killed and _raylet(worker_tmp) == worker  # still that node's raylet, and nothing else is killed
         os.kill(worker[0], signal.SIGKILL)
         seen.update(killed=killed, at_kill=epochs_of(out / killed), kill_s=time.monotonic() - started)
         wait_for(lambda: _raylet(worker_tmp) is None, 30, "the worker raylet to end")
@@ -295,14 +357,16 @@ def cluster_run(tmp_path_factory):
             driver.wait()
         if log is not None:
             log.close()
-        ns.kill()   # --kill-child: the namespace's first process, and with it everything in the namespace
+        ns.kill()  # --kill-child: the namespace's first process, and with it everything in the namespace
         ns.wait()
         shutil.rmtree(root, ignore_errors=True)
 
 
 def c_summary(seen: dict) -> str:
-    return (f"{seen['killed']} killed on the worker node at epoch {len(seen['at_kill'])}/{EPOCHS}, "
-            f"{seen['kill_s']:.0f} s into ka reproduce; ka reproduce took {seen['wall_s']:.0f} s (rc {seen['rc']})")
+    return (
+        f"{seen['killed']} killed on the worker node at epoch {len(seen['at_kill'])}/{EPOCHS}, "
+        f"{seen['kill_s']:.0f} s into ka reproduce; ka reproduce took {seen['wall_s']:.0f} s (rc {seen['rc']})"
+    )
 
 
 # -- the claims -----------------------------------------------------------------------------------
@@ -330,7 +394,7 @@ def test_a_killed_node_s_trial_continues_from_its_checkpoint_on_the_node_left(cl
     assert f"{run}  crashed (" in c["log"] and "retrying from its last checkpoint (1 of 3)" in c["log"], c["log"]
     assert f"{run}  finished:" in c["log"], c["log"]
     before, after = _train_epochs(rows, c["worker"]), _train_epochs(rows, c["head"])
-    resumed_at = after[0] - 1   # the epochs of the checkpoint the retry continued from
+    resumed_at = after[0] - 1  # the epochs of the checkpoint the retry continued from
     # not from scratch: from the checkpoint on disk at the kill (or the one the dying trial still
     # wrote, its epoch in flight); the head node trained every epoch after it, the worker node's
     # reported epochs all before it (a reported epoch is a saved one), so none was trained twice

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-
 from conftest import tree_bytes
 from reproduce_helpers import (
     TINY_SPEC,
@@ -63,7 +62,8 @@ def test_tiny_grid_trains_evaluates_and_reports(grid):
     # the CA runs share the one predictor built for the recipe
     predictors = list((out / "predictors").iterdir())
     assert [p.name for p in predictors if not p.name.startswith(".")] == [
-        json.loads((out / "reach" / "ca1-s0" / "config.json").read_text())["predictor"].split("/")[-2]]
+        json.loads((out / "reach" / "ca1-s0" / "config.json").read_text())["predictor"].split("/")[-2]
+    ]
     assert json.loads((out / "reach" / "none-s0" / "config.json").read_text())["predictor"] is None
     # the report: one row per method, next to the paper's numbers
     results = pd.read_csv(out / "report" / "results.csv")
@@ -96,7 +96,9 @@ def test_second_invocation_does_nothing_and_says_so(grid):
 
 @pytest.mark.timeout(120)
 def test_an_out_of_another_spec_is_refused_naming_the_first_difference(grid, tmp_path):
-    other = write_spec(tmp_path, TINY_SPEC.replace("batches = 2", "batches = 3").replace("min_nominations = 2", "min_nominations = 3"))
+    other = write_spec(
+        tmp_path, TINY_SPEC.replace("batches = 2", "batches = 3").replace("min_nominations = 2", "min_nominations = 3")
+    )
     before = tree_bytes(grid["out"])
     r = ka_reproduce(grid["ray_tmp"], other, "--out", grid["out"], "--no-progress")
     one_line_error(r, f"{grid['out']}/spec.json", "[reach] min_nominations is 2 there, 3 in", "choose another --out")
@@ -104,7 +106,7 @@ def test_an_out_of_another_spec_is_refused_naming_the_first_difference(grid, tmp
 
 
 @pytest.mark.timeout(60)
-def test_spec_error_never_starts_ray_and_is_one_line(tmp_path, ray_tmp):
+def test_spec_error_never_starts_ray_and_is_one_line(tmp_path, ray_tmp):  # noqa: F811 (the fixture, imported to register it)
     bad = write_spec(tmp_path, TINY_SPEC.replace('methods = ["none", "ca1"]', 'methods = ["none", "ca3"]'))
     r = ka_reproduce(ray_tmp, bad, "--out", tmp_path / "out")
     line = one_line_error(r, str(bad), "[reach] methods: ca3: expected one of none, ca1, ca2, zone")
@@ -112,10 +114,12 @@ def test_spec_error_never_starts_ray_and_is_one_line(tmp_path, ray_tmp):
     assert r.returncode == 2
     assert not (tmp_path / "out").exists()
     assert not list(Path(ray_tmp).iterdir()), "a Ray session was started"
-    for args, words in ((("--only", "reach,slide"), ("--only slide: no such experiment",)),
-                        (("--seeds", "0,x"), ("--seeds 0,x: expected a comma-separated list of whole numbers",)),
-                        (("--epochs", "0"), ("--epochs 0",)),
-                        (("--report-only",), ("spec.json: missing",))):
+    for args, words in (
+        (("--only", "reach,slide"), ("--only slide: no such experiment",)),
+        (("--seeds", "0,x"), ("--seeds 0,x: expected a comma-separated list of whole numbers",)),
+        (("--epochs", "0"), ("--epochs 0",)),
+        (("--report-only",), ("spec.json: missing",)),
+    ):
         r = ka_reproduce(ray_tmp, write_spec(tmp_path), "--out", tmp_path / "out", *args)
         one_line_error(r, *words)
         assert not (tmp_path / "out").exists()
@@ -123,10 +127,10 @@ def test_spec_error_never_starts_ray_and_is_one_line(tmp_path, ray_tmp):
 
 
 @pytest.mark.timeout(60)
-def test_unreachable_address_is_one_line_within_seconds(tmp_path, ray_tmp):
+def test_unreachable_address_is_one_line_within_seconds(tmp_path, ray_tmp):  # noqa: F811 (the fixture)
     import socket
 
-    with socket.socket() as s:   # a port nothing listens on
+    with socket.socket() as s:  # a port nothing listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     start = time.monotonic()
@@ -138,7 +142,9 @@ def test_unreachable_address_is_one_line_within_seconds(tmp_path, ray_tmp):
 
 def _report_without_header(md: str) -> list[str]:
     # the header names the spec file; the records paragraph (a line and a blank) says where the records are
-    return md.split("\n", 1)[1].replace(next((p for p in md.split("\n\n") if "read from the records in" in p), "@") + "\n\n", "")
+    return md.split("\n", 1)[1].replace(
+        next((p for p in md.split("\n\n") if "read from the records in" in p), "@") + "\n\n", ""
+    )
 
 
 @pytest.mark.timeout(300)
@@ -151,10 +157,20 @@ def test_an_exported_grid_is_not_trained_again_and_gives_the_same_report(grid, t
     records = tmp_path / "records"
     export_grid(grid["out"], records)
     exported = sorted(str(p.relative_to(records / "runs")) for p in (records / "runs").rglob("*") if p.is_file())
-    assert exported == sorted(f"reach/{run}/{f}" for run in ("none-s0", "ca1-s0", "none-s1", "ca1-s1")
-                              for f in ("config.json", "progress.csv", "eval-best/eval.json", "eval-best/episodes.npz",
-                                        "eval-best/evaluated.json", "eval-last/eval.json", "eval-last/episodes.npz",
-                                        "eval-last/evaluated.json"))
+    assert exported == sorted(
+        f"reach/{run}/{f}"
+        for run in ("none-s0", "ca1-s0", "none-s1", "ca1-s1")
+        for f in (
+            "config.json",
+            "progress.csv",
+            "eval-best/eval.json",
+            "eval-best/episodes.npz",
+            "eval-best/evaluated.json",
+            "eval-last/eval.json",
+            "eval-last/episodes.npz",
+            "eval-last/evaluated.json",
+        )
+    )
     key = json.loads((grid["out"] / "reach" / "ca1-s0" / "config.json").read_text())["predictor"].split("/")[-2]
     assert (records / "predictors" / key / "predictor").is_dir()
     spec = write_spec(tmp_path, 'records = "records"\n' + TINY_SPEC)
@@ -165,7 +181,9 @@ def test_an_exported_grid_is_not_trained_again_and_gives_the_same_report(grid, t
     assert r.stdout.startswith("nothing to do: all 4 selected runs are finished"), r.stdout
     assert sorted(p.name for p in out.iterdir()) == ["report", "spec.json"], "something was trained or built"
     before, after = grid["out"] / "report", out / "report"
-    assert _report_without_header((after / "report.md").read_text()) == _report_without_header((before / "report.md").read_text())
+    assert _report_without_header((after / "report.md").read_text()) == _report_without_header(
+        (before / "report.md").read_text()
+    )
     assert "4 of the finished runs are read from the records in" in (after / "report.md").read_text()
     assert (after / "results.csv").read_bytes() == (before / "results.csv").read_bytes()
     runs_before, runs_after = pd.read_csv(before / "runs.csv"), pd.read_csv(after / "runs.csv")
@@ -186,14 +204,28 @@ def test_an_exported_grid_is_not_trained_again_and_gives_the_same_report(grid, t
 
     found = finished_policies(grid["out"])
     assert [(run.name, name) for run, name in found] == [
-        (f"{m}-s{s}", f"fetchreach-all-{m}-s{s}-fp32") for m in ("ca1", "none") for s in (0, 1)]
+        (f"{m}-s{s}", f"fetchreach-all-{m}-s{s}-fp32") for m in ("ca1", "none") for s in (0, 1)
+    ]
     run, name = found[0]
-    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "export_policy.py"), "--run", str(run),
-                           "--out", str(tmp_path / "policies" / name)], capture_output=True, text=True)
+    done = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "export_policy.py"),
+            "--run",
+            str(run),
+            "--out",
+            str(tmp_path / "policies" / name),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert done.returncode == 0, done.stderr
     provenance = json.loads((tmp_path / "policies" / name / "provenance.json").read_text())
     weights = (run / "checkpoints" / "best" / "policy.safetensors").read_bytes()
-    assert provenance["sha256"] == hashlib.sha256(weights).hexdigest() and provenance["train_config"]["precision"] == "fp32"
+    assert (
+        provenance["sha256"] == hashlib.sha256(weights).hexdigest()
+        and provenance["train_config"]["precision"] == "fp32"
+    )
     assert provenance["evaluation"]["n_episodes"] == 10
 
     # a record of another setting: refused, naming its file and the setting, before anything is written
@@ -201,8 +233,12 @@ def test_an_exported_grid_is_not_trained_again_and_gives_the_same_report(grid, t
     config.write_text(json.dumps({**json.loads(config.read_text()), "batches": 3}))
     for args in ((), ("--report-only",)):
         r = ka_reproduce(grid["ray_tmp"], spec, "--out", tmp_path / "refused", *args)
-        one_line_error(r, str(config), "the record of reach/ca1-s1 was trained with batches=3, the spec asks for batches=2",
-                       "not mixed into this grid")
+        one_line_error(
+            r,
+            str(config),
+            "the record of reach/ca1-s1 was trained with batches=3, the spec asks for batches=2",
+            "not mixed into this grid",
+        )
         assert not (tmp_path / "refused").exists()
 
     # without that record, only its run trains, crediting with the recorded predictor (copied in,

@@ -7,12 +7,12 @@ import shutil
 import numpy as np
 import pandas as pd
 import pytest
+from reproduce_helpers import fake_run, near_far
 
 from kaoffline.data.atomic import write_json_atomic
 from kaoffline.reproduce.report import mean_std, moving_average, write_report
 from kaoffline.reproduce.runs import run_state
 from kaoffline.reproduce.spec import parse_spec, plan_runs
-from reproduce_helpers import fake_run, near_far
 
 SPEC = """
 [predictors.p]
@@ -35,13 +35,14 @@ predictor = "p"
 paper = { none = [61.37, 1.29], ca1 = [68.77, 1.34] }
 """
 
+
 def test_report_of_finished_and_partial_runs(tmp_path):
     spec = parse_spec(SPEC, "s.toml")
     runs = {r.id: r for r in plan_runs(spec, tmp_path)}
-    fake_run(runs["slide/none-s0"], 8, near_far(16, 4))        # 50% (near 80%, far 20%)
-    fake_run(runs["slide/none-s1"], 8, near_far(12, 8))        # 50%
-    fake_run(runs["slide/ca1-s0"], 8, near_far(20, 10))        # 75%
-    fake_run(runs["slide/ca1-s1"], 5, None)                    # interrupted at epoch 5 of 8
+    fake_run(runs["slide/none-s0"], 8, near_far(16, 4))  # 50% (near 80%, far 20%)
+    fake_run(runs["slide/none-s1"], 8, near_far(12, 8))  # 50%
+    fake_run(runs["slide/ca1-s0"], 8, near_far(20, 10))  # 75%
+    fake_run(runs["slide/ca1-s1"], 5, None)  # interrupted at epoch 5 of 8
     assert run_state(runs["slide/ca1-s1"]).label == "epoch 5/8" and run_state(runs["slide/none-s0"]).finished
     # an evaluation of fewer epochs than the run has is stale: the run is not finished
     write_json_atomic(tmp_path / "slide" / "ca1-s0" / "eval-last" / "evaluated.json", {"epochs_trained": 7})
@@ -57,11 +58,14 @@ def test_report_of_finished_and_partial_runs(tmp_path):
     assert none.last_mean == 0.0
 
     md = (report / "report.md").read_text()
-    assert "| none | 61.37 +- 1.29 | 50.00 +- 0.00 (n=2) | 0.00 +- 0.00 | 8 epochs x 4 workers, 2 seeds, 40 eval episodes, auto |" in md
+    assert (
+        "| none | 61.37 +- 1.29 | 50.00 +- 0.00 (n=2) | 0.00 +- 0.00 | 8 epochs x 4 workers, 2 seeds, 40 eval episodes, auto |"
+        in md
+    )
     assert "| ca1 | 68.77 +- 1.34 | 75.00 (n=1) (s1: epoch 5/8) |" in md
     # per zone: near 80 and 60 -> 70 +- 14.1 (sample std: sqrt((10^2 + 10^2) / 1)); pooled 28 of 40
     assert "| none | 70.0 +- 14.1 (n=2); pooled 70.0 [" in md and "] of 40 | 30.0 +- 14.1 (n=2); pooled 30.0 [" in md
-    assert "2-epoch moving average" in md   # 8 epochs: a quarter of them
+    assert "2-epoch moving average" in md  # 8 epochs: a quarter of them
     # the guideline: with none and ca1 only "ca1 > none" near the arm is testable, on seed 0 alone
     # (ca1-s1 is unfinished). Near pairs: ca1 20 of 20, none 16 of 20, all 4 discordant for ca1:
     # +20 points, half width 1.959964 x sqrt(4 - 20 x 0.2^2) / 20 = 17.53
@@ -79,7 +83,7 @@ def test_report_of_finished_and_partial_runs(tmp_path):
     (report / "stale.txt").write_text("x")
     assert not (write_report(spec, list(runs.values()), tmp_path, "s.toml") / "stale.txt").exists()
     assert not list(tmp_path.glob(".report*"))
-    assert json.loads(json.dumps(results.to_dict()))   # plain values
+    assert json.loads(json.dumps(results.to_dict()))  # plain values
 
 
 def test_the_guideline_table_says_holds_reversed_not_separated_and_waiting(tmp_path):
@@ -91,38 +95,82 @@ def test_the_guideline_table_says_holds_reversed_not_separated_and_waiting(tmp_p
     fake_run(runs["slide/ca1-s0"], 8, near_far(17, 3))
     fake_run(runs["slide/ca2-s0"], 8, near_far(8, 16))
     finished = {"slide/none-s0", "slide/ca1-s0", "slide/ca2-s0"}
-    rows = {line.split(" | ")[1]: line for line in guideline_table(best_outcomes(list(runs.values()), finished, "slide"), spec, "slide").splitlines()[2:]}
+    rows = {
+        line.split(" | ")[1]: line
+        for line in guideline_table(best_outcomes(list(runs.values()), finished, "slide"), spec, "slide").splitlines()[
+            2:
+        ]
+    }
     # near, ca1 against ca2: 9 discordant pairs for ca1, none against it: +45 points
-    assert rows["ca1 > ca2"].startswith("| near | ca1 > ca2 | 1 | 20 | +45.0 [") and rows["ca1 > ca2"].endswith("| holds |")
+    assert rows["ca1 > ca2"].startswith("| near | ca1 > ca2 | 1 | 20 | +45.0 [") and rows["ca1 > ca2"].endswith(
+        "| holds |"
+    )
     # near, ca1 17 against none 18 (ca1's successes are a subset of none's): -5 [-14.6, +4.6]
     assert rows["ca1 > none"] == "| near | ca1 > none | 1 | 20 | -5.0 [-14.6, +4.6] | -5.0 | not separated |"
-    assert rows["ca2 > ca1"].startswith("| far | ca2 > ca1 | 1 | 20 | +65.0 [") and rows["ca2 > ca1"].endswith("| holds |")
+    assert rows["ca2 > ca1"].startswith("| far | ca2 > ca1 | 1 | 20 | +65.0 [") and rows["ca2 > ca1"].endswith(
+        "| holds |"
+    )
     # the zone-adaptive run has not finished: its claims wait
     assert rows["zone > none"] == "| all | zone > none | 0 | 0 | - | - | waiting for both runs |"
     # a claim the other way round reads "reversed": ca2's near success against ca1's
     fake_run(runs["slide/zone-s0"], 8, near_far(8, 3))
     finished.add("slide/zone-s0")
-    rows = {line.split(" | ")[1]: line for line in guideline_table(best_outcomes(list(runs.values()), finished, "slide"), spec, "slide").splitlines()[2:]}
+    rows = {
+        line.split(" | ")[1]: line
+        for line in guideline_table(best_outcomes(list(runs.values()), finished, "slide"), spec, "slide").splitlines()[
+            2:
+        ]
+    }
     assert rows["zone > none"].endswith("| reversed |") and rows["zone > ca2"].endswith("| reversed |")
     # FetchPush has no zones: the near claims on all 40 goals, no far claims
     push = parse_spec(SPEC.replace('env = "FetchSlide-v4"', 'env = "FetchPush-v4"'), "s.toml")
     table = guideline_table(best_outcomes(list(plan_runs(push, tmp_path)), finished, "slide"), push, "slide")
     assert "| all (EDAR, as near) | ca1 > none | 1 | 40 | +0.0 [" in table and "ca2 > ca1" not in table
     # far-zone FetchSlide has no near goals: its table holds the far claims only
-    far = parse_spec(SPEC.replace('zone = "all"', 'zone = "far"').replace('methods = ["none", "ca1"]', 'methods = ["none", "ca1", "ca2"]'), "s.toml")
+    far = parse_spec(
+        SPEC.replace('zone = "all"', 'zone = "far"').replace(
+            'methods = ["none", "ca1"]', 'methods = ["none", "ca1", "ca2"]'
+        ),
+        "s.toml",
+    )
     table = guideline_table({}, far, "slide")
-    assert [line.split(" | ")[:2] for line in table.splitlines()[2:]] == [["| far", "ca2 > ca1"], ["| far", "ca2 > none"]]
+    assert [line.split(" | ")[:2] for line in table.splitlines()[2:]] == [
+        ["| far", "ca2 > ca1"],
+        ["| far", "ca2 > none"],
+    ]
 
 
 def test_the_plan_weighs_each_run_by_its_own_cpus():
     from kaoffline.reproduce.report import budget_section
 
-    spec = parse_spec(SPEC, "s.toml")   # slide: 2 methods x 2 seeds, 8 epochs
+    spec = parse_spec(SPEC, "s.toml")  # slide: 2 methods x 2 seeds, 8 epochs
     spec["experiments"]["slide"]["epochs"] = 200
-    runs = pd.DataFrame([{"run": "slide/none-s0", "experiment": "slide", "epochs": 200, "epochs_done": 100,
-                          "wall_time_s": 36000.0, "cpus": 2, "cpu_hours": 20.0, "cpus_recorded": True, "precision": "bf16"},
-                         {"run": "slide/ca1-s0", "experiment": "slide", "epochs": 200, "epochs_done": 50,
-                          "wall_time_s": 9000.0, "cpus": 1, "cpu_hours": 2.5, "cpus_recorded": True, "precision": "bf16"}])
+    runs = pd.DataFrame(
+        [
+            {
+                "run": "slide/none-s0",
+                "experiment": "slide",
+                "epochs": 200,
+                "epochs_done": 100,
+                "wall_time_s": 36000.0,
+                "cpus": 2,
+                "cpu_hours": 20.0,
+                "cpus_recorded": True,
+                "precision": "bf16",
+            },
+            {
+                "run": "slide/ca1-s0",
+                "experiment": "slide",
+                "epochs": 200,
+                "epochs_done": 50,
+                "wall_time_s": 9000.0,
+                "cpus": 1,
+                "cpu_hours": 2.5,
+                "cpus_recorded": True,
+                "precision": "bf16",
+            },
+        ]
+    )
     # s / epoch 360 and 180: mean 270, 15.0 h a run; CPU-s / epoch 720 and 180: mean 450,
     # x 200 epochs x 4 runs / 3600 = 100.0 CPU-hours (not 270 x 2 CPUs x 800 / 3600 = 120)
     assert "| slide | 270.0 | 4 | 1-2 | 100.0 | 15.0 |" in budget_section(runs, spec)
@@ -140,8 +188,8 @@ def test_cpu_hours_sum_each_epochs_wall_time_times_its_cpus(tmp_path):
 
     spec = parse_spec(SPEC, "s.toml")
     runs = {r.id: r for r in plan_runs(spec, tmp_path)}
-    fake_run(runs["slide/none-s0"], 4, None, wall_per_epoch=10.0, procs=[2, 2, 1, 1])   # 10 x (2 + 2 + 1 + 1) = 60
-    fake_run(runs["slide/ca1-s0"], 4, None, wall_per_epoch=10.0)                        # config.json's 2: 80
+    fake_run(runs["slide/none-s0"], 4, None, wall_per_epoch=10.0, procs=[2, 2, 1, 1])  # 10 x (2 + 2 + 1 + 1) = 60
+    fake_run(runs["slide/ca1-s0"], 4, None, wall_per_epoch=10.0)  # config.json's 2: 80
     table = gather([runs["slide/none-s0"], runs["slide/ca1-s0"]]).set_index("run")
     assert table.loc["slide/none-s0", "cpu_hours"] == pytest.approx(60 / 3600)
     assert table.loc["slide/none-s0", "cpus"] == 1 and table.loc["slide/ca1-s0", "cpus"] == 2
@@ -162,8 +210,8 @@ def test_moving_average_matches_its_definition():
 
 
 def test_mean_and_sample_std_over_seeds():
-    mean, std, n = mean_std(pd.Series([40.0, 60.0, np.nan]))       # an unfinished seed is left out
-    assert (mean, n) == (50.0, 2) and abs(std - 14.142135623730951) < 1e-12   # sqrt(((-10)^2 + 10^2) / (2 - 1))
+    mean, std, n = mean_std(pd.Series([40.0, 60.0, np.nan]))  # an unfinished seed is left out
+    assert (mean, n) == (50.0, 2) and abs(std - 14.142135623730951) < 1e-12  # sqrt(((-10)^2 + 10^2) / (2 - 1))
     mean, std, n = mean_std(pd.Series([70.0]))
     assert (mean, n) == (70.0, 1) and np.isnan(std)
 
@@ -176,7 +224,7 @@ def test_a_budget_below_what_a_run_trained_is_refused(tmp_path):
 
     runs = {r.id: r for r in plan_runs(parse_spec(SPEC, "s.toml"), tmp_path)}
     fake_run(runs["slide/none-s0"], 8, None)
-    check_resumable(runs["slide/none-s0"])                                  # 8 of 8: fine
+    check_resumable(runs["slide/none-s0"])  # 8 of 8: fine
     short = {r.id: r for r in plan_runs(parse_spec(SPEC.replace("epochs = 8", "epochs = 5"), "s.toml"), tmp_path)}
     with pytest.raises(SpecError, match="trained 8 epochs, more than the 5 asked"):
         check_resumable(short["slide/none-s0"])

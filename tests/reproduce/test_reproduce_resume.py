@@ -11,8 +11,15 @@ import time
 
 import pandas as pd
 import pytest
-
-from reproduce_helpers import epochs_of, ka_reproduce, kill_ray_processes, ray_processes, start_ka_reproduce, wait_for, write_spec
+from reproduce_helpers import (
+    epochs_of,
+    ka_reproduce,
+    kill_ray_processes,
+    ray_processes,
+    start_ka_reproduce,
+    wait_for,
+    write_spec,
+)
 
 pytestmark = pytest.mark.slow
 RUNS = ("none-s0", "ca1-s0", "none-s1", "ca1-s1")
@@ -33,7 +40,9 @@ def killed_then_resumed(tmp_path_factory):
     at_kill = {r: epochs_of(out / "reach" / r) for r in RUNS}
     # Ray's workers die with the driver (the raylet is its child, they are the raylet's): within seconds
     # no process of that session writes into the run directories any more
-    wait_for(lambda: not any("ImplicitFunc" in _name(p) for p in ray_processes(ray_dir)), 30, "the trial processes to end")
+    wait_for(
+        lambda: not any("ImplicitFunc" in _name(p) for p in ray_processes(ray_dir)), 30, "the trial processes to end"
+    )
     settled = [{r: epochs_of(out / "reach" / r) for r in RUNS}]
     time.sleep(3)
     settled.append({r: epochs_of(out / "reach" / r) for r in RUNS})

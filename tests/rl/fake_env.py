@@ -19,9 +19,14 @@ def fake_episodes(n: int, seed: int = 0, obs_dim: int = 4) -> dict[str, np.ndarr
     obs = np.concatenate([pos, np.zeros((n, T + 1, obs_dim - 3), np.float32)], axis=-1)
     reward = compute_reward(pos[:, 1:], goal)[..., None]
     return {
-        "observation.state": obs[:, :-1], "next.observation.state": obs[:, 1:],
-        "observation.achieved_goal": pos[:, :-1], "next.observation.achieved_goal": pos[:, 1:],
-        "observation.desired_goal": goal, "action": u, "next.reward": reward,
-        "next.success": (reward == 0), "next.done": np.broadcast_to(np.arange(T)[None, :, None] == T - 1, reward.shape),
+        "observation.state": obs[:, :-1],
+        "next.observation.state": obs[:, 1:],
+        "observation.achieved_goal": pos[:, :-1],
+        "next.observation.achieved_goal": pos[:, 1:],
+        "observation.desired_goal": goal,
+        "action": u,
+        "next.reward": reward,
+        "next.success": (reward == 0),
+        "next.done": np.broadcast_to(np.arange(T)[None, :, None] == T - 1, reward.shape),
         "complementary_info.contact": np.zeros_like(reward, bool),
     }

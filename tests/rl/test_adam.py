@@ -37,18 +37,20 @@ def test_reference_adam_equals_torchs_fused_adam_with_the_reference_eps(tmp_path
         assert sorted(a["state"]) == sorted(b["state"]) == [0, 1, 2, 3]
         for i in a["state"]:
             assert all(torch.equal(a["state"][i][k], b["state"][i][k]) for k in ("step", "exp_avg", "exp_avg_sq"))
-        assert {k: v for k, v in b["param_groups"][0].items() if k != "eps"} == \
-            {k: v for k, v in a["param_groups"][0].items() if k != "eps"}
+        assert {k: v for k, v in b["param_groups"][0].items() if k != "eps"} == {
+            k: v for k, v in a["param_groups"][0].items() if k != "eps"
+        }
 
     assert ours.state_dict()["state"] == {} == torch_opt.state_dict()["state"]
     steps(5, 1)
     same()
     assert float(ours.state_dict()["state"][0]["step"]) == 5.0
-    ours.load_state_dict(through_disk(torch_opt.state_dict()))   # torch's checkpoint into ours, and back
+    ours.load_state_dict(through_disk(torch_opt.state_dict()))  # torch's checkpoint into ours, and back
     torch_opt.load_state_dict(through_disk(ours.state_dict()))
     torch_opt.param_groups[0]["eps"] = 1e-8
     steps(3, 6)
     same()
     with pytest.raises(ValueError, match="shape"):
         ReferenceAdam([torch.nn.Parameter(torch.zeros(2))], lr=1e-3).load_state_dict(
-            {"state": {0: {"step": torch.tensor(1.0), "exp_avg": torch.zeros(3), "exp_avg_sq": torch.zeros(3)}}})
+            {"state": {0: {"step": torch.tensor(1.0), "exp_avg": torch.zeros(3), "exp_avg_sq": torch.zeros(3)}}}
+        )

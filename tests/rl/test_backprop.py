@@ -7,9 +7,9 @@ from torch import nn
 
 from kaoffline.cpu import BF16_ENV, describe
 from kaoffline.rl import DDPG, DDPGConfig
-from kaoffline.rl.losses import actor_loss, critic_loss
 from kaoffline.rl.backprop import MLPWeights, bf16_kernels
 from kaoffline.rl.ddpg import xavier_init
+from kaoffline.rl.losses import actor_loss, critic_loss
 
 
 def autograd_losses(agent: DDPG, x, x2, u, r, loss_scale: float):
@@ -24,20 +24,40 @@ def autograd_losses(agent: DDPG, x, x2, u, r, loss_scale: float):
 
 def batch_for(agent: DDPG, rng, n=256):
     d = agent.cfg
-    b = {"o": rng.standard_normal((n, d.obs_dim)).astype(np.float32), "o2": rng.standard_normal((n, d.obs_dim)).astype(np.float32),
-         "g": rng.standard_normal((n, 3)).astype(np.float32), "u": rng.uniform(-1, 1, (n, 4)).astype(np.float32),
-         "r": -(rng.random(n) < 0.7).astype(np.float32)}
-    return b, agent.inputs(b["o"], b["g"]), agent.inputs(b["o2"], b["g"]), torch.from_numpy(b["u"]), torch.from_numpy(b["r"])
+    b = {
+        "o": rng.standard_normal((n, d.obs_dim)).astype(np.float32),
+        "o2": rng.standard_normal((n, d.obs_dim)).astype(np.float32),
+        "g": rng.standard_normal((n, 3)).astype(np.float32),
+        "u": rng.uniform(-1, 1, (n, 4)).astype(np.float32),
+        "r": -(rng.random(n) < 0.7).astype(np.float32),
+    }
+    return (
+        b,
+        agent.inputs(b["o"], b["g"]),
+        agent.inputs(b["o2"], b["g"]),
+        torch.from_numpy(b["u"]),
+        torch.from_numpy(b["r"]),
+    )
 
 
 def hand_written(agent: DDPG, x, x2, u, r, loss_scale: float):
     from kaoffline.rl.backprop import ddpg_losses_and_grads
 
     cfg = agent.cfg
-    for w in agent.weights:   # the agent's own compute-dtype weights, recast after any edit above
+    for w in agent.weights:  # the agent's own compute-dtype weights, recast after any edit above
         w.refresh()
-    losses = ddpg_losses_and_grads(*agent.weights, x, x2, u, r, gamma=cfg.gamma, clip_return=cfg.clip_return,
-                                   max_u=cfg.max_u, action_l2=cfg.action_l2, loss_scale=loss_scale)
+    losses = ddpg_losses_and_grads(
+        *agent.weights,
+        x,
+        x2,
+        u,
+        r,
+        gamma=cfg.gamma,
+        clip_return=cfg.clip_return,
+        max_u=cfg.max_u,
+        action_l2=cfg.action_l2,
+        loss_scale=loss_scale,
+    )
     return (*losses, [p.grad for p in agent.critic.parameters()], [p.grad for p in agent.actor.parameters()])
 
 
@@ -46,7 +66,7 @@ def test_fp32_gradients_equal_autograd(max_u):
     agent = DDPG(DDPGConfig(obs_dim=25, max_u=max_u), seed=0)
     rng = np.random.default_rng(0)
     _, x, x2, u, r = batch_for(agent, rng)
-    with torch.no_grad():   # targets unlike the main nets, so the target path is checked on its own
+    with torch.no_grad():  # targets unlike the main nets, so the target path is checked on its own
         for p in (*agent.actor_target.parameters(), *agent.critic_target.parameters()):
             p.add_(0.05 * torch.randn_like(p))
     ref = autograd_losses(agent, x, x2, u * max_u, r, loss_scale=2.0)
@@ -98,11 +118,15 @@ def test_bf16_weights_follow_the_parameters(kernels):
     agent.update(batch)
     at_second_update = agent.actor.net[2].weight.detach().clone()
     agent.update(batch)
-    assert torch.equal(actor._low[2].to(torch.bfloat16), at_second_update.to(torch.bfloat16))   # the weights this update used
-    assert torch.equal(actor._low[2].float(), at_second_update.to(torch.bfloat16).float())     # and only bf16 values
-    assert torch.equal(actor_target._low[0], before)          # targets untouched between polyak steps
+    assert torch.equal(
+        actor._low[2].to(torch.bfloat16), at_second_update.to(torch.bfloat16)
+    )  # the weights this update used
+    assert torch.equal(actor._low[2].float(), at_second_update.to(torch.bfloat16).float())  # and only bf16 values
+    assert torch.equal(actor_target._low[0], before)  # targets untouched between polyak steps
     agent.update_targets()
-    assert torch.equal(actor_target._low[0].to(torch.bfloat16), agent.actor_target.net[0].weight.detach().to(torch.bfloat16))
+    assert torch.equal(
+        actor_target._low[0].to(torch.bfloat16), agent.actor_target.net[0].weight.detach().to(torch.bfloat16)
+    )
     assert not torch.equal(actor_target._low[0], before)
 
 
@@ -161,7 +185,7 @@ def test_software_bf16_matches_native_up_to_the_order_of_the_sums(monkeypatch):
     native = MLPWeights(net, torch.bfloat16, kernels="native")
     software = MLPWeights(net, torch.bfloat16, kernels="software")
     (_, hn), (_, hs) = native.forward(x), software.forward(x)
-    assert torch.equal(hn[0].float(), hs[0])   # the rounded input: one rounding, no sum
+    assert torch.equal(hn[0].float(), hs[0])  # the rounded input: one rounding, no sum
     W, b, xr = software._low[0], software._low[1], hs[0]
     terms = (xr.abs() @ W.abs().t()) + b.abs()
     bound = 2 * (x.shape[1] + 1) * 2.0**-24 * terms + bf16_ulp(torch.maximum(hn[1].float().abs(), hs[1].abs()))

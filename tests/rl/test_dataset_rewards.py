@@ -15,7 +15,7 @@ from kaoffline.rl import PolicyTrainConfig, Trainer
 
 DATA = Path(__file__).resolve().parents[2] / "datasets" / "sample-push-ca1"
 T = 50
-THRESHOLD = 0.05   # FetchPush's distance threshold (the dataset's meta/kaoffline.json says the same)
+THRESHOLD = 0.05  # FetchPush's distance threshold (the dataset's meta/kaoffline.json says the same)
 
 
 def parquet_episodes() -> dict[str, np.ndarray]:
@@ -29,8 +29,15 @@ def parquet_episodes() -> dict[str, np.ndarray]:
     n_ep = len(np.unique(ep_idx))
     assert len(order) == n_ep * T and (frame[order].reshape(n_ep, T) == np.arange(T)).all()
     out = {}
-    for key in ("observation.state", "observation.desired_goal", "action", "next.observation.state",
-                "next.observation.achieved_goal", "annotation.orig.reward", "annotation.final.reward"):
+    for key in (
+        "observation.state",
+        "observation.desired_goal",
+        "action",
+        "next.observation.state",
+        "next.observation.achieved_goal",
+        "annotation.orig.reward",
+        "annotation.final.reward",
+    ):
         col = table.column(key).combine_chunks()
         if pa.types.is_fixed_size_list(col.type):
             values = col.flatten().to_numpy().reshape(len(col), col.type.list_size)
@@ -48,9 +55,21 @@ def data():
 @pytest.fixture(scope="module")
 def trainer(tmp_path_factory, data):
     # what `ka train policy --env FetchPush-v4 --mode offline --her final --ca ca1 --dataset DATA` builds
-    cfg = PolicyTrainConfig(env_id="FetchPush-v4", out=str(tmp_path_factory.mktemp("ca1") / "run"), mode="offline",
-                            her="final", ca="ca1", datasets=[str(DATA)], seed=5, cycles=1, batches=3, batch_size=256,
-                            episodes_per_worker=1, test_episodes=1, rollout_procs=1)
+    cfg = PolicyTrainConfig(
+        env_id="FetchPush-v4",
+        out=str(tmp_path_factory.mktemp("ca1") / "run"),
+        mode="offline",
+        her="final",
+        ca="ca1",
+        datasets=[str(DATA)],
+        seed=5,
+        cycles=1,
+        batches=3,
+        batch_size=256,
+        episodes_per_worker=1,
+        test_episodes=1,
+        rollout_procs=1,
+    )
     t = Trainer(cfg)
     try:
         t.load_datasets()
@@ -68,8 +87,10 @@ def locate(batch: dict, data: dict) -> tuple[np.ndarray, np.ndarray]:
             key = states[e, t].tobytes() + actions[e, t].tobytes()
             assert key not in where, "two dataset rows share a state and an action: cannot locate rows"
             where[key] = (e, t)
-    found = [where.get(np.asarray(o, np.float32).tobytes() + np.asarray(u, np.float32).tobytes())
-             for o, u in zip(batch["o"], batch["u"])]
+    found = [
+        where.get(np.asarray(o, np.float32).tobytes() + np.asarray(u, np.float32).tobytes())
+        for o, u in zip(batch["o"], batch["u"])
+    ]
     assert None not in found, "a minibatch row's (state, action) is no row of the dataset"
     ep, t = np.array(found).T
     return ep, t
@@ -79,7 +100,7 @@ def expected_rewards(batch: dict, data: dict):
     """(credited r, HER r, relabelled) of a minibatch, from the dataset's columns."""
     ep, t = locate(batch, data)
     np.testing.assert_array_equal(batch["o2"], data["next.observation.state"][ep, t])
-    final_ag = data["next.observation.achieved_goal"][:, -1]          # (E, 3) the episode's last achieved goal
+    final_ag = data["next.observation.achieved_goal"][:, -1]  # (E, 3) the episode's last achieved goal
     desired = data["observation.desired_goal"][ep, t]
     is_final = (batch["g"] == final_ag[ep]).all(axis=1)
     is_desired = (batch["g"] == desired).all(axis=1)

@@ -23,9 +23,13 @@ def test_update_bootstraps_through_the_time_limit():
         last.weight.zero_()
         last.bias.fill_(-10.0)
     rng = np.random.default_rng(0)
-    batch = {"o": rng.standard_normal((256, 4)).astype(np.float32), "o2": rng.standard_normal((256, 4)).astype(np.float32),
-             "g": rng.standard_normal((256, 3)).astype(np.float32), "u": rng.uniform(-1, 1, (256, 4)).astype(np.float32),
-             "r": np.zeros(256, np.float32)}
+    batch = {
+        "o": rng.standard_normal((256, 4)).astype(np.float32),
+        "o2": rng.standard_normal((256, 4)).astype(np.float32),
+        "g": rng.standard_normal((256, 3)).astype(np.float32),
+        "u": rng.uniform(-1, 1, (256, 4)).astype(np.float32),
+        "r": np.zeros(256, np.float32),
+    }
     for _ in range(300):
         agent.update(batch)
     q = agent.critic(agent.inputs(batch["o"], batch["g"]), torch.from_numpy(batch["u"])).detach().numpy()
@@ -40,12 +44,12 @@ def test_normaliser_statistics_and_clipping():
     n.update(x[10000:])
     np.testing.assert_allclose(n.mean, x.mean(axis=0), atol=1e-4)
     np.testing.assert_allclose(n.std[:2], x.std(axis=0)[:2], rtol=1e-3)
-    assert n.std[2] == np.float32(0.01)                      # the std floor
+    assert n.std[2] == np.float32(0.01)  # the std floor
     z = n.normalize(np.array([[1e6, -2.0, 1.0]]))
-    assert z[0, 0] == 5.0 and abs(z[0, 1]) < 1e-2 and z[0, 2] == 5.0   # clipped to +-5
+    assert z[0, 0] == 5.0 and abs(z[0, 1]) < 1e-2 and z[0, 2] == 5.0  # clipped to +-5
     m = Normalizer(1)
-    m.update(np.array([[1e6], [-1e6]]))                      # raw values clipped to +-200 first
-    assert m.sumsq[0] == 2 * 200.0 ** 2
+    m.update(np.array([[1e6], [-1e6]]))  # raw values clipped to +-200 first
+    assert m.sumsq[0] == 2 * 200.0**2
 
 
 def test_polyak_update():
@@ -64,11 +68,14 @@ def test_inputs_are_the_normalisers_outputs_bit_for_bit():
     rng = np.random.default_rng(1)
     agent.o_norm.update(rng.normal(3.0, 2.0, (500, 4)))
     agent.g_norm.update(rng.normal(-1.0, 0.1, (500, 3)))
-    batch = {"o": rng.normal(3.0, 50.0, (64, 4)).astype(np.float32), "o2": rng.normal(3.0, 500.0, (64, 4)).astype(np.float32),
-             "g": rng.normal(-1.0, 1.0, (64, 3)).astype(np.float32)}
+    batch = {
+        "o": rng.normal(3.0, 50.0, (64, 4)).astype(np.float32),
+        "o2": rng.normal(3.0, 500.0, (64, 4)).astype(np.float32),
+        "g": rng.normal(-1.0, 1.0, (64, 3)).astype(np.float32),
+    }
     x, x2 = agent.batch_inputs(batch)
     g = agent.g_norm.normalize(batch["g"])
     assert torch.equal(x, torch.from_numpy(np.concatenate([agent.o_norm.normalize(batch["o"]), g], axis=1)))
     assert torch.equal(x2, torch.from_numpy(np.concatenate([agent.o_norm.normalize(batch["o2"]), g], axis=1)))
     assert torch.equal(agent.inputs(batch["o"], batch["g"]), x)
-    assert x2.abs().max() == 5.0   # clipped to +-clip_norm
+    assert x2.abs().max() == 5.0  # clipped to +-clip_norm

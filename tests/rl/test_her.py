@@ -1,6 +1,6 @@
 import numpy as np
-
 from fake_env import T, fake_episodes
+
 from kaoffline.envs import compute_reward
 from kaoffline.rl import contract_to_rows, relabel_probability, sample_her_transitions
 
@@ -32,7 +32,9 @@ def test_rewards_are_recomputed_from_the_next_achieved_goal():
 
 def test_relabel_fraction_is_about_0_8():
     assert relabel_probability(4) == 0.8
-    b = sample_her_transitions(rows(), 40000, np.random.default_rng(2), compute_reward, "future", relabel_probability(4))
+    b = sample_her_transitions(
+        rows(), 40000, np.random.default_rng(2), compute_reward, "future", relabel_probability(4)
+    )
     assert abs(b["relabelled"].mean() - 0.8) < 0.01
 
 

@@ -1,6 +1,6 @@
 import numpy as np
-
 from fake_env import T, fake_episodes
+
 from kaoffline.annotate import AnnotateConfig
 from kaoffline.credit import assign_ca1
 from kaoffline.envs import compute_reward
@@ -54,10 +54,10 @@ def test_variant_rewards_credit_only_successful_episodes():
     # the final goal's sparse rewards, from the definition: 0 where ||ag[t+1] - ag[T]|| <= 0.05
     ag2 = ep["next.observation.achieved_goal"].astype(np.float64)
     fin_r = -(np.linalg.norm(ag2 - ag2[:, -1:], axis=-1) > 0.05).astype(np.float32)
-    assert (fin_r[:, -1] == 0).all()                                    # every episode succeeds under it
+    assert (fin_r[:, -1] == 0).all()  # every episode succeeds under it
     failed = ~(env_r == 0).any(axis=1)
     assert failed.any() and (~failed).any()
-    np.testing.assert_array_equal(r_orig[failed], env_r[failed])         # failed: untouched
+    np.testing.assert_array_equal(r_orig[failed], env_r[failed])  # failed: untouched
     keys = {"orig": [], "final": []}
     for v, base, got in (("orig", env_r, r_orig), ("final", fin_r, r_final)):
         for n in range(len(base)):
@@ -90,9 +90,11 @@ def test_lookup_takes_the_variant_of_each_transition():
 # ag[goal_t]. HAND_AG[e][j] is x of ag[j], j = 0..8; the reward of step t is r_t = 0 if
 # |ag[t+1] - goal| <= 0.05 else -1 (compute_reward).
 HAND_T, HAND_P = 8, 6
-HAND_AG = [[0, 0, 0, 0, 0.3, 0.6, 0.9, 0.9, 0.9],
-           [0, 0.1, 0.2, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5],
-           [0, 0.5, 0.5, 0, 0, 0.5, 0.5, 0.5, 0.5]]
+HAND_AG = [
+    [0, 0, 0, 0, 0.3, 0.6, 0.9, 0.9, 0.9],
+    [0, 0.1, 0.2, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5],
+    [0, 0.5, 0.5, 0, 0, 0.5, 0.5, 0.5, 0.5],
+]
 # The frozen predictor's table for (episode, goal x): a step at input k, table[t, j] = 1 if t >= k.
 # eq. 1: dP[t, j] = table[t, j] - table[t-1, j+1] (t >= 1, j + 1 < p) = 1 iff t == k (j <= p - 2 = 4);
 # the candidate of a success index i is the t in i-5..i with the largest dP[t, i-t], ties to the later
@@ -109,18 +111,18 @@ HAND_K = {(0, 0.9): 4, (0, 0.6): 4, (1, 0.5): 1, (2, 0.5): 3}
 #        4..7 nominate 3: key 3 (4 votes) -> actions 3, 2, 1 but r_1 = 0 stays: [0, 0, -1/3, 0, 0, 0, 0, 0]
 # rows: (episode, t, relabelled, goal_t, goal x, HER reward r(ag[t+1], goal), expected reward)
 HAND_ROWS = [
-    (0, 2, True, 8, 0.9, -1.0, -2 / 3),     # the far end of the D = 3 window
+    (0, 2, True, 8, 0.9, -1.0, -2 / 3),  # the far end of the D = 3 window
     (0, 3, True, 8, 0.9, -1.0, -1 / 3),
-    (0, 4, True, 8, 0.9, -1.0, 0.0),        # the key action
-    (0, 1, True, 8, 0.9, -1.0, -1.0),       # before the window: the HER reward
-    (0, 6, True, 8, 0.9, 0.0, 0.0),         # a success step
-    (0, 3, True, 5, 0.6, -1.0, -1.0),       # succeeds, no key action (1 nomination): the HER reward
+    (0, 4, True, 8, 0.9, -1.0, 0.0),  # the key action
+    (0, 1, True, 8, 0.9, -1.0, -1.0),  # before the window: the HER reward
+    (0, 6, True, 8, 0.9, 0.0, 0.0),  # a success step
+    (0, 3, True, 5, 0.6, -1.0, -1.0),  # succeeds, no key action (1 nomination): the HER reward
     (0, 4, True, 5, 0.6, 0.0, 0.0),
-    (1, 0, True, 8, 0.5, -1.0, -1 / 3),     # window cut at the episode start
-    (1, 1, True, 8, 0.5, -1.0, 0.0),        # the key action
-    (2, 1, True, 8, 0.5, 0.0, 0.0),         # in the window, already r_s: never lowered to -2/3
+    (1, 0, True, 8, 0.5, -1.0, -1 / 3),  # window cut at the episode start
+    (1, 1, True, 8, 0.5, -1.0, 0.0),  # the key action
+    (2, 1, True, 8, 0.5, 0.0, 0.0),  # in the window, already r_s: never lowered to -2/3
     (2, 2, True, 8, 0.5, -1.0, -1 / 3),
-    (2, 3, True, 8, 0.5, -1.0, 0.0),        # the key action
+    (2, 3, True, 8, 0.5, -1.0, 0.0),  # the key action
     (2, 0, True, 8, 0.5, 0.0, 0.0),
     # a relabelled goal under which the episode never succeeds (x = 2 is never achieved; the future
     # sampler never draws one, its goals are met at goal_t - 1): the HER reward stays, no predictor call
@@ -137,7 +139,7 @@ def hand_episodes():
     ag[..., 0] = HAND_AG
     o = np.zeros((e, t_len + 1, 4), np.float32)
     o[..., :3] = ag
-    o[..., 3] = np.arange(e)[:, None]                                     # the episode id, for the fake predictor
+    o[..., 3] = np.arange(e)[:, None]  # the episode id, for the fake predictor
     u = np.zeros((e, t_len, 4), np.float32)
     u[..., 0] = np.arange(e)[:, None] + 0.1 * np.arange(t_len)[None, :]
     r_orig = np.full((e, t_len), -0.5, np.float32)
@@ -154,10 +156,11 @@ def hand_predictor(calls):
             assert (s[:, 3] == e).all() and (g == g[0]).all()
             np.testing.assert_array_equal(s[:, :3], np.asarray(HAND_AG, np.float32)[e, :HAND_T, None] * [1, 0, 0])
             np.testing.assert_array_equal(a[:, 0], e + 0.1 * np.arange(HAND_T, dtype=np.float32))
-            k = HAND_K[(e, round(float(g[0, 0]), 3))]                      # KeyError: a goal it should not see
+            k = HAND_K[(e, round(float(g[0, 0]), 3))]  # KeyError: a goal it should not see
             calls.append((e, round(float(g[0, 0]), 3)))
             out[n] = (np.arange(HAND_T) >= k).astype(np.float32)[:, None]
         return out
+
     return predict
 
 
@@ -168,9 +171,19 @@ def hand_batch(episodes):
     g[rel] = 0.0
     g[rel, 0] = gx[rel].astype(np.float32)
     assert (goal_t[rel] >= t[rel] + 1).all()
-    return {"o": episodes["o"][ep, t], "o2": episodes["o"][ep, t + 1], "ag": episodes["ag"][ep, t], "ag2": episodes["ag"][ep, t + 1],
-            "g": g, "u": episodes["u"][ep, t], "r": r_her.astype(np.float32), "ep": ep, "t": t,
-            "relabelled": rel.astype(bool), "goal_t": np.where(rel.astype(bool), goal_t, -1)}
+    return {
+        "o": episodes["o"][ep, t],
+        "o2": episodes["o"][ep, t + 1],
+        "ag": episodes["ag"][ep, t],
+        "ag2": episodes["ag"][ep, t + 1],
+        "g": g,
+        "u": episodes["u"][ep, t],
+        "r": r_her.astype(np.float32),
+        "ep": ep,
+        "t": t,
+        "relabelled": rel.astype(bool),
+        "goal_t": np.where(rel.astype(bool), goal_t, -1),
+    }
 
 
 def test_predicted_rewards_of_a_hand_worked_future_minibatch():
@@ -183,7 +196,7 @@ def test_predicted_rewards_of_a_hand_worked_future_minibatch():
     calls = []
     r = predicted_rewards(batch, episodes, hand_predictor(calls), cfg, compute_reward)
     np.testing.assert_allclose(r, expected, rtol=0, atol=1e-6)
-    assert sorted(set(calls)) == sorted(HAND_K)                          # each (episode, goal) the table needs
+    assert sorted(set(calls)) == sorted(HAND_K)  # each (episode, goal) the table needs
 
     # the same through the replay's future_keys cache: the same rewards, the keys stored per
     # (episode, goal index) by hand (-1: no key), and no predictor call the second time
@@ -191,13 +204,14 @@ def test_predicted_rewards_of_a_hand_worked_future_minibatch():
     calls.clear()
     r = predicted_rewards(batch, episodes, hand_predictor(calls), cfg, compute_reward)
     np.testing.assert_allclose(r, expected, rtol=0, atol=1e-6)
-    assert sorted(calls) == sorted(HAND_K)                               # once per pair
+    assert sorted(calls) == sorted(HAND_K)  # once per pair
     keys = np.full((3, HAND_T + 1), UNKNOWN_KEY)
     keys[0, 8], keys[0, 5], keys[1, 8], keys[2, 8] = 4, -1, 1, 3
     np.testing.assert_array_equal(episodes["future_keys"], keys)
     calls.clear()
-    np.testing.assert_allclose(predicted_rewards(batch, episodes, hand_predictor(calls), cfg, compute_reward), expected,
-                               rtol=0, atol=1e-6)
+    np.testing.assert_allclose(
+        predicted_rewards(batch, episodes, hand_predictor(calls), cfg, compute_reward), expected, rtol=0, atol=1e-6
+    )
     assert calls == []
 
 
@@ -221,7 +235,7 @@ def test_future_keys_are_worked_out_once_per_episode_and_goal_and_give_the_same_
         before = sum(seen)
         cached = predicted_rewards(b, replay.episodes(), counting_predictor, cfg, compute_reward)
         per_call.append(sum(seen) - before)
-        plain = predicted_rewards(b, rows, step_predictor, cfg, compute_reward)   # no future_keys: no cache
+        plain = predicted_rewards(b, rows, step_predictor, cfg, compute_reward)  # no future_keys: no cache
         np.testing.assert_array_equal(cached, plain)
         assert (cached != b["r"]).any()
     # 20 episodes x T goal indices: each pair went through the predictor at most once

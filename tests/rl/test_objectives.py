@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from conftest import ka
+
 from kaoffline.rl import DDPG, DDPGConfig, PolicyTrainConfig, Trainer
 from kaoffline.rl.config import TrainError
 from kaoffline.rl.losses import actor_loss, critic_loss
@@ -39,10 +39,16 @@ def hand_batch() -> dict:
     """Two rows: actions (1, 0, 0.5, -1) and (0.5, 0.5, 0.5, 0.5), rewards 0 and -1; the first row's
     goal relabelled from ag[5] at t = 2 (dt 3), the second its episode's own goal at t = 40 (dt 10)."""
     rng = np.random.default_rng(0)
-    return {"o": rng.standard_normal((2, 10)).astype(np.float32), "o2": rng.standard_normal((2, 10)).astype(np.float32),
-            "g": rng.standard_normal((2, 3)).astype(np.float32),
-            "u": np.array([[1, 0, 0.5, -1], [0.5, 0.5, 0.5, 0.5]], np.float32), "r": np.array([0, -1], np.float32),
-            "t": np.array([2, 40]), "goal_t": np.array([5, -1]), "horizon": 50}
+    return {
+        "o": rng.standard_normal((2, 10)).astype(np.float32),
+        "o2": rng.standard_normal((2, 10)).astype(np.float32),
+        "g": rng.standard_normal((2, 3)).astype(np.float32),
+        "u": np.array([[1, 0, 0.5, -1], [0.5, 0.5, 0.5, 0.5]], np.float32),
+        "r": np.array([0, -1], np.float32),
+        "t": np.array([2, 40]),
+        "goal_t": np.array([5, -1]),
+        "horizon": 50,
+    }
 
 
 class Settings:
@@ -87,7 +93,7 @@ def test_gcsl_leaves_the_critic_alone():
     before = [p.clone() for p in agent.critic.parameters()]
     objective("gcsl").update(agent, hand_batch(), Settings, loss_scale=1.0)
     assert all(torch.equal(a, b) for a, b in zip(before, agent.critic.parameters()))
-    assert not torch.equal(agent.actor.net[-2].bias, torch.full((4,), math.atanh(0.5)))   # the actor moved
+    assert not torch.equal(agent.actor.net[-2].bias, torch.full((4,), math.atanh(0.5)))  # the actor moved
 
 
 def test_fast_td3bc_gradients_equal_its_autograd_specification():
@@ -95,9 +101,13 @@ def test_fast_td3bc_gradients_equal_its_autograd_specification():
     agent = DDPG(DDPGConfig(obs_dim=10), seed=1)
     rng = np.random.default_rng(3)
     n = 64
-    batch = {"o": rng.standard_normal((n, 10)).astype(np.float32), "o2": rng.standard_normal((n, 10)).astype(np.float32),
-             "g": rng.standard_normal((n, 3)).astype(np.float32), "u": rng.uniform(-1, 1, (n, 4)).astype(np.float32),
-             "r": -(rng.random(n) < 0.5).astype(np.float32)}
+    batch = {
+        "o": rng.standard_normal((n, 10)).astype(np.float32),
+        "o2": rng.standard_normal((n, 10)).astype(np.float32),
+        "g": rng.standard_normal((n, 3)).astype(np.float32),
+        "u": rng.uniform(-1, 1, (n, 4)).astype(np.float32),
+        "r": -(rng.random(n) < 0.5).astype(np.float32),
+    }
     x, x2 = agent.batch_inputs(batch)
     u, r = torch.from_numpy(batch["u"]), torch.from_numpy(batch["r"])
     ref_c, ref_a = critic_loss(agent, x, x2, u, r), actor_loss(agent, x, u, bc_alpha=2.5)
@@ -106,8 +116,18 @@ def test_fast_td3bc_gradients_equal_its_autograd_specification():
     from kaoffline.rl.backprop import ddpg_losses_and_grads
 
     cfg = agent.cfg
-    got = ddpg_losses_and_grads(*agent.weights, x, x2, u, r, gamma=cfg.gamma, clip_return=cfg.clip_return, max_u=cfg.max_u,
-                                action_l2=cfg.action_l2, bc_alpha=2.5)
+    got = ddpg_losses_and_grads(
+        *agent.weights,
+        x,
+        x2,
+        u,
+        r,
+        gamma=cfg.gamma,
+        clip_return=cfg.clip_return,
+        max_u=cfg.max_u,
+        action_l2=cfg.action_l2,
+        bc_alpha=2.5,
+    )
     assert got[0] == pytest.approx(ref_c.item(), rel=1e-5) and got[1] == pytest.approx(ref_a.item(), rel=1e-5)
     for p, g in zip([*agent.critic.parameters(), *agent.actor.parameters()], [*g_critic, *g_actor]):
         torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
@@ -116,7 +136,9 @@ def test_fast_td3bc_gradients_equal_its_autograd_specification():
 def reach_dataset(root, episodes=200):
     from kaoffline.collect import CollectConfig, collect
 
-    collect(CollectConfig(env_id="FetchReach-v4", out=str(root), episodes=episodes, policy="random", seed=0), progress=False)
+    collect(
+        CollectConfig(env_id="FetchReach-v4", out=str(root), episodes=episodes, policy="random", seed=0), progress=False
+    )
     return root
 
 
@@ -133,8 +155,18 @@ def test_offline_objectives_learn_fetch_reach_from_random_data(random_reach, tmp
 
     frames = read_frames(random_reach)
     assert np.asarray(frames["next.success"]).reshape(-1, 50)[:, -1].mean() < 0.2
-    cfg = PolicyTrainConfig(env_id="FetchReach-v4", out=str(tmp_path / name), mode="offline", objective=name,
-                            datasets=[str(random_reach)], her="future", epochs=2, cycles=10, test_episodes=20, seed=0)
+    cfg = PolicyTrainConfig(
+        env_id="FetchReach-v4",
+        out=str(tmp_path / name),
+        mode="offline",
+        objective=name,
+        datasets=[str(random_reach)],
+        her="future",
+        epochs=2,
+        cycles=10,
+        test_episodes=20,
+        seed=0,
+    )
     t = Trainer(cfg)
     try:
         t.load_datasets()
@@ -150,16 +182,24 @@ def test_slower_offline_objectives_learn_fetch_reach_from_random_data(random_rea
     test_offline_objectives_learn_fetch_reach_from_random_data(random_reach, tmp_path, name)
 
 
-@pytest.mark.parametrize("args, words", [
-    (["--objective", "cql"], ["--objective cql", "ddpg, td3bc, gcsl, wgcsl"]),
-    (["--objective", "td3bc"], ["--objective td3bc", "--mode offline"]),
-    (["--mode", "offline", "--objective", "gcsl", "--ca", "ca1", "--predictor", "p"], ["--objective gcsl", "--ca none"]),
-    (["--mode", "offline", "--objective", "wgcsl", "--precision", "bf16"], ["--precision bf16", "fp32"]),
-])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--objective", "cql"], ["--objective cql", "ddpg, td3bc, gcsl, wgcsl"]),
+        (["--objective", "td3bc"], ["--objective td3bc", "--mode offline"]),
+        (
+            ["--mode", "offline", "--objective", "gcsl", "--ca", "ca1", "--predictor", "p"],
+            ["--objective gcsl", "--ca none"],
+        ),
+        (["--mode", "offline", "--objective", "wgcsl", "--precision", "bf16"], ["--precision bf16", "fp32"]),
+    ],
+)
 def test_bad_objective_requests_get_one_line_and_write_nothing(tmp_path, args, words):
     data = tmp_path / "data"
     data.mkdir()
-    r = ka("train", "policy", "--env", "FetchReach-v4", "--dataset", data, "--out", tmp_path / "run", *args, check=False)
+    r = ka(
+        "train", "policy", "--env", "FetchReach-v4", "--dataset", data, "--out", tmp_path / "run", *args, check=False
+    )
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert all(w in r.stderr for w in words), r.stderr
     assert not (tmp_path / "run").exists()
@@ -168,10 +208,19 @@ def test_bad_objective_requests_get_one_line_and_write_nothing(tmp_path, args, w
 def test_a_credit_strategy_on_data_without_a_success_is_refused(tmp_path):
     from conftest import tiny_dataset
 
-    tiny_dataset(tmp_path / "never")   # a FetchPush episode of random values: goal and achieved goals ~0.5 m apart
-    push_predictor = next(Path(__file__).resolve().parents[2].glob("results/paper/predictors/6e165d2fe22dd72a/predictor"))
-    cfg = PolicyTrainConfig(env_id="FetchPush-v4", out=str(tmp_path / "run"), mode="offline", ca="ca1", her="future",
-                            predictor=str(push_predictor), datasets=[str(tmp_path / "never")])
+    tiny_dataset(tmp_path / "never")  # a FetchPush episode of random values: goal and achieved goals ~0.5 m apart
+    push_predictor = next(
+        Path(__file__).resolve().parents[2].glob("results/paper/predictors/6e165d2fe22dd72a/predictor")
+    )
+    cfg = PolicyTrainConfig(
+        env_id="FetchPush-v4",
+        out=str(tmp_path / "run"),
+        mode="offline",
+        ca="ca1",
+        her="future",
+        predictor=str(push_predictor),
+        datasets=[str(tmp_path / "never")],
+    )
     with pytest.raises(TrainError, match="none of the 1 episodes .* reaches its goal"):
         t = Trainer(cfg)
         t.load_datasets()

@@ -35,14 +35,17 @@ def test_no_file(tmp_path):
         read_progress(tmp_path / "progress.csv")
 
 
-@pytest.mark.parametrize("damage, words", [
-    (lambda t: t[:-3], "ends inside a row (truncated?)"),
-    (lambda t: "", "is empty"),
-    (lambda t: t.replace("mean_q", "mean_z"), "no column 'mean_q' in its header"),
-    (lambda t: t.replace(",1.0,", ",x,", 1), "row 1 column 'test_success_rate' is 'x', expected a number"),
-    (lambda t: t.rsplit(",", 1)[0] + "\n", "row 1 column 'rollout_procs' is None, expected a number"),
-    (lambda t: t.encode("utf-16"), "not a readable CSV file"),
-])
+@pytest.mark.parametrize(
+    "damage, words",
+    [
+        (lambda t: t[:-3], "ends inside a row (truncated?)"),
+        (lambda t: "", "is empty"),
+        (lambda t: t.replace("mean_q", "mean_z"), "no column 'mean_q' in its header"),
+        (lambda t: t.replace(",1.0,", ",x,", 1), "row 1 column 'test_success_rate' is 'x', expected a number"),
+        (lambda t: t.rsplit(",", 1)[0] + "\n", "row 1 column 'rollout_procs' is None, expected a number"),
+        (lambda t: t.encode("utf-16"), "not a readable CSV file"),
+    ],
+)
 def test_a_damaged_file_is_one_line_naming_it(tmp_path, damage, words):
     write_progress(tmp_path, [_row(1)])
     path = tmp_path / "progress.csv"

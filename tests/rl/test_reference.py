@@ -17,17 +17,27 @@ from kaoffline.collect.rollout import episode_seeds
 from kaoffline.policies.trained import TrainedPolicy
 from kaoffline.rl import DDPG, DDPGConfig, PolicyTrainConfig, Trainer
 
-POLYAK = 0.95          # experiment/config.py:27
-NOISE_EPS = 0.2        # experiment/config.py:41
-RANDOM_EPS = 0.3       # experiment/config.py:40
-REPLAY_K = 4           # experiment/config.py:44 -> future_p = 1 - 1/(1+k) = 0.8 (her_sampler.py:15)
+POLYAK = 0.95  # experiment/config.py:27
+NOISE_EPS = 0.2  # experiment/config.py:41
+RANDOM_EPS = 0.3  # experiment/config.py:40
+REPLAY_K = 4  # experiment/config.py:44 -> future_p = 1 - 1/(1+k) = 0.8 (her_sampler.py:15)
 GAMMA = 0.98
-T = 50                 # Fetch episode length
+T = 50  # Fetch episode length
 
 
 def tiny(out, **kw):
-    base = dict(env_id="FetchReach-v4", out=str(out), epochs=1, cycles=3, batches=4, episodes_per_worker=2,
-                test_episodes=2, seed=3, precision="fp32", rollout_procs=1)
+    base = dict(
+        env_id="FetchReach-v4",
+        out=str(out),
+        epochs=1,
+        cycles=3,
+        batches=4,
+        episodes_per_worker=2,
+        test_episodes=2,
+        seed=3,
+        precision="fp32",
+        rollout_procs=1,
+    )
     return PolicyTrainConfig(**{**base, **kw})
 
 
@@ -36,9 +46,13 @@ def _flat(module: torch.nn.Module) -> torch.Tensor:
 
 
 def _random_batch(rng, n=256, obs_dim=10):
-    return {"o": rng.standard_normal((n, obs_dim)).astype(np.float32), "o2": rng.standard_normal((n, obs_dim)).astype(np.float32),
-            "g": rng.standard_normal((n, 3)).astype(np.float32), "u": rng.uniform(-1, 1, (n, 4)).astype(np.float32),
-            "r": -(rng.random(n) < 0.5).astype(np.float32)}
+    return {
+        "o": rng.standard_normal((n, obs_dim)).astype(np.float32),
+        "o2": rng.standard_normal((n, obs_dim)).astype(np.float32),
+        "g": rng.standard_normal((n, 3)).astype(np.float32),
+        "u": rng.uniform(-1, 1, (n, 4)).astype(np.float32),
+        "r": -(rng.random(n) < 0.5).astype(np.float32),
+    }
 
 
 # -- one recorded epoch, shared by tests 1, 3 and 4 ---------------------------------------------------
@@ -50,8 +64,14 @@ def epoch(tmp_path_factory):
     agent, events, rollouts = t.agent, [], []
 
     def snapshot():
-        return (_flat(agent.actor_target), _flat(agent.critic_target), agent.o_norm.count, agent.g_norm.count,
-                agent.o_norm.mean.copy(), agent.g_norm.mean.copy())
+        return (
+            _flat(agent.actor_target),
+            _flat(agent.critic_target),
+            agent.o_norm.count,
+            agent.g_norm.count,
+            agent.o_norm.mean.copy(),
+            agent.g_norm.mean.copy(),
+        )
 
     def wrap(name, fn):
         def wrapped(*args, **kw):
@@ -59,6 +79,7 @@ def epoch(tmp_path_factory):
             out = fn(*args, **kw)
             events.append((name, before, snapshot()))
             return out
+
         return wrapped
 
     store, collect = t.store, t.collect_episodes
@@ -90,10 +111,10 @@ def test_targets_move_once_per_cycle_after_its_batches(epoch):
     cfg = t.cfg
     names = [e[0] for e in events]
     per_cycle = ["collect", "store"] + ["update"] * cfg.batches + ["polyak"]
-    assert names == per_cycle * cfg.cycles + ["collect"]          # the last: the test rollouts
+    assert names == per_cycle * cfg.cycles + ["collect"]  # the last: the test rollouts
     assert names.count("polyak") == 3 and names.count("update") == 12
     for name, before, after in events:
-        if name == "update":   # the targets are bit-for-bit unchanged by an optimisation step
+        if name == "update":  # the targets are bit-for-bit unchanged by an optimisation step
             assert torch.equal(before[0], after[0]) and torch.equal(before[1], after[1])
         if name == "polyak":
             assert not torch.equal(before[0], after[0]) and not torch.equal(before[1], after[1])
@@ -105,31 +126,42 @@ def test_polyak_step_is_095_target_plus_005_main_for_every_parameter():
     agent = DDPG(DDPGConfig(obs_dim=10, precision="fp32"), seed=1)
     batch = _random_batch(np.random.default_rng(0))
     for _ in range(3):
-        agent.update(batch)     # the main nets move away from the targets
+        agent.update(batch)  # the main nets move away from the targets
     pairs = [(agent.actor, agent.actor_target), (agent.critic, agent.critic_target)]
-    old = [({n: p.detach().clone() for n, p in net.named_parameters()},
-            {n: p.detach().clone() for n, p in tgt.named_parameters()}) for net, tgt in pairs]
+    old = [
+        (
+            {n: p.detach().clone() for n, p in net.named_parameters()},
+            {n: p.detach().clone() for n, p in tgt.named_parameters()},
+        )
+        for net, tgt in pairs
+    ]
     agent.update_targets()
     n_checked = 0
     for (net, tgt), (main0, tgt0) in zip(pairs, old):
         assert set(main0) == {n for n, _ in tgt.named_parameters()}
         for name, p in tgt.named_parameters():
-            assert (main0[name] - tgt0[name]).abs().max() > 1e-4          # there was something to average
+            assert (main0[name] - tgt0[name]).abs().max() > 1e-4  # there was something to average
             expect = (POLYAK * tgt0[name].double() + (1 - POLYAK) * main0[name].double()).float()
             torch.testing.assert_close(p.detach(), expect, rtol=1e-6, atol=1e-7)
             torch.testing.assert_close(dict(net.named_parameters())[name].detach(), main0[name], rtol=0, atol=0)
             n_checked += 1
-    assert n_checked == 16      # 4 linear layers x (weight, bias) x (actor, critic)
+    assert n_checked == 16  # 4 linear layers x (weight, bias) x (actor, critic)
 
 
 # -- 2. exploration -----------------------------------------------------------------------------------
 def _constant_policy(u0: np.ndarray, max_u: float, obs_dim: int = 10, **kw) -> TrainedPolicy:
     """A policy whose deterministic action is u0 for every input: zero weights, output bias atanh(u0 / max_u)."""
     h = 8
-    tensors = {"actor.0.weight": np.zeros((h, obs_dim + 3), np.float32), "actor.0.bias": np.zeros(h, np.float32),
-               "actor.1.weight": np.zeros((4, h), np.float32), "actor.1.bias": np.arctanh(u0 / max_u).astype(np.float32),
-               "o_mean": np.zeros(obs_dim, np.float32), "o_std": np.ones(obs_dim, np.float32),
-               "g_mean": np.zeros(3, np.float32), "g_std": np.ones(3, np.float32)}
+    tensors = {
+        "actor.0.weight": np.zeros((h, obs_dim + 3), np.float32),
+        "actor.0.bias": np.zeros(h, np.float32),
+        "actor.1.weight": np.zeros((4, h), np.float32),
+        "actor.1.bias": np.arctanh(u0 / max_u).astype(np.float32),
+        "o_mean": np.zeros(obs_dim, np.float32),
+        "o_std": np.ones(obs_dim, np.float32),
+        "g_mean": np.zeros(3, np.float32),
+        "g_std": np.ones(3, np.float32),
+    }
     return TrainedPolicy(tensors, {"max_u": max_u}, **kw)
 
 
@@ -168,16 +200,16 @@ def test_exploration_is_the_reference_mixture(max_u):
     a, b = draw(u0), draw(u0 + delta)
     n = len(a)
     assert a.dtype == np.float32 and a.shape == (n, 4)
-    assert (np.abs(a) <= max_u).all() and (np.abs(b) <= max_u).all()            # clipped to +-max_u
+    assert (np.abs(a) <= max_u).all() and (np.abs(b) <= max_u).all()  # clipped to +-max_u
 
     # (i) the plain mixture's moments, no coupling: dim 0 (pi = 0) has mean 0 and variance
     # (1 - eps) * (noise_eps max_u)^2 + eps * max_u^2 / 3; E[x^4] = (1-eps) 3 s^4 + eps max_u^4 / 5
     s = NOISE_EPS * max_u
-    var = (1 - RANDOM_EPS) * s ** 2 + RANDOM_EPS * max_u ** 2 / 3
-    m4 = (1 - RANDOM_EPS) * 3 * s ** 4 + RANDOM_EPS * max_u ** 4 / 5
+    var = (1 - RANDOM_EPS) * s**2 + RANDOM_EPS * max_u**2 / 3
+    m4 = (1 - RANDOM_EPS) * 3 * s**4 + RANDOM_EPS * max_u**4 / 5
     x0 = a[:, 0].astype(np.float64)
     assert abs(x0.mean()) < 4.5 * math.sqrt(var / n)
-    assert abs(np.mean(x0 ** 2) - var) < 4.5 * math.sqrt((m4 - var ** 2) / n)
+    assert abs(np.mean(x0**2) - var) < 4.5 * math.sqrt((m4 - var**2) / n)
 
     # (ii) which rows are uniform: the whole row unmoved; no row is partly unmoved (except where a
     # Gaussian entry is clipped to the bound in both draws)
@@ -187,7 +219,7 @@ def test_exploration_is_the_reference_mixture(max_u):
     partly = same.any(axis=1) & ~random_rows & ~(same == clipped_both).all(axis=1)
     assert not partly.any()
     share = random_rows.mean()
-    assert abs(share - RANDOM_EPS) < 4.5 * math.sqrt(RANDOM_EPS * (1 - RANDOM_EPS) / n)   # binomial CI
+    assert abs(share - RANDOM_EPS) < 4.5 * math.sqrt(RANDOM_EPS * (1 - RANDOM_EPS) / n)  # binomial CI
 
     # (iii) uniform rows: U(-max_u, max_u) in every dim (KS at alpha ~ 1e-4: 2.0 / sqrt(n))
     ur = a[random_rows].astype(np.float64)
@@ -199,19 +231,21 @@ def test_exploration_is_the_reference_mixture(max_u):
     # (pi = 0.9 max_u) the share clipped to +max_u is P(N > 0.1 max_u / s) = 1 - Phi(0.5)
     gr = a[~random_rows].astype(np.float64)
     m = len(gr)
-    for d in (0, 2):   # pi = 0 and -0.3 max_u: clipping needs a 5 / 3.5 sigma draw
+    for d in (0, 2):  # pi = 0 and -0.3 max_u: clipping needs a 5 / 3.5 sigma draw
         z = gr[:, d] - u0[d]
         assert abs(z.mean()) < 4.5 * s / math.sqrt(m)
         assert abs(z.std() - s) < 4.5 * s / math.sqrt(2 * m)
     assert _ks(gr[:, 0] - u0[0], lambda x: _normal_cdf(x, s)) < 2.0 / math.sqrt(m)
-    p_clip = 1.0 - 0.5 * (1.0 + math.erf(0.5 / math.sqrt(2.0)))        # 0.3085
+    p_clip = 1.0 - 0.5 * (1.0 + math.erf(0.5 / math.sqrt(2.0)))  # 0.3085
     at_bound = np.mean(gr[:, 3] == max_u)
     assert abs(at_bound - p_clip) < 4.5 * math.sqrt(p_clip * (1 - p_clip) / m)
-    assert (ur[:, 3] == max_u).sum() == 0                                # a uniform draw never sits on the bound
+    assert (ur[:, 3] == max_u).sum() == 0  # a uniform draw never sits on the bound
     # deterministic when both are off (what test episodes use)
     det = _constant_policy(u0, max_u)
-    np.testing.assert_array_equal(det.act_batch(obs[:5], [episode_seeds(7, i)[1] for i in range(5)]),
-                                  np.broadcast_to(det.actions(np.zeros((1, 10)), np.zeros((1, 3))), (5, 4)))
+    np.testing.assert_array_equal(
+        det.act_batch(obs[:5], [episode_seeds(7, i)[1] for i in range(5)]),
+        np.broadcast_to(det.actions(np.zeros((1, 10)), np.zeros((1, 3))), (5, 4)),
+    )
 
 
 # -- 3. deterministic test episodes ---------------------------------------------------------------------
@@ -250,7 +284,7 @@ def _goal_index_distribution(strategy: str, horizon: int) -> np.ndarray:
         p[horizon] = 1.0
         return p
     for t in range(horizon):
-        p[t + 1:] += 1.0 / horizon / (horizon - t)
+        p[t + 1 :] += 1.0 / horizon / (horizon - t)
     return p
 
 
@@ -261,9 +295,14 @@ def _constructed_episodes(n: int, obs_dim: int) -> dict[str, np.ndarray]:
     o = np.zeros((n, T + 1, obs_dim), np.float32)
     o[..., 0] = j
     o[..., 1] = np.arange(n, dtype=np.float32)[:, None]
-    return {"observation.state": o[:, :-1], "next.observation.state": o[:, 1:], "observation.achieved_goal": ag[:, :-1],
-            "next.observation.achieved_goal": ag[:, 1:], "observation.desired_goal": np.full((n, T, 3), 10.0, np.float32),
-            "action": np.zeros((n, T, 4), np.float32)}
+    return {
+        "observation.state": o[:, :-1],
+        "next.observation.state": o[:, 1:],
+        "observation.achieved_goal": ag[:, :-1],
+        "next.observation.achieved_goal": ag[:, 1:],
+        "observation.desired_goal": np.full((n, T, 3), 10.0, np.float32),
+        "action": np.zeros((n, T, 4), np.float32),
+    }
 
 
 @pytest.mark.parametrize("her", ["future", "final"])
@@ -284,15 +323,15 @@ def test_normaliser_is_updated_from_her_samples_of_each_stored_batch(tmp_path, h
     j = np.arange(T + 1)
     for d, (ag_of_j, g_d) in enumerate([(j, 10.0), (np.full(T + 1, 0.5), 10.0), (-0.5 * j, 10.0)]):
         mean = (1 - p) * g_d + p * np.sum(pj * ag_of_j)
-        m2 = (1 - p) * g_d ** 2 + p * np.sum(pj * ag_of_j ** 2)
-        sd = math.sqrt(max(m2 - mean ** 2, 0.0))
+        m2 = (1 - p) * g_d**2 + p * np.sum(pj * ag_of_j**2)
+        sd = math.sqrt(max(m2 - mean**2, 0.0))
         assert abs(t.agent.g_norm.mean[d] - mean) < 4.5 * sd / math.sqrt(n) + 1e-5, (d, t.agent.g_norm.mean[d], mean)
         assert abs(t.agent.g_norm.std[d] - sd) < 0.1 * sd
-    if her == "future":   # by hand: E[j] = (3T + 1) / 4 = 37.75, g mean of dim 0 = 0.2 * 10 + 0.8 * 37.75
+    if her == "future":  # by hand: E[j] = (3T + 1) / 4 = 37.75, g mean of dim 0 = 0.2 * 10 + 0.8 * 37.75
         assert abs(np.sum(pj * j) - 37.75) < 1e-12
     # o at t ~ U{0..T-1} (the o of the transition, not o2): mean (T-1)/2; dim 1 the episode index
-    assert abs(t.agent.o_norm.mean[0] - (T - 1) / 2) < 4.5 * math.sqrt((T ** 2 - 1) / 12 / n)
-    assert abs(t.agent.o_norm.mean[1] - (n_ep - 1) / 2) < 4.5 * math.sqrt((n_ep ** 2 - 1) / 12 / n)
+    assert abs(t.agent.o_norm.mean[0] - (T - 1) / 2) < 4.5 * math.sqrt((T**2 - 1) / 12 / n)
+    assert abs(t.agent.o_norm.mean[1] - (n_ep - 1) / 2) < 4.5 * math.sqrt((n_ep**2 - 1) / 12 / n)
 
     # a second batch adds exactly E' * T more, sampled from that batch only (its goal: (-10, -10, -10))
     ep2 = _constructed_episodes(10, t.obs_dim)
@@ -303,7 +342,7 @@ def test_normaliser_is_updated_from_her_samples_of_each_stored_batch(tmp_path, h
     added_mean = (t.agent.g_norm.sum - g_sum) / (10 * T)
     mean1 = (1 - p) * -10.0 + p * np.sum(pj * np.arange(T + 1))
     m2 = (1 - p) * 100.0 + p * np.sum(pj * np.arange(T + 1) ** 2)
-    assert abs(added_mean[0] - mean1) < 4.5 * math.sqrt(m2 - mean1 ** 2) / math.sqrt(10 * T)
+    assert abs(added_mean[0] - mean1) < 4.5 * math.sqrt(m2 - mean1**2) / math.sqrt(10 * T)
 
     # ddpg.py:290-295: train() (sample + update) never touches the statistics
     state = {k: copy.deepcopy(v.state_dict()) for k, v in (("o", t.agent.o_norm), ("g", t.agent.g_norm))}
@@ -362,26 +401,37 @@ def test_workers_gradient_is_the_sum_of_the_per_worker_batch_gradients():
     rng = np.random.default_rng(5)
     agent.o_norm.update(rng.normal(0.5, 2.0, (1000, obs_dim)))
     agent.g_norm.update(rng.normal(-0.3, 0.5, (1000, 3)))
-    with torch.no_grad():   # targets unlike the main nets; Q' ~ +0.5 so the upper clip at 0 is exercised
+    with torch.no_grad():  # targets unlike the main nets; Q' ~ +0.5 so the upper clip at 0 is exercised
         for p in (*agent.actor_target.parameters(), *agent.critic_target.parameters()):
             p.add_(0.05 * torch.randn_like(p))
         _linears(agent.critic_target)[-1].bias.add_(0.5)
     n = n_workers * bs
-    batch = {"o": rng.normal(0.5, 3.0, (n, obs_dim)).astype(np.float32),
-             "o2": rng.normal(0.5, 3.0, (n, obs_dim)).astype(np.float32),
-             "g": rng.normal(-0.3, 1.0, (n, 3)).astype(np.float32),
-             "u": rng.uniform(-max_u, max_u, (n, 4)).astype(np.float32),
-             "r": rng.choice(np.array([0.0, -1.0, -0.5, -60.0], np.float32), n, p=[0.4, 0.4, 0.15, 0.05])}
+    batch = {
+        "o": rng.normal(0.5, 3.0, (n, obs_dim)).astype(np.float32),
+        "o2": rng.normal(0.5, 3.0, (n, obs_dim)).astype(np.float32),
+        "g": rng.normal(-0.3, 1.0, (n, 3)).astype(np.float32),
+        "u": rng.uniform(-max_u, max_u, (n, 4)).astype(np.float32),
+        "r": rng.choice(np.array([0.0, -1.0, -0.5, -60.0], np.float32), n, p=[0.4, 0.4, 0.15, 0.05]),
+    }
 
     # the reference, on float64 copies of the networks as they are before the update
     def copies(net, grad):
-        return [(lin.weight.detach().double().clone().requires_grad_(grad), lin.bias.detach().double().clone().requires_grad_(grad))
-                for lin in _linears(net)]
+        return [
+            (
+                lin.weight.detach().double().clone().requires_grad_(grad),
+                lin.bias.detach().double().clone().requires_grad_(grad),
+            )
+            for lin in _linears(net)
+        ]
 
     actor, critic = copies(agent.actor, True), copies(agent.critic, True)
     actor_t, critic_t = copies(agent.actor_target, False), copies(agent.critic_target, False)
-    x = torch.from_numpy(np.concatenate([_normalised(batch["o"], agent.o_norm), _normalised(batch["g"], agent.g_norm)], 1)).double()
-    x2 = torch.from_numpy(np.concatenate([_normalised(batch["o2"], agent.o_norm), _normalised(batch["g"], agent.g_norm)], 1)).double()
+    x = torch.from_numpy(
+        np.concatenate([_normalised(batch["o"], agent.o_norm), _normalised(batch["g"], agent.g_norm)], 1)
+    ).double()
+    x2 = torch.from_numpy(
+        np.concatenate([_normalised(batch["o2"], agent.o_norm), _normalised(batch["g"], agent.g_norm)], 1)
+    ).double()
     u, r = torch.from_numpy(batch["u"]).double(), torch.from_numpy(batch["r"]).double()
     critic_grads = [torch.zeros_like(p) for layer in critic for p in layer]
     actor_grads = [torch.zeros_like(p) for layer in actor for p in layer]
@@ -393,7 +443,11 @@ def test_workers_gradient_is_the_sum_of_the_per_worker_batch_gradients():
             q2 = _mlp(critic_t, torch.cat([x2[rows], pi2 / max_u], 1))[:, 0]
             y_raw = r[rows] + GAMMA * q2
             y = torch.clamp(y_raw, -1.0 / (1.0 - GAMMA), 0.0)
-            regions += [(y_raw > 0).sum().item(), ((y_raw <= 0) & (y_raw >= -50)).sum().item(), (y_raw < -50).sum().item()]
+            regions += [
+                (y_raw > 0).sum().item(),
+                ((y_raw <= 0) & (y_raw >= -50)).sum().item(),
+                (y_raw < -50).sum().item(),
+            ]
         q = _mlp(critic, torch.cat([x[rows], u[rows] / max_u], 1))[:, 0]
         q_loss = torch.mean(torch.square(y - q))
         pi = max_u * torch.tanh(_mlp(actor, x[rows]))
@@ -403,7 +457,7 @@ def test_workers_gradient_is_the_sum_of_the_per_worker_batch_gradients():
             acc += g
         for acc, g in zip(actor_grads, torch.autograd.grad(pi_loss, [p for layer in actor for p in layer])):
             acc += g
-    assert (regions > 0).all(), regions     # both clips and the interior are exercised
+    assert (regions > 0).all(), regions  # both clips and the interior are exercised
 
     agent.update(batch, loss_scale=n_workers)
     got_critic = [p.grad for lin in _linears(agent.critic) for p in (lin.weight, lin.bias)]
@@ -427,9 +481,11 @@ def test_adam_steps_are_mpi_adams():
     for t in range(1, 4):
         before = [p.detach().double().clone() for p in params]
         agent.update(_random_batch(rng))
-        a = 1e-3 * math.sqrt(1 - 0.999 ** t) / (1 - 0.9 ** t)
+        a = 1e-3 * math.sqrt(1 - 0.999**t) / (1 - 0.9**t)
         for i, p in enumerate(params):
             g = p.grad.double()
             m[i] = 0.9 * m[i] + 0.1 * g
             v[i] = 0.999 * v[i] + 0.001 * g * g
-            torch.testing.assert_close(p.detach().double() - before[i], -a * m[i] / (v[i].sqrt() + 1e-8), rtol=0, atol=1e-7)
+            torch.testing.assert_close(
+                p.detach().double() - before[i], -a * m[i] / (v[i].sqrt() + 1e-8), rtol=0, atol=1e-7
+            )

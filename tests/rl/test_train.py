@@ -4,8 +4,8 @@ import json
 import numpy as np
 import pytest
 import torch
-
 from conftest import ka, load_lerobot, tiny_dataset, tree_bytes
+
 from kaoffline.policies.trained import read_policy
 from kaoffline.rl import PolicyTrainConfig, Trainer, train_policy
 
@@ -24,13 +24,17 @@ def test_checkpoint_gives_the_same_actions(tmp_path):
     with torch.no_grad():
         expected = t.agent.actor(t.agent.inputs(o, g)).numpy()
     np.testing.assert_allclose(read_policy(tmp_path / "run/checkpoints/last").actions(o, g), expected, atol=1e-5)
-    np.testing.assert_allclose(read_policy(tmp_path / "run", "FetchReach-v4").actions(o, g), expected, atol=1e-5)  # best
+    np.testing.assert_allclose(
+        read_policy(tmp_path / "run", "FetchReach-v4").actions(o, g), expected, atol=1e-5
+    )  # best
     t2 = Trainer(tiny(tmp_path / "run"))
     t2.restore(tmp_path / "run/checkpoints/last")
     with torch.no_grad():
         np.testing.assert_array_equal(t2.agent.actor(t2.agent.inputs(o, g)).numpy(), expected)
         x = t.agent.inputs(o, g)
-        np.testing.assert_array_equal(t2.agent.critic(x, t2.agent.actor(x)).numpy(), t.agent.critic(x, t.agent.actor(x)).numpy())
+        np.testing.assert_array_equal(
+            t2.agent.critic(x, t2.agent.actor(x)).numpy(), t.agent.critic(x, t.agent.actor(x)).numpy()
+        )
     assert t2.replay.size == t.replay.size and t2.epoch == 1
 
 
@@ -42,9 +46,17 @@ def test_resume_continues_the_epoch_count(tmp_path):
     assert second["resumed_from_epoch"] == 1 and [h["epoch"] for h in second["history"]] == [1, 2, 3]
     rows = list(csv.DictReader((run / "progress.csv").open()))
     assert [r["epoch"] for r in rows] == ["1", "2", "3"]
-    for col in ("test_success_rate", "train_success_rate", "mean_q", "actor_loss", "critic_loss", "env_steps", "wall_time_s"):
+    for col in (
+        "test_success_rate",
+        "train_success_rate",
+        "mean_q",
+        "actor_loss",
+        "critic_loss",
+        "env_steps",
+        "wall_time_s",
+    ):
         assert col in rows[0]
-    assert int(rows[2]["env_steps"]) == 3 * (2 * 2 * 50 + 2 * 50)       # cycles x 2 episodes + test episodes
+    assert int(rows[2]["env_steps"]) == 3 * (2 * 2 * 50 + 2 * 50)  # cycles x 2 episodes + test episodes
     assert second["replay_episodes"] == 3 * 2 * 2
     assert (run / "curves.png").stat().st_size > 1000
     with pytest.raises(Exception, match="seed"):
@@ -54,24 +66,60 @@ def test_resume_continues_the_epoch_count(tmp_path):
 def test_record_writes_training_rollouts_as_a_dataset(tmp_path):
     summary = train_policy(tiny(tmp_path / "run", record=str(tmp_path / "rec"), workers=2))
     ds = load_lerobot(tmp_path / "rec")
-    assert ds.num_episodes == summary["replay_episodes"] == 2 * 2 * 2      # workers x cycles x 2
+    assert ds.num_episodes == summary["replay_episodes"] == 2 * 2 * 2  # workers x cycles x 2
     prov = json.loads((tmp_path / "rec/meta/kaoffline.json").read_text())
     assert prov["env_id"] == "FetchReach-v4"
 
 
 def test_offline_mode_trains_from_a_dataset_without_stepping_the_env(tmp_path):
-    ka("collect", "--env", "FetchReach-v4", "--policy", "random", "--episodes", "6", "--out", tmp_path / "d", "--seed", "1")
+    ka(
+        "collect",
+        "--env",
+        "FetchReach-v4",
+        "--policy",
+        "random",
+        "--episodes",
+        "6",
+        "--out",
+        tmp_path / "d",
+        "--seed",
+        "1",
+    )
     summary = train_policy(tiny(tmp_path / "run", mode="offline", datasets=[str(tmp_path / "d")]))
     h = summary["history"][-1]
-    assert h["env_steps"] == 2 * 50                                          # the test episodes only
+    assert h["env_steps"] == 2 * 50  # the test episodes only
     assert summary["replay_episodes"] == 6 and np.isfinite(h["critic_loss"])
 
 
 def test_cli_train_and_eval(tmp_path):
-    r = ka("train", "policy", "--env", "FetchReach-v4", "--out", tmp_path / "run", "--epochs", "1", "--cycles", "2", "--no-progress")
+    r = ka(
+        "train",
+        "policy",
+        "--env",
+        "FetchReach-v4",
+        "--out",
+        tmp_path / "run",
+        "--epochs",
+        "1",
+        "--cycles",
+        "2",
+        "--no-progress",
+    )
     assert "best test success" in r.stdout
-    ka("eval", "--policy", tmp_path / "run", "--env", "FetchReach-v4", "--episodes", "30", "--out", tmp_path / "ev",
-       "--no-progress", "--record", tmp_path / "evrec")
+    ka(
+        "eval",
+        "--policy",
+        tmp_path / "run",
+        "--env",
+        "FetchReach-v4",
+        "--episodes",
+        "30",
+        "--out",
+        tmp_path / "ev",
+        "--no-progress",
+        "--record",
+        tmp_path / "evrec",
+    )
     ev = json.loads((tmp_path / "ev/eval.json").read_text())
     assert ev["n_episodes"] == 30 and 0 <= ev["ci95"][0] <= ev["success_rate"] <= ev["ci95"][1] <= 1
     assert sum(z["n_episodes"] for z in ev["zones"].values()) == 30
@@ -82,20 +130,59 @@ def test_cli_train_and_eval(tmp_path):
     assert "30 episodes: success" in ka("info", tmp_path / "ev").stdout
     # a second evaluation replaces the folder as a whole (no file of the first left over) ...
     (tmp_path / "ev" / "stale.txt").write_text("from before")
-    ka("eval", "--policy", tmp_path / "run", "--env", "FetchReach-v4", "--episodes", "10", "--out", tmp_path / "ev", "--no-progress")
+    ka(
+        "eval",
+        "--policy",
+        tmp_path / "run",
+        "--env",
+        "FetchReach-v4",
+        "--episodes",
+        "10",
+        "--out",
+        tmp_path / "ev",
+        "--no-progress",
+    )
     assert json.loads((tmp_path / "ev/eval.json").read_text())["n_episodes"] == 10
-    assert sorted(p.name for p in (tmp_path / "ev").iterdir()) == ["dot_maps.png", "episodes.npz", "eval.json", "failure_distance.png"]
+    assert sorted(p.name for p in (tmp_path / "ev").iterdir()) == [
+        "dot_maps.png",
+        "episodes.npz",
+        "eval.json",
+        "failure_distance.png",
+    ]
     # ... so an --out holding anything else is refused, untouched
     before = tree_bytes(tmp_path / "run")
-    r = ka("eval", "--policy", tmp_path / "run", "--env", "FetchReach-v4", "--episodes", "5", "--out", tmp_path / "run",
-           "--no-progress", check=False)
+    r = ka(
+        "eval",
+        "--policy",
+        tmp_path / "run",
+        "--env",
+        "FetchReach-v4",
+        "--episodes",
+        "5",
+        "--out",
+        tmp_path / "run",
+        "--no-progress",
+        check=False,
+    )
     assert r.returncode == 2 and "not a `ka eval` output" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert tree_bytes(tmp_path / "run") == before
 
 
 # -- bad inputs ---------------------------------------------------------------------------------
 def train_cli(tmp_path, *extra):
-    return ka("train", "policy", "--out", tmp_path / "run", "--epochs", "1", "--cycles", "1", "--no-progress", *extra, check=False)
+    return ka(
+        "train",
+        "policy",
+        "--out",
+        tmp_path / "run",
+        "--epochs",
+        "1",
+        "--cycles",
+        "1",
+        "--no-progress",
+        *extra,
+        check=False,
+    )
 
 
 def one_line_error(r, *needles):
@@ -108,18 +195,34 @@ def one_line_error(r, *needles):
 
 def test_dataset_of_another_env(tmp_path):
     tiny_dataset(tmp_path / "d", env_id="FetchSlide-v4")
-    one_line_error(train_cli(tmp_path, "--env", "FetchPush-v4", "--dataset", tmp_path / "d"), "kaoffline.json", "FetchSlide-v4")
-    assert not (tmp_path / "run").exists()   # refused before the run directory is made
+    one_line_error(
+        train_cli(tmp_path, "--env", "FetchPush-v4", "--dataset", tmp_path / "d"), "kaoffline.json", "FetchSlide-v4"
+    )
+    assert not (tmp_path / "run").exists()  # refused before the run directory is made
 
 
 def test_dataset_of_another_observation_size(tmp_path):
     tiny_dataset(tmp_path / "d", obs_dim=25, env_id="FetchReach-v4")
-    one_line_error(train_cli(tmp_path, "--env", "FetchReach-v4", "--dataset", tmp_path / "d"), "observation.state", "25")
+    one_line_error(
+        train_cli(tmp_path, "--env", "FetchReach-v4", "--dataset", tmp_path / "d"), "observation.state", "25"
+    )
 
 
 def test_ca_with_final_her_needs_annotation_columns(tmp_path):
     tiny_dataset(tmp_path / "d")
-    r = train_cli(tmp_path, "--env", "FetchPush-v4", "--dataset", tmp_path / "d", "--ca", "ca1", "--her", "final", "--mode", "offline")
+    r = train_cli(
+        tmp_path,
+        "--env",
+        "FetchPush-v4",
+        "--dataset",
+        tmp_path / "d",
+        "--ca",
+        "ca1",
+        "--her",
+        "final",
+        "--mode",
+        "offline",
+    )
     one_line_error(r, "annotation.orig.reward", "ka annotate")
 
 
@@ -143,7 +246,10 @@ def test_fetch_reach_learns(tmp_path):
     assert summary["best_test_success_rate"] >= 0.9
     from kaoffline.evaluate import evaluate_policy
 
-    assert evaluate_policy(str(tmp_path / "run"), "FetchReach-v4", str(tmp_path / "ev"), episodes=200)["success_rate"] >= 0.9
+    assert (
+        evaluate_policy(str(tmp_path / "run"), "FetchReach-v4", str(tmp_path / "ev"), episodes=200)["success_rate"]
+        >= 0.9
+    )
 
 
 def test_auto_precision_is_resolved_and_recorded(tmp_path):
@@ -152,7 +258,7 @@ def test_auto_precision_is_resolved_and_recorded(tmp_path):
     train_policy(tiny(tmp_path / "run"))
     saved = json.loads((tmp_path / "run/config.json").read_text())
     assert saved["precision"] == ("bf16" if native_bf16() else "fp32")
-    second = train_policy(tiny(tmp_path / "run", epochs=2))       # auto again: the same run continues
+    second = train_policy(tiny(tmp_path / "run", epochs=2))  # auto again: the same run continues
     assert second["resumed_from_epoch"] == 1
 
 

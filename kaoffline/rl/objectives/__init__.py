@@ -21,18 +21,18 @@ from dataclasses import dataclass
 class Objective:
     name: str
     help: str
-    module: str             # kaoffline.rl.objectives.<module> holds `update`
-    critic: bool = True     # trains a critic on the minibatch's rewards (where credit assignment enters)
+    module: str  # kaoffline.rl.objectives.<module> holds `update`
+    critic: bool = True  # trains a critic on the minibatch's rewards (where credit assignment enters)
     # every goal relabelled with a future achieved goal (GCSL's hindsight relabelling), whatever --her
     relabel_all: bool = False
-    bf16: bool = False      # has a bf16 path (the hand-written backprop); others run fp32
+    bf16: bool = False  # has a bf16 path (the hand-written backprop); others run fp32
 
     def update(self, agent, batch: dict, cfg, loss_scale: float) -> tuple[float, float]:
         return importlib.import_module(f"kaoffline.rl.objectives.{self.module}").update(agent, batch, cfg, loss_scale)
 
 
 _REGISTRY: dict[str, Objective] = {}
-OBJECTIVE_NAMES: list[str] = []   # the registry's names, in order (the CLI's choices, read when used)
+OBJECTIVE_NAMES: list[str] = []  # the registry's names, in order (the CLI's choices, read when used)
 
 
 def register(obj: Objective) -> None:
@@ -45,9 +45,28 @@ def objective(name: str) -> Objective:
 
 
 register(Objective("ddpg", "DDPG+HER: critic by TD, actor by -Q (the online update)", "ddpg", bf16=True))
-register(Objective("td3bc", "DDPG+HER plus TD3+BC's normalised behaviour-cloning term (Fujimoto & Gu 2021, eq. 3)",
-                   "td3bc", bf16=True))
-register(Objective("gcsl", "goal-conditioned behaviour cloning on hindsight goals (Ghosh et al. 2019); no critic",
-                   "gcsl", critic=False, relabel_all=True))
-register(Objective("wgcsl", "GCSL weighted by gamma^dt and a clipped exp advantage of a critic trained beside it "
-                            "(Yang et al. 2022, without the best-advantage filter)", "wgcsl"))
+register(
+    Objective(
+        "td3bc",
+        "DDPG+HER plus TD3+BC's normalised behaviour-cloning term (Fujimoto & Gu 2021, eq. 3)",
+        "td3bc",
+        bf16=True,
+    )
+)
+register(
+    Objective(
+        "gcsl",
+        "goal-conditioned behaviour cloning on hindsight goals (Ghosh et al. 2019); no critic",
+        "gcsl",
+        critic=False,
+        relabel_all=True,
+    )
+)
+register(
+    Objective(
+        "wgcsl",
+        "GCSL weighted by gamma^dt and a clipped exp advantage of a critic trained beside it "
+        "(Yang et al. 2022, without the best-advantage filter)",
+        "wgcsl",
+    )
+)

@@ -25,6 +25,7 @@ def update(agent, batch: dict, cfg, loss_scale: float) -> tuple[float, float]:
     x, x2, u, r = tensors(agent, batch)
     with torch.no_grad():
         dt = torch.from_numpy(steps_to_goal(batch, batch["horizon"]).astype(np.float32))
-        w = wgcsl_weights(agent.critic(x, u), agent.critic(x, agent.actor(x)), dt, agent.cfg.gamma,
-                          cfg.wgcsl_beta, cfg.wgcsl_clip)
+        w = wgcsl_weights(
+            agent.critic(x, u), agent.critic(x, agent.actor(x)), dt, agent.cfg.gamma, cfg.wgcsl_beta, cfg.wgcsl_clip
+        )
     return step(agent, critic_loss(agent, x, x2, u, r), gcsl_loss(agent, x, u, w), loss_scale)

@@ -30,8 +30,8 @@ __version__ = "0.1.0"
 
 # Read by torch's OpenMP runtime when torch loads (so: import kaoffline first). With more than one
 # learner thread, OpenMP's default spin-wait (300,000 spins at every barrier) stalls a core another
-# process needs: beside one busy process, the updates of a 4-worker epoch ran ~30x slower. 30,000
-# spins are as fast on an idle machine and ~6x less bad beside a busy one (docs/performance.md).
+# process needs; a tenth of it is as fast on an idle machine and far less bad beside a busy one
+# (the figures: docs/performance.md).
 os.environ.setdefault("GOMP_SPINCOUNT", "30000")
 
 _WHERE = {

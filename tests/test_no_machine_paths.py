@@ -1,6 +1,7 @@
 """No tracked file names a folder of the machine it was made on: defaults are relative to the
 checkout or an environment variable, and records name paths relative to the repo (a user's
-checkout has none of those folders). uv.lock is exempt (its registry URLs are not paths)."""
+checkout has none of those folders). uv.lock is exempt (its registry URLs are not paths), and so
+is this file (its examples are such paths)."""
 
 import re
 import subprocess
@@ -18,7 +19,9 @@ def test_no_tracked_file_names_an_absolute_machine_path():
     ).stdout.split()
     hits = []
     for name in files:
-        if name == "uv.lock" or name.endswith((".png", ".gif", ".mp4", ".npz", ".safetensors", ".parquet", ".mcap")):
+        if name in ("uv.lock", "tests/test_no_machine_paths.py") or name.endswith(
+            (".png", ".gif", ".mp4", ".npz", ".safetensors", ".parquet", ".mcap")
+        ):
             continue
         try:
             text = (ROOT / name).read_text()

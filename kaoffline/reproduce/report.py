@@ -317,6 +317,15 @@ def _interval(d: float, lo: float, hi: float) -> str:
     return "-" if math.isnan(d) else f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"
 
 
+def _per_seed(per_seed: list[float], d: float) -> str:
+    """Each seed's difference, and with two or more how many share the sign of the pooled one."""
+    text = ", ".join(f"{x:+.1f}" for x in per_seed)
+    if len(per_seed) < 2 or math.isnan(d):
+        return text
+    same = sum(1 for x in per_seed if x != 0 and (x > 0) == (d > 0))
+    return f"{text} ({same} of {len(per_seed)} seeds of its sign)"
+
+
 def comparison_rows(cells: list, c: dict, words=("holds", "reversed", "not separated")) -> list[list]:
     """The table rows of one comparison (`compare`): the paired one; an unpaired one, labelled,
     over every seed where some seed's episodes were not exported; or a wait for both runs."""
@@ -325,10 +334,7 @@ def comparison_rows(cells: list, c: dict, words=("holds", "reversed", "not separ
     rows = []
     if c["paired"]:
         seeds, n, (d, lo, hi), per_seed = c["paired"]
-        rows.append(
-            cells
-            + [len(seeds), n, _interval(d, lo, hi), ", ".join(f"{x:+.1f}" for x in per_seed), _verdict(lo, hi, words)]
-        )
+        rows.append(cells + [len(seeds), n, _interval(d, lo, hi), _per_seed(per_seed, d), _verdict(lo, hi, words)])
     if c["unpaired"]:
         seeds, n_a, n_b, (d, lo, hi), per_seed = c["unpaired"]
         missing = ", ".join(f"s{s}" for s in c["unpaired_why"])
@@ -338,7 +344,7 @@ def comparison_rows(cells: list, c: dict, words=("holds", "reversed", "not separ
                 len(seeds),
                 f"not paired ({missing}: episodes not exported); {n_a} + {n_b} unpaired",
                 _interval(d, lo, hi) + " unpaired",
-                ", ".join(f"{x:+.1f}" for x in per_seed),
+                _per_seed(per_seed, d),
                 _verdict(lo, hi, words) + (" (unpaired)" if not math.isnan(lo) else ""),
             ]
         )

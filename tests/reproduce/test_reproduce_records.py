@@ -159,7 +159,7 @@ def test_records_without_episodes_are_compared_unpaired_and_said_so(tmp_path):
     )
     row = (
         f"| near | ca1 > none | 2 | not paired (s0: episodes not exported); 40 + 40 unpaired | "
-        f"{100 * d:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] unpaired | +20.0, +10.0 | not separated (unpaired) |"
+        f"{100 * d:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] unpaired | +20.0, +10.0 (2 of 2 seeds of its sign) | not separated (unpaired) |"
     )
     assert row in md, md
     assert "Rows marked unpaired compare runs whose records hold no per-episode outcomes" in md

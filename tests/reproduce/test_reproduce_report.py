@@ -269,3 +269,11 @@ def test_one_h_mm_ss_for_the_report_and_the_live_view():
 
     assert hms(3725.4) == "1:02:05" == _duration(3725.4) and hms(59.6) == "0:01:00"
     assert _duration(12.34) == "12.3 s" and _duration(float("nan")) == "-"
+
+
+def test_per_seed_differences_say_how_many_seeds_share_the_pooled_sign():
+    from kaoffline.reproduce.report import _per_seed
+
+    assert _per_seed([29.3, 68.2], 48.8) == "+29.3, +68.2 (2 of 2 seeds of its sign)"
+    assert _per_seed([-2.2, 0.5, 0.0], -1.4) == "-2.2, +0.5, +0.0 (1 of 3 seeds of its sign)"
+    assert _per_seed([3.0], 3.0) == "+3.0"  # one seed: nothing to agree with

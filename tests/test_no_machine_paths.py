@@ -9,7 +9,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 # the usual roots of a machine's own folders, and the folder this checkout sits in
-MACHINE = ("/work/", "/tmp/", "/root/", "/home/", f"{ROOT.parent}/")
+MACHINE = ("/work/", "/tmp/", "/root/", "/home/") + ((f"{ROOT.parent}/",) if ROOT.parent != Path("/") else ())
 PATH = re.compile("|".join(rf"(?<![\w.~$/-]){re.escape(m)}" for m in sorted(set(MACHINE))))
 
 

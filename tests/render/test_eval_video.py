@@ -4,7 +4,7 @@ evaluation the same bytes with and without."""
 from pathlib import Path
 
 import numpy as np
-import pytest
+from no_gl import no_gl_env
 
 from kaoffline.collect.rollout import episode_seeds
 from kaoffline.evaluate import evaluate_policy
@@ -43,10 +43,6 @@ def test_videos_beside_the_same_evaluation(tmp_path):
 
 
 def test_bad_video_requests_are_one_line(tmp_path, capsys):
-    import os
-    import subprocess
-    import sys
-
     from kaoffline.cli.main import main
 
     out = tmp_path / "ev"
@@ -55,7 +51,15 @@ def test_bad_video_requests_are_one_line(tmp_path, capsys):
     assert o == "" and err.strip().splitlines() == [
         "ka eval: error: --video -1: expected a number of episodes to record, 0 or more"
     ]
-    env = {**os.environ, "MUJOCO_GL": "egl", "__EGL_VENDOR_LIBRARY_FILENAMES": str(tmp_path / "none.json")}
+
+
+def test_video_without_gl_is_one_line_before_any_episode(tmp_path):
+    import subprocess
+    import sys
+
+    no_gl = no_gl_env(tmp_path)
+
+    out = tmp_path / "ev"
     r = subprocess.run(
         [
             sys.executable,
@@ -75,10 +79,8 @@ def test_bad_video_requests_are_one_line(tmp_path, capsys):
         ],
         capture_output=True,
         text=True,
-        env=env,
+        env=no_gl,
     )
-    if r.returncode == 0:
-        pytest.skip("this machine's libEGL is not glvnd's: an empty vendor list does not take EGL away")
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and r.stdout == "" and len(lines) == 1 and "MUJOCO_GL=egl" in lines[0], r.stderr
     assert not out.exists()

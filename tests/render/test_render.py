@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 from conftest import tiny_dataset
+from no_gl import no_gl_env
 from PIL import Image
 
 from kaoffline.cli.main import main
@@ -184,16 +185,14 @@ def test_bad_settings(capsys, tmp_path, extra, words):
 
 
 def test_no_gl_backend_is_one_line(tmp_path):
-    # EGL with no vendor library to load: the machine without GL (MUJOCO_GL and the packages named)
-    env = {**os.environ, "MUJOCO_GL": "egl", "__EGL_VENDOR_LIBRARY_FILENAMES": str(tmp_path / "none.json")}
+    no_gl = no_gl_env(tmp_path)
+    # the machine without GL: MUJOCO_GL and the packages that provide it named
     r = subprocess.run(
         [sys.executable, "-m", "kaoffline.cli.main", "render", str(SAMPLE), "--out", str(tmp_path / "out")],
         capture_output=True,
         text=True,
-        env=env,
+        env=no_gl,
     )
-    if r.returncode == 0:
-        pytest.skip("this machine's libEGL is not glvnd's: an empty vendor list does not take EGL away")
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and r.stdout == "", r.stderr
     assert "MUJOCO_GL=egl" in lines[0] and "libegl-mesa0" in lines[0] and "libosmesa6" in lines[0]

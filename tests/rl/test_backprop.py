@@ -80,7 +80,11 @@ def test_fp32_gradients_equal_autograd(max_u):
 # The two bf16 paths: the CPU's bf16 units where it has them, the software path everywhere (the
 # path an AVX2 machine takes; KAOFFLINE_BF16=software forces it where bf16 is native).
 NATIVE = bf16_kernels() == "native"
-needs_native = pytest.mark.skipif(not NATIVE, reason=f"no native bf16 here ({describe()})")
+needs_native = pytest.mark.skipif(
+    not NATIVE,
+    reason=f"needs a CPU with AMX or AVX512-BF16 that oneDNN may use, to compare against; this one: {describe()} "
+    "(the software path's own tests run everywhere)",
+)
 KERNELS = ["software", pytest.param("native", marks=needs_native)]
 
 

@@ -15,7 +15,7 @@ The pipeline, stage by stage (each a subpackage; each imports only the ones abov
     frames     pandas tables of datasets and eval outputs: episodes_frame, steps_frame, eval_frame
     reproduce  the paper's experiment grid as one resumable command on Ray Tune: reproduce
 
-Beside them, errors, settings, cpu, subnormals and plotting import no stage, and any stage may
+Beside them, errors, settings, cpu, subnormals, plotting and lazy import no stage, and any stage may
 import them; locks goes with data (its refusals are DataErrors, and data.convert takes a lock);
 the `ka` commands (kaoffline.cli, the folder cli/) come after every stage. tests/test_import_cycles.py
 checks this order.
@@ -23,8 +23,9 @@ checks this order.
 The names below load on first use (torch only comes in with the stages that need it).
 """
 
-import importlib
 import os
+
+from kaoffline.lazy import lazy_exports
 
 __version__ = "0.1.0"
 
@@ -72,7 +73,4 @@ _WHERE = {
 __all__ = sorted(_WHERE)
 
 
-def __getattr__(name: str):
-    if name not in _WHERE:
-        raise AttributeError(f"module 'kaoffline' has no attribute {name!r}")
-    return getattr(importlib.import_module(f"kaoffline.{_WHERE[name]}"), name)
+__getattr__ = lazy_exports(__name__, _WHERE)

@@ -15,7 +15,7 @@ PACKAGES = {"kaoffline": ROOT / "kaoffline", "kaoffline.cli": ROOT / "cli"}
 # The layers, earliest first: a module may import its own layer and earlier ones. A module's
 # layer is that of its name under kaoffline (kaoffline.data.schema: "data").
 LAYERS: list[tuple[str, ...]] = [
-    ("errors", "settings", "cpu", "subnormals", "plotting"),  # import no stage (settings: errors)
+    ("errors", "settings", "cpu", "subnormals", "plotting", "lazy"),  # import no stage (settings: errors)
     ("envs",),
     ("data", "locks"),  # locks' refusals are DataErrors, and data.convert takes a lock
     ("credit",),

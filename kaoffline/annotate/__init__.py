@@ -4,7 +4,7 @@ Names load on first use: `annotate.run` pulls in the predictor and torch, which 
 modules here (`continuations`, the decisive-step search) do not need.
 """
 
-import importlib
+from kaoffline.lazy import lazy_exports
 
 _WHERE = {
     "STRATEGIES": "core",
@@ -23,7 +23,4 @@ _WHERE = {
 __all__ = sorted(_WHERE)
 
 
-def __getattr__(name: str):
-    if name not in _WHERE:
-        raise AttributeError(f"module 'kaoffline.annotate' has no attribute {name!r}")
-    return getattr(importlib.import_module(f"kaoffline.annotate.{_WHERE[name]}"), name)
+__getattr__ = lazy_exports(__name__, _WHERE)

@@ -5,7 +5,7 @@ Names load on first use, so that `kaoffline.rl.config` (the command line's defau
 pull in torch.
 """
 
-import importlib
+from kaoffline.lazy import lazy_exports
 
 _WHERE = {
     "DDPG": "ddpg",
@@ -28,7 +28,4 @@ _WHERE = {
 __all__ = sorted(_WHERE)
 
 
-def __getattr__(name: str):
-    if name not in _WHERE:
-        raise AttributeError(f"module 'kaoffline.rl' has no attribute {name!r}")
-    return getattr(importlib.import_module(f"kaoffline.rl.{_WHERE[name]}"), name)
+__getattr__ = lazy_exports(__name__, _WHERE)

@@ -137,7 +137,7 @@ def record_mismatch(saved: dict, run: Run) -> tuple[str, object, object] | None:
     from kaoffline.rl import config
 
     # what a record made before a resume key existed ran with (its config.json lacks the key)
-    before = getattr(config, "RESUME_DEFAULTS", {})
+    before = config.RESUME_DEFAULTS
     for k in config.RESUME_KEYS:
         have, want = saved.get(k, before.get(k)), run.train.get(k)
         if (k, want) in (("precision", "auto"), ("learner_threads", 0)):

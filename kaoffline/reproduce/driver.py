@@ -31,6 +31,7 @@ from kaoffline.reproduce.spec import (
     check_same_grid,
     load_spec,
     plan_runs,
+    predictor_dir,
     predictor_root,
     recorded_grid,
     select,
@@ -215,6 +216,7 @@ def _run_grid(
             f"({cores} CPUs{' on the largest node' if address else ''})"
         )
         _build_predictors(pending, selected, out, cores, say, ray, build_predictor)
+        _build_datasets(pending, out, cores, say, ray)
         cpus = {r.id: min(r.trial_cpus or r.workers, cores) for r in pending}
         payload = {r.id: asdict(r) for r in pending}
         trainable = tune.with_resources(
@@ -285,4 +287,44 @@ def _build_predictors(pending, selected, out: Path, cores: int, say, ray, build_
         say(
             f"predictor {todo[key][2]}: {summary['out']}"
             + (f" ({summary['seconds']:.0f} s)" if summary["built"] else "")
+        )
+
+
+def _build_datasets(pending, out: Path, cores: int, say, ray) -> None:
+    """Every dataset a pending offline run needs, collected once per recipe and annotated once per
+    method (after the predictors: an annotation reads one), as Ray tasks in parallel."""
+    from kaoffline.reproduce.datasets import build_dataset
+
+    todo = {}
+    for r in pending:
+        if not r.dataset:
+            continue
+        key = r.dataset["key"]
+        dataset, env, annotations = todo.setdefault(key, (r.dataset, r.env, {}))
+        a = r.dataset["annotation"]
+        if a and not Path(a["dir"]).is_dir():
+            annotations[a["dir"]] = a
+    todo = {k: v for k, v in todo.items() if v[2] or not (Path(v[0]["raw"]).parent / "recipe.json").is_file()}
+    if not todo:
+        return
+    n = min(4, cores)
+    task = ray.remote(build_dataset)
+    refs = {}
+    for key, (dataset, env, annotations) in todo.items():
+        say(
+            f"dataset {dataset['name']} for {env} ({dataset['recipe']['episodes']} episodes of "
+            f"{Path(dataset['recipe']['policy']).name}, {len(annotations)} annotated copies): "
+            f"building in {Path(dataset['raw']).parent}"
+        )
+        predictors = {a["predictor_key"]: str(predictor_dir(out, a["predictor_key"])) for a in annotations.values()}
+        refs[key] = task.options(num_cpus=n).remote(dataset, env, list(annotations.values()), predictors, n)
+    for key, ref in refs.items():
+        try:
+            summary = ray.get(ref)
+        except ray.exceptions.RayTaskError as e:
+            cause = getattr(e, "cause", None) or e
+            where = Path(todo[key][0]["raw"]).parent
+            raise ReproduceError(f"dataset {todo[key][0]['name']} ({where}): {str(cause).splitlines()[0]}") from None
+        say(
+            f"dataset {todo[key][0]['name']}: {summary['out']} ({len(summary['built'])} built, {summary['seconds']:.0f} s)"
         )

@@ -225,16 +225,19 @@ class Outcome:
     episodes: tuple | None
 
 
-def best_outcomes(runs: list[Run], finished: set[str], experiment: str) -> dict[tuple[str, int], Outcome]:
-    """(method, seed) -> each finished run's best-policy evaluation, read once for the guideline
-    table, the comparisons and the dot maps (episodes.npz never unpickled, checked against eval.json)."""
+def best_outcomes(
+    runs: list[Run], finished: set[str], experiment: str, which: str = "best"
+) -> dict[tuple[str, int], Outcome]:
+    """(method, seed) -> each finished run's best-policy evaluation (`which`: or the last one's),
+    read once for the guideline table, the comparisons and the dot maps (episodes.npz never
+    unpickled, checked against eval.json)."""
     from kaoffline.data.validate import read_eval_episodes
 
     out = {}
     for r in runs:
         if r.experiment == experiment and r.id in finished:
-            folder = eval_dir(results_dir(r), "best")
-            summary = read_eval(results_dir(r), "best")
+            folder = eval_dir(results_dir(r), which)
+            summary = read_eval(results_dir(r), which)
             episodes = None
             if (folder / "episodes.npz").is_file():
                 z = read_eval_episodes(folder, summary["n_episodes"])
@@ -470,6 +473,77 @@ def compare_table(
     )
 
 
+def offline_section(runs: list[Run], finished: set[str], spec: dict, experiment: str) -> list[str]:
+    """An offline experiment: the data's own success, each method's last policy against it (the
+    offline number: no test episode chose it), and the credit methods against none and the oracle
+    against CA_1, paired by goal on the last policies."""
+    from kaoffline.evaluate.core import wilson_interval
+    from kaoffline.reproduce.datasets import data_success
+
+    e = spec["experiments"][experiment]
+    d = e["dataset"]
+    mine = [r for r in runs if r.experiment == experiment]
+    built = data_success(mine[0].dataset) if mine and mine[0].dataset else None
+    policy = d["policy"]
+    what = (
+        f"{d['episodes']} episodes of `{policy}` (noise N(0, {d['noise_std']:g}), random actions {d['random_eps']:g}, "
+        f"seed {d['seed']}, zone {d['zone']})"
+    )
+    md = [
+        f"Offline: `{e['training'].get('objective', 'ddpg')}` trained from the dataset `{d['name']}` alone, {what}.",
+        "",
+    ]
+    last = best_outcomes(runs, finished, experiment, "last")
+    if built is None:
+        return md + ["The dataset is not built yet.", ""]
+    k_d, n_d = built["success_last_step"], built["episodes_collected"]
+    lo, hi = wilson_interval(k_d, n_d)
+    md += [
+        f"The data's own success: {100 * k_d / n_d:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] of {n_d} episodes. "
+        "`ours last` is the offline number (checkpoints/last: no test episode chose it); `ours best` chose its "
+        "epoch by online test episodes, so it is not an offline result. Last policy against the data: "
+        "pooled over seeds, unpaired (other goals), Newcombe's 95% interval.",
+        "",
+    ]
+    rows = []
+    for method in e["methods"]:
+        by_seed = _by_seed(last, method)
+        if not by_seed:
+            rows.append([method, "-", "-", "-", "waiting for a finished run"])
+            continue
+        counts = [_counts(o.summary, None) for o in by_seed.values()]
+        k, n = sum(c[0] for c in counts), sum(c[1] for c in counts)
+        diff, d_lo, d_hi = (100 * v for v in unpaired_difference(k, n, k_d, n_d))
+        seeds = ", ".join(f"{100 * o.summary['success_rate']:.1f}" for o in by_seed.values())
+        rows.append(
+            [
+                method,
+                f"{seeds} (n={len(by_seed)})",
+                f"{100 * k / n:.1f} of {n}",
+                _interval(diff, d_lo, d_hi),
+                _verdict(d_lo, d_hi, ("beats the data", "below the data", "not separated")),
+            ]
+        )
+    md += [
+        md_table(["method", "last policy, per seed", "pooled", "last - data, points [95% interval]", "verdict"], rows),
+        "",
+    ]
+    pairs = [(m, "none") for m in e["methods"] if m != "none" and "none" in e["methods"]]
+    pairs += [(m, m.removeprefix("oracle-")) for m in e["methods"] if m.startswith("oracle-") and m[7:] in e["methods"]]
+    if pairs:
+        rows = []
+        for a, b in pairs:
+            rows += comparison_rows([f"{a} - {b}"], compare(_by_seed(last, a), _by_seed(last, b), None, experiment))
+        md += [
+            "Last policies, paired by goal over the seeds both finished (the interval is over episodes; the "
+            "per-seed column shows the seeds' spread):",
+            "",
+            md_table(["comparison", "seeds", "paired episodes", "points [95% interval]", "per seed", "claim"], rows),
+            "",
+        ]
+    return md
+
+
 def budget_section(runs: pd.DataFrame, spec: dict) -> str:
     rows = [
         [
@@ -687,11 +761,14 @@ def _write_report(
         folder.mkdir()
         md += [
             f"## {name}: {e['env']}, zone {e['zone']}, HER {e['her']}, D = {e['distribution_length']}, "
-            f"O = {e['offset_length']}",
+            f"O = {e['offset_length']}"
+            + (f", offline {e['training'].get('objective', 'ddpg')}" if e.get("dataset") else ""),
             "",
             results_table(summary, name),
             "",
         ]
+        if e.get("dataset"):
+            md += offline_section(runs, finished, spec, name)
         w = plot_curves(runs, spec, name, folder / "curves.png")
         md += [
             f"![{name} curves]({name}/curves.png)",

@@ -4,9 +4,10 @@
     runs = plan_runs(spec, out="runs/paper", only=["slide"], seeds=[0])
 
 A spec has `[defaults]` (keys every experiment takes unless it sets them), named predictor
-recipes `[predictors.NAME]` and `[experiments.NAME]`, and optionally `records`: a folder (relative
-to the spec) of exported results (`runs/<experiment>/<method>-s<seed>`, `predictors/<hash>`, as
-`scripts/grid.sh export` writes them), whose finished runs count as done. Every key is checked
+recipes `[predictors.NAME]`, named dataset recipes `[datasets.NAME]` (what an offline experiment
+trains from: collected once, annotated once per method) and `[experiments.NAME]`, and optionally
+`records`: a folder (relative to the spec) of exported results (`runs/<experiment>/<method>-s<seed>`,
+`predictors/<hash>`, as `scripts/grid.sh export` writes them), whose finished runs count as done. Every key is checked
 before anything runs; a bad one is a `SpecError` naming the file, the table and the key.
 """
 
@@ -44,7 +45,15 @@ EXPERIMENT_KEYS = (
     "eval_episodes",
 )
 # compare_with: another experiment whose runs the report sets beside this one's (same method and seed)
-OPTIONAL_KEYS = {"predictor": None, "priority": 0, "paper": {}, "trial_cpus": None, "compare_with": None}
+# dataset: the [datasets.*] recipe an offline experiment (mode = "offline") trains from
+OPTIONAL_KEYS = {
+    "predictor": None,
+    "dataset": None,
+    "priority": 0,
+    "paper": {},
+    "trial_cpus": None,
+    "compare_with": None,
+}
 # the training settings a spec may change (tests use them for tiny runs); the rest are the paper's
 TRAINING_KEYS = (
     "cycles",
@@ -54,13 +63,18 @@ TRAINING_KEYS = (
     "episodes_per_worker",
     "precision",
     "learner_threads",
+    "mode",
+    "objective",
+    "bc_alpha",
+    "wgcsl_beta",
+    "wgcsl_clip",
 )
 DATASET_KEYS = {"policy": None, "episodes": None, "seed": None, "noise_std": 0.0, "random_eps": 0.0, "zone": "all"}
 PREDICTOR_TRAIN_KEYS = {"epochs": None, "lr": None, "seed": None, "batch_size": 128, "horizon": 50}
 # keys an experiment may change between invocations on one --out: they add, drop or extend runs
 # without changing any run that exists (epochs: a run continues to the new count)
 FREE_KEYS = ("methods", "seeds", "epochs", "priority", "paper", "trial_cpus", "compare_with")
-RESERVED_NAMES = ("predictors", "report", "ray")
+RESERVED_NAMES = ("predictors", "datasets", "report", "ray")
 # spec key -> the PolicyTrainConfig field whose declared bounds or choices check its value (or each of its list's)
 SETTING_FIELDS = {
     "workers": "workers",
@@ -108,6 +122,9 @@ class Run:
     predictor_key: str | None  # the predictor this run needs (`--out/predictors/<key>`), if any
     spec_keys: list[str]  # the PolicyTrainConfig fields the spec decides (the rest: the trainer's defaults)
     record: str | None = None  # where its exported record would be (`records`/runs/...), if the spec names records
+    # an offline run's dataset: {"key", "name", "recipe", "policy" (resolved), "raw": the collected folder,
+    # "annotation": None (method none) or {"dir", "strategy", "predictor_key", credit settings}}
+    dataset: dict | None = None
 
     @property
     def id(self) -> str:
@@ -175,28 +192,36 @@ def _table(where: _Where, key: str, v) -> dict:
     return v
 
 
-def _check_dataset(where: _Where, key: str, d) -> dict:
+def is_builtin_policy(policy: str) -> bool:
+    return policy == "random" or policy.startswith("scripted")
+
+
+def _check_dataset(where: _Where, key: str, d, trained_ok: bool = False) -> dict:
+    """A collection recipe; `trained_ok`: its policy may also be a trained policy's folder (a zoo
+    policy), relative to the spec."""
     from kaoffline.envs import ZONES
 
     d = _table(where, key, d)
-    where.known_keys(d, DATASET_KEYS, prefix=f"{key}.")
+    pre = f"{key}." if key else ""
+    where.known_keys(d, DATASET_KEYS, prefix=pre)
     out = {k: d.get(k, default) for k, default in DATASET_KEYS.items()}
     for k in ("policy", "episodes", "seed"):
         if k not in d:
-            where.fail(f"{key}.{k}", "missing")
-    if not isinstance(out["policy"], str) or not (out["policy"] == "random" or out["policy"].startswith("scripted")):
+            where.fail(f"{pre}{k}", "missing")
+    if not isinstance(out["policy"], str) or not (trained_ok or is_builtin_policy(out["policy"])):
         where.fail(
-            f"{key}.policy",
+            f"{pre}policy",
             f"{out['policy']!r}: expected random or a scripted expert "
-            "(scripted, scripted-strike, scripted-random-strike)",
+            "(scripted, scripted-strike, scripted-random-strike)"
+            + (", or a trained policy's folder relative to the spec (policies/NAME)" if trained_ok else ""),
         )
-    where.pos_int(f"{key}.episodes", out["episodes"])
-    where.pos_int(f"{key}.seed", out["seed"], zero_ok=True)
+    where.pos_int(f"{pre}episodes", out["episodes"])
+    where.pos_int(f"{pre}seed", out["seed"], zero_ok=True)
     for k in ("noise_std", "random_eps"):
         if not _is_number(out[k]) or out[k] < 0:
-            where.fail(f"{key}.{k}", f"{out[k]!r}: expected a non-negative number")
+            where.fail(f"{pre}{k}", f"{out[k]!r}: expected a non-negative number")
         out[k] = float(out[k])
-    where.choice(f"{key}.zone", out["zone"], ZONES, "zone")
+    where.choice(f"{pre}zone", out["zone"], ZONES, "zone")
     return out
 
 
@@ -225,16 +250,74 @@ def _check_recipe(path: str, name: str, recipe) -> dict:
     return {"datasets": datasets, "train": train}
 
 
+def _hash(value: dict) -> str:
+    return hashlib.sha256(json.dumps(value, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+
 def predictor_key(recipe: dict, env: str) -> str:
     """The folder name of a predictor: the hash of what it is built from (recipe + env), so every
     experiment with the same recipe shares one, and a changed recipe never reuses an old one."""
-    canonical = json.dumps(
-        {"env": env, "datasets": recipe["datasets"], "train": recipe["train"]}, sort_keys=True, separators=(",", ":")
-    )
-    return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+    return _hash({"env": env, "datasets": recipe["datasets"], "train": recipe["train"]})
 
 
-def _check_experiment(path: str, name: str, exp: dict, recipes: dict) -> dict:  # noqa: C901 (each key of an experiment table, checked in order)
+def dataset_key(recipe: dict, env: str) -> str:
+    """The folder name of an offline experiment's dataset: the hash of its collection recipe + env."""
+    return _hash({"env": env, **recipe})
+
+
+def annotation_key(dataset: str, method: str, predictor: str, credit: dict) -> str:
+    """The folder name of one annotated copy of a dataset: the dataset's key, and the hash of the
+    strategy, the predictor and the credit settings the annotation depends on."""
+    return f"{dataset}-{method}-{_hash({'predictor': predictor, **credit})}"
+
+
+def _check_collectable(path: str, table: str, ds: dict, env: str, experiment: str, spec_dir: Path) -> None:
+    """A collection recipe can run for `env`: its scripted expert exists there, its policy folder exists."""
+    from kaoffline.collect.collector import CollectConfig, CollectError
+
+    policy = ds["policy"] if is_builtin_policy(ds["policy"]) else str(spec_dir / ds["policy"])
+    if not is_builtin_policy(policy) and not Path(policy).exists():
+        raise SpecError(
+            f"{path}: [{table}] policy: {ds['policy']!r}: no such policy folder ({policy}); expected random, "
+            "a scripted expert or a trained policy's folder relative to the spec (policies/NAME)"
+        )
+    try:
+        CollectConfig(
+            env_id=env,
+            out="",
+            episodes=ds["episodes"],
+            policy=policy,
+            zone=ds["zone"],
+            seed=ds["seed"],
+            noise_std=ds["noise_std"],
+            random_eps=ds["random_eps"],
+        ).validate()
+    except CollectError as err:
+        raise SpecError(f"{path}: [{table}] (for [{experiment}], {env}): {str(err).removeprefix('--')}") from None
+
+
+def _check_offline(path: str, name: str, where: _Where, exp: dict, e: dict, datasets: dict, spec_dir: Path):
+    """An offline experiment names the [datasets.*] recipe it trains from; an online one none."""
+    dname = exp.get("dataset")
+    offline = e["training"].get("mode", "online") == "offline"
+    if dname is None:
+        if offline:
+            where.fail(
+                "dataset", 'missing: mode = "offline" trains from a dataset; name one of the [datasets.*] recipes'
+            )
+        return None
+    if not offline:
+        where.fail("dataset", f'{dname!r}: only an offline experiment trains from a dataset (set mode = "offline")')
+    if dname not in datasets:
+        where.fail("dataset", f"unknown dataset {dname!r}, expected one of {', '.join(datasets) or '(none defined)'}")
+    recipe = datasets[dname]
+    _check_collectable(path, f"datasets.{dname}", recipe, e["env"], name, spec_dir)
+    return {"name": dname, "key": dataset_key(recipe, e["env"]), **copy.deepcopy(recipe)}
+
+
+def _check_experiment(  # noqa: C901 (each key of an experiment table, checked in order)
+    path: str, name: str, exp: dict, recipes: dict, datasets: dict | None = None, spec_dir: Path = Path(".")
+) -> dict:
     where = _Where(path, name)
     if not NAME.match(name) or name in RESERVED_NAMES:
         raise SpecError(
@@ -245,6 +328,7 @@ def _check_experiment(path: str, name: str, exp: dict, recipes: dict) -> dict:  
     for k in EXPERIMENT_KEYS:
         if k not in exp:
             where.fail(k, "missing (set it here or in [defaults])")
+    datasets = datasets or {}
     e = {k: exp[k] for k in EXPERIMENT_KEYS}
     where.env_zone(e["env"], e["zone"])
     where.setting("workers", e["workers"])
@@ -301,26 +385,11 @@ def _check_experiment(path: str, name: str, exp: dict, recipes: dict) -> dict:  
             )
         recipe = recipes[pname]
         # the recipe's scripted experts must exist for this env: refuse now, not minutes into a build
-        from kaoffline.collect.collector import CollectConfig, CollectError
-
         for i, ds in enumerate(recipe["datasets"]):
-            try:
-                CollectConfig(
-                    env_id=e["env"],
-                    out="",
-                    episodes=ds["episodes"],
-                    policy=ds["policy"],
-                    zone=ds["zone"],
-                    seed=ds["seed"],
-                    noise_std=ds["noise_std"],
-                    random_eps=ds["random_eps"],
-                ).validate()
-            except CollectError as err:
-                raise SpecError(
-                    f"{path}: [predictors.{pname}] datasets[{i}] (for [{name}], {e['env']}): "
-                    f"{str(err).removeprefix('--')}"
-                ) from None
+            _check_collectable(path, f"predictors.{pname}] datasets[{i}", ds, e["env"], name, spec_dir)
         e["predictor"] = {"name": pname, "key": predictor_key(recipe, e["env"]), **copy.deepcopy(recipe)}
+
+    e["dataset"] = _check_offline(path, name, where, exp, e, datasets, spec_dir)
 
     compare = exp.get("compare_with")
     if compare is not None and (not isinstance(compare, str) or compare == name):
@@ -343,7 +412,7 @@ def parse_spec(text: str, path: str) -> dict:
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"{path}: not valid TOML: {e}") from None
     top = _Where(path, "top level")
-    top.known_keys(raw, ("defaults", "predictors", "experiments", "records"))
+    top.known_keys(raw, ("defaults", "predictors", "datasets", "experiments", "records"))
     records = raw.get("records")
     if records is not None and (not isinstance(records, str) or not records):
         top.fail("records", f'{records!r}: expected a folder, relative to the spec (e.g. "../results/paper")')
@@ -353,16 +422,22 @@ def parse_spec(text: str, path: str) -> dict:
         name: _check_recipe(path, name, r)
         for name, r in _table(_Where(path, "predictors"), "", raw.get("predictors", {})).items()
     }
+    datasets = {
+        name: _check_dataset(_Where(path, f"datasets.{name}"), "", d, trained_ok=True)
+        for name, d in _table(_Where(path, "datasets"), "", raw.get("datasets", {})).items()
+    }
+    spec_dir = Path(os.path.abspath(Path(path).parent))
     experiments = _table(_Where(path, "experiments"), "", raw.get("experiments", {}))
     if not experiments:
         raise SpecError(f"{path}: [experiments]: missing (expected at least one [experiments.NAME] table)")
     resolved = {}
     for name, exp in experiments.items():
         exp = {**copy.deepcopy(defaults), **_table(_Where(path, name), "", exp)}
-        resolved[name] = _check_experiment(path, name, exp, recipes)
+        resolved[name] = _check_experiment(path, name, exp, recipes, datasets, spec_dir)
     for name, e in resolved.items():
         _check_compare(path, name, e, resolved)
-    spec = {"experiments": resolved}
+    # dir: where a dataset recipe's policy folder is found (not recorded in spec.json: a path of this machine)
+    spec = {"experiments": resolved, "dir": str(spec_dir)}
     if records is not None:
         spec["records"] = os.path.abspath(Path(path).parent / records)
         if Path(spec["records"]).exists() and not Path(spec["records"]).is_dir():
@@ -457,6 +532,7 @@ def plan_runs(spec: dict, out: str | Path) -> list[Run]:
             for seed in e["seeds"]:
                 run_dir = out / name / f"{method}-s{seed}"
                 key = e["predictor"]["key"] if e["predictor"] and method != "none" else None
+                data = _run_dataset(spec, out, e, method, key)
                 cfg = PolicyTrainConfig(
                     env_id=e["env"],
                     out=str(run_dir),
@@ -470,6 +546,7 @@ def plan_runs(spec: dict, out: str | Path) -> list[Run]:
                     distribution_length=e["distribution_length"],
                     offset_length=None if e["offset_length"] == "auto" else e["offset_length"],
                     min_nominations=e["min_nominations"],
+                    datasets=[data["annotation"]["dir"] if data["annotation"] else data["raw"]] if data else [],
                     **e["training"],
                 )
                 try:
@@ -493,6 +570,7 @@ def plan_runs(spec: dict, out: str | Path) -> list[Run]:
                         predictor_key=key,
                         spec_keys=decided,
                         record=str(Path(records) / "runs" / name / f"{method}-s{seed}") if records else None,
+                        dataset=data,
                     )
                 )
     order = {name: i for i, name in enumerate(spec["experiments"])}
@@ -505,6 +583,38 @@ def plan_runs(spec: dict, out: str | Path) -> list[Run]:
             spec["experiments"][r.experiment]["methods"].index(r.method),
         ),
     )
+
+
+def _run_dataset(spec: dict, out: Path, e: dict, method: str, predictor: str | None) -> dict | None:
+    """Where an offline run's dataset is (`--out/datasets/<key>/<key>`, collected once) and, for a
+    credit method, its annotated copy (`--out/datasets/<key>/<annotation key>`, once per method,
+    predictor and credit settings)."""
+    d = e.get("dataset")
+    if not d:
+        return None
+    recipe = {k: d[k] for k in DATASET_KEYS}
+    policy = (
+        recipe["policy"] if is_builtin_policy(recipe["policy"]) else str(Path(spec.get("dir", ".")) / recipe["policy"])
+    )
+    root = dataset_root(out, d["key"])
+    annotation = None
+    if method != "none":
+        credit = {k: e[k] for k in ("distribution_length", "offset_length", "min_nominations")}
+        credit["offset_length"] = None if credit["offset_length"] == "auto" else credit["offset_length"]
+        name = annotation_key(d["key"], method, predictor, credit)
+        annotation = {"dir": str(root / name), "strategy": method, "predictor_key": predictor, **credit}
+    return {
+        "key": d["key"],
+        "name": d["name"],
+        "recipe": recipe,
+        "policy": os.path.normpath(policy),
+        "raw": str(root / d["key"]),
+        "annotation": annotation,
+    }
+
+
+def dataset_root(out: str | Path, key: str) -> Path:
+    return Path(os.path.abspath(out)) / "datasets" / key
 
 
 def predictor_root(out: str | Path, key: str) -> Path:

@@ -156,7 +156,7 @@ def _bad(text: str, tmp_path) -> str:
         (
             "[defaults]",
             "colour = 1\n[defaults]",
-            "[top level] colour: unknown key, expected one of defaults, predictors, experiments",
+            "[top level] colour: unknown key, expected one of defaults, predictors, datasets, experiments",
         ),
         ("[defaults]", "records = 3\n[defaults]", "[top level] records: 3: expected a folder, relative to the spec"),
         (

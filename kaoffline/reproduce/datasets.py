@@ -1,0 +1,87 @@
+"""Build one offline experiment's dataset: collect it, annotate a copy per credit method (resumable,
+idempotent).
+
+--out/datasets/<key>/recipe.json        what it is collected from (the key is its hash), and its own success
+--out/datasets/<key>/<key>              the collected dataset (LeRobot v3), what a `none` run trains from
+--out/datasets/<key>/<key>-<method>-<h> `ka annotate` of it for one method, predictor and credit settings
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from kaoffline.data.atomic import write_json_atomic
+from kaoffline.reproduce.runs import held_lock
+
+
+def build_dataset(
+    dataset: dict, env: str, annotations: list[dict], predictors: dict[str, str], workers: int = 1
+) -> dict:
+    """Make the collected dataset of `dataset` (a Run's `dataset`) and each of `annotations` (its
+    `annotation` entries) unless they are there. `collect` continues a partial dataset by itself;
+    `annotate_dataset` writes beside and renames, so an annotated copy is whole or absent.
+    `predictors`: predictor key -> its folder."""
+    from kaoffline.annotate import AnnotateConfig, annotate_dataset
+    from kaoffline.annotate.decisive import DecisiveConfig
+    from kaoffline.collect import CollectConfig, collect
+    from kaoffline.data.card import dataset_counts
+
+    raw = Path(dataset["raw"])
+    root = raw.parent
+    start = time.perf_counter()
+    built = []
+    with held_lock(root.with_name(f".{root.name}.lock"), wait_s=3600, what="dataset build"):
+        recipe_file = root / "recipe.json"
+        if not recipe_file.is_file():
+            r = dataset["recipe"]
+            collect(
+                CollectConfig(
+                    env_id=env,
+                    out=str(raw),
+                    episodes=r["episodes"],
+                    policy=dataset["policy"],
+                    zone=r["zone"],
+                    seed=r["seed"],
+                    workers=max(1, min(workers, r["episodes"] // 200)),
+                    noise_std=r["noise_std"],
+                    random_eps=r["random_eps"],
+                ),
+                progress=False,
+            )
+            counts = dataset_counts(raw)
+            # written last: it marks the collection whole (and says how well the data itself does)
+            write_json_atomic(
+                recipe_file,
+                {
+                    "env": env,
+                    "name": dataset["name"],
+                    **r,
+                    "episodes_collected": counts["episodes"],
+                    "success_last_step": counts["success_last_step"],
+                    "success_rate": counts["success_last_step"] / counts["episodes"],
+                },
+            )
+            built.append(str(raw))
+        for a in annotations:
+            if Path(a["dir"]).is_dir():
+                continue
+            cfg = AnnotateConfig(
+                strategy=a["strategy"],
+                distribution_length=a["distribution_length"],
+                offset_length=a["offset_length"],
+                min_nominations=a["min_nominations"],
+            )
+            annotate_dataset(
+                str(raw), predictors[a["predictor_key"]], a["dir"], cfg, DecisiveConfig(workers=max(1, workers))
+            )
+            built.append(a["dir"])
+    return {"out": str(root), "built": built, "seconds": time.perf_counter() - start}
+
+
+def data_success(run_dataset: dict) -> dict | None:
+    """The collected dataset's own success (recipe.json), or None before it is built."""
+    import json
+
+    f = Path(run_dataset["raw"]).parent / "recipe.json"
+    return json.loads(f.read_text()) if f.is_file() else None

@@ -1,0 +1,141 @@
+"""Offline experiments on `ka reproduce`: a [datasets.*] recipe collected once, annotated once per
+credit method, trained from by each objective, and reported against the data's own success."""
+
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from reproduce_helpers import ka_reproduce, kill_ray_processes, write_spec
+
+from kaoffline.reproduce.spec import SpecError, load_spec, parse_spec, plan_runs, select
+
+ROOT = Path(__file__).resolve().parents[2]
+
+OFFLINE_SPEC = """
+[defaults]
+her = "final"
+distribution_length = 5
+offset_length = "auto"
+min_nominations = 2
+epochs = 1
+eval_episodes = 6
+cycles = 1
+batches = 2
+test_episodes = 1
+precision = "fp32"
+mode = "offline"
+env = "FetchReach-v4"
+zone = "all"
+workers = 1
+seeds = [0]
+dataset = "reach-random"
+predictor = "tiny"
+
+[predictors.tiny]
+datasets = [{ policy = "random", episodes = 6, seed = 1 }]
+train = { epochs = 1, lr = 1e-3, seed = 0 }
+
+[datasets.reach-random]
+policy = "random"
+episodes = 8
+seed = 5
+
+[experiments.td3bc]
+objective = "td3bc"
+methods = ["none", "ca1"]
+
+[experiments.gcsl]
+objective = "gcsl"
+methods = ["none"]
+"""
+
+
+def _spec(text: str, tmp_path: Path) -> dict:
+    return parse_spec(text, str(tmp_path / "offline.toml"))
+
+
+def test_offline_runs_share_one_dataset_and_one_annotated_copy(tmp_path):
+    spec = _spec(OFFLINE_SPEC + '\n[experiments.ddpg]\nobjective = "ddpg"\nmethods = ["ca1"]\n', tmp_path)
+    runs = {r.id: r for r in plan_runs(spec, tmp_path / "out")}
+    none, ca1, gcsl, ddpg = runs["td3bc/none-s0"], runs["td3bc/ca1-s0"], runs["gcsl/none-s0"], runs["ddpg/ca1-s0"]
+    key = none.dataset["key"]
+    raw = tmp_path / "out" / "datasets" / key / key
+    # none trains from the collected dataset, ca1 from its annotated copy; every objective the same ones
+    assert none.train["datasets"] == gcsl.train["datasets"] == [str(raw)]
+    assert ca1.train["datasets"] == ddpg.train["datasets"] == [ca1.dataset["annotation"]["dir"]]
+    assert Path(ca1.dataset["annotation"]["dir"]).parent == raw.parent
+    assert (none.train["mode"], none.train["objective"], gcsl.train["objective"]) == ("offline", "td3bc", "gcsl")
+    assert ca1.dataset["annotation"]["predictor_key"] == ca1.predictor_key != None  # noqa: E711
+    assert none.dataset["annotation"] is None and none.predictor_key is None
+    # another credit setting is another annotated copy of the same collection
+    other = _spec(OFFLINE_SPEC.replace("distribution_length = 5", "distribution_length = 3"), tmp_path)
+    ca1_d3 = next(r for r in plan_runs(other, tmp_path / "out") if r.id == "td3bc/ca1-s0")
+    assert ca1_d3.dataset["key"] == key and ca1_d3.dataset["annotation"]["dir"] != ca1.dataset["annotation"]["dir"]
+    # another recipe is another collection
+    seed6 = _spec(OFFLINE_SPEC.replace("seed = 5", "seed = 6"), tmp_path)
+    assert plan_runs(seed6, tmp_path / "out")[0].dataset["key"] != key
+
+
+def test_a_zoo_policy_is_found_relative_to_the_spec():
+    spec = load_spec(ROOT / "experiments" / "offline.toml")
+    runs = plan_runs(select(spec, "offline.toml", None, None, None), "/tmp/x")
+    policies = {r.dataset["policy"] for r in runs if r.dataset["recipe"]["policy"] != "scripted"}
+    assert policies == {str(ROOT / "policies" / "fetchpush-ca1-200ep")}
+
+
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        (('dataset = "reach-random"\n', ""), ["[td3bc] dataset: missing", 'mode = "offline"']),
+        (('mode = "offline"\n', ""), ["[td3bc] dataset: 'reach-random'", "only an offline experiment"]),
+        (('dataset = "reach-random"', 'dataset = "nope"'), ["unknown dataset 'nope'", "reach-random"]),
+        (('policy = "random"\nepisodes = 8', 'policy = "policies/none"\nepisodes = 8'), ["no such policy folder"]),
+        (('objective = "td3bc"', 'objective = "bc"'), ["[td3bc] objective: bc: expected one of ddpg, td3bc"]),
+        (("episodes = 8", "episodes = 0"), ["[datasets.reach-random] episodes"]),
+    ],
+)
+def test_bad_offline_specs_are_one_line(tmp_path, change, words):
+    with pytest.raises(SpecError) as e:
+        _spec(OFFLINE_SPEC.replace(*change), tmp_path)
+    message = str(e.value)
+    assert "\n" not in message and "offline.toml" in message
+    for w in words:
+        assert w in message, message
+
+
+@pytest.mark.timeout(900)
+def test_tiny_offline_grid_collects_annotates_trains_and_reports_against_the_data(tmp_path):
+    ray_dir = tempfile.mkdtemp(prefix="kr", dir="/tmp")
+    try:
+        spec, out = write_spec(tmp_path, OFFLINE_SPEC, "offline.toml"), tmp_path / "out"
+        r = ka_reproduce(ray_dir, spec, "--out", out, "--no-progress", timeout=800)
+    finally:
+        kill_ray_processes(ray_dir)
+        shutil.rmtree(ray_dir, ignore_errors=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    runs = {x.id: x for x in plan_runs(load_spec(spec), out)}
+    raw = Path(runs["td3bc/none-s0"].dataset["raw"])
+    # the data's own success, read here from the parquet files themselves
+    table = pq.read_table(sorted((raw / "data").rglob("*.parquet")), columns=["episode_index", "next.success"])
+    ep = table["episode_index"].to_numpy()
+    success = np.asarray(table["next.success"].to_pylist(), bool).reshape(len(ep), -1)[:, 0]
+    last = np.r_[ep[1:] != ep[:-1], True]
+    recipe = json.loads((raw.parent / "recipe.json").read_text())
+    assert recipe["episodes_collected"] == len(np.unique(ep)) == 8
+    assert recipe["success_last_step"] == int(success[last].sum())
+    # the annotated copy is ka annotate's, with the run's strategy and predictor
+    ann = Path(runs["td3bc/ca1-s0"].dataset["annotation"]["dir"])
+    meta = json.loads((ann / "meta" / "kaoffline.json").read_text())
+    assert meta["annotation"]["strategy"] == "ca1"
+    for run_id in ("td3bc/none-s0", "td3bc/ca1-s0", "gcsl/none-s0"):
+        config = json.loads((Path(runs[run_id].dir) / "config.json").read_text())
+        assert config["mode"] == "offline" and config["datasets"] == runs[run_id].train["datasets"]
+        assert (Path(runs[run_id].dir) / "eval-last" / "eval.json").is_file()
+    md = (out / "report" / "report.md").read_text()
+    k = recipe["success_last_step"]
+    assert f"The data's own success: {100 * k / 8:.1f}% [" in md and "of 8 episodes" in md
+    assert "| ca1 - none |" in md and "offline td3bc" in md and "offline gcsl" in md

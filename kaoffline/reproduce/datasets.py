@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from kaoffline.data.atomic import write_json_atomic
+from kaoffline.reproduce.predictors import collect_recipe
 from kaoffline.reproduce.runs import held_lock
 
 
@@ -24,7 +25,6 @@ def build_dataset(
     `predictors`: predictor key -> its folder."""
     from kaoffline.annotate import AnnotateConfig, annotate_dataset
     from kaoffline.annotate.decisive import DecisiveConfig
-    from kaoffline.collect import CollectConfig, collect
     from kaoffline.data.card import dataset_counts
 
     raw = Path(dataset["raw"])
@@ -35,20 +35,7 @@ def build_dataset(
         recipe_file = root / "recipe.json"
         if not recipe_file.is_file():
             r = dataset["recipe"]
-            collect(
-                CollectConfig(
-                    env_id=env,
-                    out=str(raw),
-                    episodes=r["episodes"],
-                    policy=dataset["policy"],
-                    zone=r["zone"],
-                    seed=r["seed"],
-                    workers=max(1, min(workers, r["episodes"] // 200)),
-                    noise_std=r["noise_std"],
-                    random_eps=r["random_eps"],
-                ),
-                progress=False,
-            )
+            collect_recipe(r, env, raw, workers, policy=dataset["policy"])
             counts = dataset_counts(raw)
             # written last: it marks the collection whole (and says how well the data itself does)
             write_json_atomic(

@@ -15,11 +15,32 @@ from kaoffline.data.atomic import write_json_atomic
 from kaoffline.reproduce.runs import held_lock
 
 
+def collect_recipe(d: dict, env: str, out: Path, workers: int, policy: str | None = None) -> None:
+    """Collect (or continue) one dataset recipe of a spec into `out`; `policy`: the recipe's policy
+    resolved (a trained policy's folder), else the recipe's own."""
+    from kaoffline.collect import CollectConfig, collect
+
+    collect(
+        CollectConfig(
+            env_id=env,
+            out=str(out),
+            episodes=d["episodes"],
+            policy=policy or d["policy"],
+            zone=d["zone"],
+            seed=d["seed"],
+            # a pool only pays off past a few hundred episodes (its workers take seconds to start)
+            workers=max(1, min(workers, d["episodes"] // 200)),
+            noise_std=d["noise_std"],
+            random_eps=d["random_eps"],
+        ),
+        progress=False,
+    )
+
+
 def build_predictor(recipe: dict, env: str, root: str, workers: int = 1) -> dict:
     """Make `root/predictor` from `recipe` unless it is there. `collect` continues a partial
     dataset by itself; `train_predictor` writes beside and renames, so `predictor/` is whole or
     absent."""
-    from kaoffline.collect import CollectConfig, collect
     from kaoffline.predictor.run import train_predictor
     from kaoffline.predictor.train import TrainConfig
 
@@ -33,22 +54,7 @@ def build_predictor(recipe: dict, env: str, root: str, workers: int = 1) -> dict
         datasets = []
         for i, d in enumerate(recipe["datasets"]):
             out = root_path / "data" / str(i)
-            # a pool only pays off past a few hundred episodes (its workers take seconds to start)
-            n_workers = max(1, min(workers, d["episodes"] // 200))
-            collect(
-                CollectConfig(
-                    env_id=env,
-                    out=str(out),
-                    episodes=d["episodes"],
-                    policy=d["policy"],
-                    zone=d["zone"],
-                    seed=d["seed"],
-                    workers=n_workers,
-                    noise_std=d["noise_std"],
-                    random_eps=d["random_eps"],
-                ),
-                progress=False,
-            )
+            collect_recipe(d, env, out, workers)
             datasets.append(str(out))
         t = recipe["train"]
         train_predictor(

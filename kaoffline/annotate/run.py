@@ -24,6 +24,7 @@ from kaoffline.data.convert import load_frames
 from kaoffline.data.reader import dataset_fingerprint
 from kaoffline.data.replayable import ReplayError, replay_data, replayable_env
 from kaoffline.data.schema import DataError
+from kaoffline.data.video import source_clips, video_keys
 from kaoffline.data.writer import LeRobotWriter
 from kaoffline.locks import writer_lock
 from kaoffline.predictor import episodes_by_index, load_predictor, model_inputs
@@ -90,7 +91,13 @@ def annotate_dataset(
                 "episode": "success at the last step under the variant's goal",
             }
         n, t_len = ep["action"].shape[:2]
-        by_episode = {**{k: frames[k].reshape(n, t_len, *frames[k].shape[1:]) for k in features}, **columns}
+        videos = video_keys(features)  # kept as they are: the source's files, their packets copied
+        clips = {k: source_clips(src_path, k) for k in videos}
+        by_episode = {
+            **{k: frames[k].reshape(n, t_len, *frames[k].shape[1:]) for k in features if k not in videos},
+            **columns,
+            **clips,
+        }
         variant_summary = {}
         for v, s in summary.items():
             entry = {

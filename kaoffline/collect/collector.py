@@ -20,6 +20,8 @@ import numpy as np
 
 from kaoffline.collect.rollout import episode_seeds, rollout
 from kaoffline.collect.sinks import Sink, open_sinks, provenance_for
+from kaoffline.data.schema import FPS
+from kaoffline.data.video import CAMERAS, DEFAULT_SIZE, encode_episode
 from kaoffline.errors import KaError
 from kaoffline.locks import writer_lock
 
@@ -58,6 +60,19 @@ class CollectConfig:
     flush_every: int = field(
         default=100, metadata={"help": "episodes per written batch (one parquet / MCAP file each)", "min": 1}
     )
+    camera: str | None = field(
+        default=None,
+        metadata={
+            "help": "also record this camera's video as observation.images.<camera> (LeRobot's video "
+            "encoding; the view `ka render` uses)",
+            "choices": CAMERAS,
+            "none": "none",
+        },
+    )
+    camera_size: int = field(
+        default=DEFAULT_SIZE,
+        metadata={"help": "camera picture width and height in pixels, even", "min": 16, "max": 2048},
+    )
     repo_id: str = field(
         default="", metadata={"help": "the LeRobot repo id (default kaoffline/<folder name>)", "cli": False}
     )
@@ -74,6 +89,13 @@ class CollectConfig:
             raise CollectError(f"--episodes {self.episodes}: expected a positive number of episodes")
         if self.workers <= 0:
             raise CollectError(f"--workers {self.workers}: expected at least 1")
+        if self.camera and self.format == "mcap":
+            raise CollectError(
+                f"--camera {self.camera}: video goes into the LeRobot dataset, and --format mcap writes none "
+                "(use --format lerobot or both)"
+            )
+        if self.camera_size % 2:
+            raise CollectError(f"--camera-size {self.camera_size}: expected an even number of pixels (yuv420p video)")
         if self.policy.startswith("scripted"):  # refuse before any worker starts
             from kaoffline.policies import PolicyError, scripted_policy
 
@@ -91,7 +113,15 @@ def _worker_setup(cfg: dict) -> None:
     from kaoffline.envs import make_env
     from kaoffline.policies import make_policy
 
-    _WORKER["env"] = make_env(cfg["env_id"], zone=cfg["zone"])
+    if cfg["camera"]:  # an env that renders, the camera of `ka render`; no GL backend: RenderError, one line
+        from kaoffline.data.video import camera_key
+        from kaoffline.render.scene import open_render_env, picture
+
+        _WORKER["env"] = open_render_env(cfg["env_id"], cfg["zone"], cfg["camera_size"])
+        _WORKER["pictures"] = {camera_key(cfg["camera"]): picture}
+    else:
+        _WORKER["env"] = make_env(cfg["env_id"], zone=cfg["zone"])
+        _WORKER["pictures"] = None
     _WORKER["policy"] = make_policy(
         cfg["policy"], cfg["env_id"], noise_std=cfg["noise_std"], random_eps=cfg["random_eps"]
     )
@@ -103,7 +133,10 @@ def _run_episodes(indices: list[int]) -> list[dict[str, np.ndarray]]:
     out = []
     for i in indices:
         reset_seed, rng = episode_seeds(seed, i)
-        out.append(rollout(env, policy, reset_seed, rng))
+        episode = rollout(env, policy, reset_seed, rng, pictures=_WORKER["pictures"])
+        for key in _WORKER["pictures"] or ():  # encoded here, in the worker: only the MP4 travels
+            episode[key] = encode_episode(episode[key], FPS)
+        out.append(episode)
     return out
 
 
@@ -121,23 +154,32 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     """Collect `cfg.episodes` episodes into `cfg.out`, continuing what is already there."""
     cfg.validate()
     out = Path(cfg.out)
-    worker_cfg = {k: getattr(cfg, k) for k in ("env_id", "zone", "policy", "noise_std", "random_eps", "seed")}
+    keys = ("env_id", "zone", "policy", "noise_std", "random_eps", "seed", "camera", "camera_size")
+    worker_cfg = {k: getattr(cfg, k) for k in keys}
+    if cfg.camera:  # a machine without GL is refused before any worker starts (they would fail one by one)
+        _worker_setup(worker_cfg)
     pool = _start_pool(cfg, worker_cfg) if cfg.workers > 1 and cfg.episodes > 4 else None  # warms up meanwhile
     try:
         return _collect(cfg, out, worker_cfg, pool, progress)
     finally:
         if pool is not None:
             pool.terminate()
+        if cfg.camera:
+            from kaoffline.render.scene import close_render_env
+
+            close_render_env(_WORKER.pop("env"))
 
 
 def _start_pool(cfg: CollectConfig, worker_cfg: dict):
     from kaoffline.collect.parallel import forkserver_context
 
-    return forkserver_context().Pool(cfg.workers, initializer=_worker_setup, initargs=(worker_cfg,))
+    preload = ("lerobot.datasets.video_utils",) if cfg.camera else ()  # the encoder (and torch), once
+    return forkserver_context(preload).Pool(cfg.workers, initializer=_worker_setup, initargs=(worker_cfg,))
 
 
 def _collect(cfg: CollectConfig, out: Path, worker_cfg: dict, pool, progress: bool) -> dict:
-    _worker_setup(worker_cfg)  # in-process env: the schema (obs size) and a check that the policy loads
+    if not cfg.camera:  # (with a camera, collect() set it up before the pool)
+        _worker_setup(worker_cfg)  # in-process env: the schema (obs size) and a check that the policy loads
     obs_dim = _WORKER["env"].obs_dim
     meta = provenance_for(cfg, _WORKER["env"], _WORKER["policy"])
     # the inputs are checked: lock the folder before it is read for continuing (kaoffline.locks)

@@ -18,12 +18,13 @@ import numpy as np
 _STATE: dict = {}
 
 
-def forkserver_context():
+def forkserver_context(preload: tuple[str, ...] = ()):
     """The start method of every worker pool here: forkserver, not fork (torch's, numpy's and
     pyarrow's native threads already run in this process), its server preloaded with the
-    simulator stack so that workers start warm."""
+    simulator stack (and the modules `preload`, where the server is not running yet) so that
+    workers start warm."""
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["kaoffline.collect._preload"])
+    ctx.set_forkserver_preload(["kaoffline.collect._preload", *preload])
     return ctx
 
 

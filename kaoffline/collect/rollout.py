@@ -19,11 +19,18 @@ def episode_seeds(seed: int, episode_index: int) -> tuple[int, np.random.Generat
 
 
 def rollout(
-    env: FetchEnv, policy, reset_seed: int, rng: np.random.Generator, horizon: int = EPISODE_LENGTH
+    env: FetchEnv,
+    policy,
+    reset_seed: int,
+    rng: np.random.Generator,
+    horizon: int = EPISODE_LENGTH,
+    pictures: dict | None = None,
 ) -> dict[str, np.ndarray]:
     """Run one episode of `policy` (`act(obs, rng)`); return it in the dataset contract."""
     policy.reset()
-    return rollout_batch([env], lambda obs, rngs: policy.act(obs[0], rngs[0])[None], [reset_seed], [rng], horizon)[0]
+    return rollout_batch(
+        [env], lambda obs, rngs: policy.act(obs[0], rngs[0])[None], [reset_seed], [rng], horizon, pictures
+    )[0]
 
 
 def rollout_episodes(envs: list[FetchEnv], act_batch, seed: int, first_index: int) -> list[dict[str, np.ndarray]]:
@@ -44,6 +51,7 @@ def rollout_batch(
     reset_seeds: list[int],
     rngs: list[np.random.Generator],
     horizon: int = EPISODE_LENGTH,
+    pictures: dict | None = None,
 ) -> list[dict[str, np.ndarray]]:
     """Run one episode in each env in lockstep, actions for all from one `act_batch(obs list, rngs)
     -> (n, 4)` call per step (a trained policy then does one matrix product per layer, not n);
@@ -52,13 +60,22 @@ def rollout_batch(
 
     numpy's BLAS runs on one thread here: a policy forward on 2-10 rows gains nothing from
     OpenBLAS's threads, and they spin between products on the cores the simulator and the learner
-    need (docs/performance.md; the same episodes, bit for bit)."""
+    need (docs/performance.md; the same episodes, bit for bit).
+
+    `pictures` {feature: picture(env) -> (H, W, 3) uint8}: each episode also holds, under each
+    feature, the picture of every state s_0..s_T-1 (T, H, W, 3), as `ka collect --camera` records
+    them (rendering reads the simulator, so the episodes are the same with or without)."""
     with _blas().limit(limits=1, user_api="blas"):
-        return _rollout_batch(envs, act_batch, reset_seeds, rngs, horizon)
+        return _rollout_batch(envs, act_batch, reset_seeds, rngs, horizon, pictures or {})
 
 
 def _rollout_batch(
-    envs: list[FetchEnv], act_batch, reset_seeds: list[int], rngs: list[np.random.Generator], horizon: int
+    envs: list[FetchEnv],
+    act_batch,
+    reset_seeds: list[int],
+    rngs: list[np.random.Generator],
+    horizon: int,
+    pictures: dict,
 ) -> list[dict[str, np.ndarray]]:
     n, d = len(envs), envs[0].obs_dim
     obs = [env.reset(seed=s)[0] for env, s in zip(envs, reset_seeds)]
@@ -71,6 +88,7 @@ def _rollout_batch(
     contact = np.empty((n, horizon, 1), bool)
     for i, o in enumerate(obs):
         states[i, 0], achieved[i, 0] = o["observation"], o["achieved_goal"]
+    frames = {k: [[draw(env)] for env in envs] for k, draw in pictures.items()}
     for t in range(horizon):
         u = np.asarray(act_batch(obs, rngs), dtype=np.float32)
         for i, env in enumerate(envs):
@@ -80,6 +98,9 @@ def _rollout_batch(
             actions[i, t] = u[i]
             states[i, t + 1], achieved[i, t + 1] = o["observation"], o["achieved_goal"]
             rewards[i, t], success[i, t], contact[i, t] = r, info["is_success"], info["contact"]
+            if t + 1 < horizon:
+                for k, draw in pictures.items():
+                    frames[k][i].append(draw(env))
     done = np.zeros((horizon, 1), bool)
     done[-1] = True
     return [
@@ -95,6 +116,7 @@ def _rollout_batch(
             "next.done": done.copy(),
             "complementary_info.contact": contact[i],
             SIM_STATE_KEY: np.repeat(initial[i][None], horizon, axis=0),
+            **{k: np.stack(f[i]) for k, f in frames.items()},
         }
         for i, env in enumerate(envs)
     ]

@@ -13,12 +13,13 @@ from kaoffline.data.layout import PROVENANCE
 from kaoffline.data.mcap_io import mcap_summary, write_mcap
 from kaoffline.data.reader import read_info, read_provenance
 from kaoffline.data.schema import SIM_STATE_KEY, collect_features, sim_state_feature
+from kaoffline.data.video import camera_feature
 from kaoffline.data.writer import LeRobotWriter
 from kaoffline.errors import KaError
 
 SCHEMA_VERSION = "kaoffline.collect/1"
 # provenance fields that must match for a run to continue an existing output
-RESUME_KEYS = ("schema", "env_id", "zone", "behaviour_policy", "seed", "observation_dim")
+RESUME_KEYS = ("schema", "env_id", "zone", "behaviour_policy", "seed", "observation_dim", "camera")
 
 
 class OutputError(KaError, ValueError):
@@ -38,7 +39,7 @@ def package_versions() -> dict[str, str]:
 def provenance_for(cfg, env, policy) -> dict:
     from kaoffline.envs.zones import REACH_X_BY_Y, REACH_Y
 
-    return {
+    meta = {
         "schema": SCHEMA_VERSION,
         "kind": "collected",
         "env_id": cfg.env_id,
@@ -63,6 +64,27 @@ def provenance_for(cfg, env, policy) -> dict:
         "sim_state": sim_state_provenance(env),
         "packages": package_versions(),
     }
+    if cfg.camera:  # only then: a collection without a camera is the same bytes as before cameras
+        meta["camera"] = camera_provenance(cfg.env_id, cfg.camera, cfg.camera_size)
+    return meta
+
+
+def camera_provenance(env_id: str, name: str, size: int) -> dict:
+    """What `--camera` recorded: the feature, the view (kaoffline.render.scene.CAMERAS), the encoder."""
+    from kaoffline.data.video import camera_key, encoder
+    from kaoffline.render.scene import CAMERAS
+
+    view = CAMERAS.get(env_id, CAMERAS["default"])
+    return {
+        "feature": camera_key(name),
+        "name": name,
+        "size": size,
+        "view": {**view, "lookat": list(view["lookat"])},
+        "frame": "frame t shows state s_t, before action a_t (MuJoCo offscreen rendering, MUJOCO_GL)",
+        "encoder": "LeRobot's StreamingVideoEncoder, rgb_encoder_defaults(): "
+        + ", ".join(f"{k}={v}" for k, v in encoder().get_codec_options().items())
+        + f", vcodec={encoder().vcodec}, pix_fmt={encoder().pix_fmt}",
+    }
 
 
 def sim_state_provenance(env) -> dict:
@@ -82,6 +104,8 @@ def dataset_features(meta: dict, obs_dim: int) -> dict:
     features = collect_features(obs_dim)
     if "sim_state" in meta:
         features.update(sim_state_feature(meta["sim_state"]["names"]))
+    if "camera" in meta:
+        features.update(camera_feature(meta["camera"]["name"], meta["camera"]["size"]))
     return features
 
 
@@ -193,8 +217,9 @@ class McapSink(Sink):
 def open_sinks(out: Path, fmt: str, meta: dict, obs_dim: int, repo_id: str) -> list[Sink]:
     features = dataset_features(meta, obs_dim)
     # MCAP recordings are for viewing and carry the transitions only: the state at reset would add
-    # 76 JSON numbers to every message (a LeRobot dataset converted to MCAP keeps it, as float64)
-    mcap_features = {k: v for k, v in features.items() if k != SIM_STATE_KEY}
+    # 76 JSON numbers to every message (a LeRobot dataset converted to MCAP keeps it, as float64);
+    # nor camera video (the LeRobot dataset beside holds it)
+    mcap_features = {k: v for k, v in features.items() if k != SIM_STATE_KEY and v["dtype"] != "video"}
     sinks: list[Sink] = []
     if fmt in ("lerobot", "both"):
         sinks.append(LeRobotSink(out, meta, features, repo_id))

@@ -28,6 +28,7 @@ TASKS = "meta/tasks.parquet"
 PROVENANCE = "meta/kaoffline.json"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 
 DEFAULT_FEATURES = {
     "timestamp": {"dtype": "float32", "shape": (1,), "names": None},
@@ -47,6 +48,8 @@ def arrow_schema(features: dict[str, dict]) -> pa.Schema:
     """The data files' schema LeRobot 0.6 writes (`get_hf_features_from_features(f).arrow_schema`)."""
     fields, hf = [], {}
     for key, spec in features.items():
+        if spec["dtype"] == "video":  # frames in videos/ (kaoffline.data.video), as LeRobot leaves them out
+            continue
         value = {"dtype": spec["dtype"], "_type": "Value"}
         arrow = pa.from_numpy_dtype(np.dtype(spec["dtype"]))
         if tuple(spec["shape"]) == (1,):
@@ -61,7 +64,8 @@ def arrow_schema(features: dict[str, dict]) -> pa.Schema:
 
 
 def empty_info(features: dict[str, dict], robot_type: str | None = None) -> dict:
-    """LeRobot 0.6's `create_empty_dataset_info("v3.0", FPS, features, use_videos=False)`."""
+    """LeRobot 0.6's `create_empty_dataset_info("v3.0", FPS, features, use_videos)`, use_videos
+    when a feature is a video."""
     return {
         "codebase_version": "v3.0",
         "fps": FPS,
@@ -73,7 +77,7 @@ def empty_info(features: dict[str, dict], robot_type: str | None = None) -> dict
         "data_files_size_in_mb": 100,
         "video_files_size_in_mb": 200,
         "data_path": DATA_PATH,
-        "video_path": None,
+        "video_path": VIDEO_PATH if any(v["dtype"] == "video" for v in features.values()) else None,
         "robot_type": robot_type,
         "splits": {},
     }

@@ -31,6 +31,7 @@ from kaoffline.data.validate import (
     read_parquet_table,
     read_table,
 )
+from kaoffline.data.video import check_video_feature, frame_features
 
 # the dtypes a feature may have: those numpy and Arrow share without conversion
 DTYPES = ("float32", "float64", "int64", "int32", "int16", "int8", "uint8", "bool")
@@ -106,6 +107,9 @@ def check_info(info: dict, path: Path) -> None:
         if not isinstance(spec, dict):
             field({key: spec}, key, dict, path)
         dtype = field(spec, "dtype", str, path, name=f"{key}.dtype")
+        if dtype == "video":  # frames in videos/, no data column (kaoffline.data.video)
+            check_video_feature(spec, path, key)
+            continue
         if dtype not in DTYPES:
             raise DataError(f"{path}: field '{key}.dtype' is {dtype!r}, expected one of {', '.join(DTYPES)}")
         shape = field(spec, "shape", list, path, name=f"{key}.shape")
@@ -286,7 +290,7 @@ def read_frames(root: Path, columns: list[str] | None = None) -> dict[str, np.nd
     `columns`: those features only (index and episode_index always come along)."""
     root = Path(root)
     info = read_info(root)
-    features = info["features"]
+    features = frame_features(info["features"])  # the data columns
     n_episodes = info["total_episodes"]
     if columns is not None:
         missing = [c for c in columns if c not in features]

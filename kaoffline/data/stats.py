@@ -83,6 +83,8 @@ def stats_from_episode_index(table: pa.Table, features: dict) -> dict:
         for stat in STAT_NAMES:
             col = table[f"stats/{key}/{stat}"].combine_chunks()
             per_ep[stat] = to_numpy(col.flatten()).reshape(len(col), -1)
+            if features[key]["dtype"] == "video" and stat != "count":  # per channel, (C, 1, 1) as LeRobot's
+                per_ep[stat] = per_ep[stat].reshape(len(col), -1, 1, 1)
         out[key] = aggregate_rows(per_ep)
     return out
 

@@ -41,6 +41,7 @@ from kaoffline.data.layout import (
 )
 from kaoffline.data.schema import FPS, TASK
 from kaoffline.data.stats import aggregate, aggregate_rows, per_episode_stats, serialise, stats_from_episode_index
+from kaoffline.data.video import reopen, stats_column, video_keys, write_batch
 
 ROW_GROUP_FRAMES = 4096
 
@@ -65,6 +66,7 @@ class LeRobotWriter:
         self.repo_id = repo_id
         self.features = {**features, **DEFAULT_FEATURES}
         self.user_features = features
+        self.videos = video_keys(features)  # video features: files of their own, no data column (kaoffline.data.video)
         self.meta = meta
         self.robot_type = robot_type
         self.total_episodes = 0
@@ -93,6 +95,7 @@ class LeRobotWriter:
             if int(f.stem.split("-")[1]) not in kept:
                 f.unlink()
         w.next_file = max(kept) + 1 if kept else 0
+        reopen(w.features, info, root, kept)
         w.stats = stats_from_episode_index(pa.concat_tables(per_episode), w.features) if per_episode else None
         return w
 
@@ -103,7 +106,7 @@ class LeRobotWriter:
             return
         lengths = [len(next(iter(ep.values()))) for ep in episodes]
         n = sum(lengths)
-        cols = {k: np.concatenate([ep[k] for ep in episodes]) for k in self.user_features}
+        cols = {k: np.concatenate([ep[k] for ep in episodes]) for k in self.user_features if k not in self.videos}
         ep_index = np.repeat(np.arange(self.total_episodes, self.total_episodes + len(episodes)), lengths)
         frame_index = np.concatenate([np.arange(t) for t in lengths])
         cols["timestamp"] = (frame_index / FPS).astype(np.float32)
@@ -122,7 +125,8 @@ class LeRobotWriter:
             target = self.root.with_name(f".{self.root.name}.creating")
             shutil.rmtree(target, ignore_errors=True)
         write_parquet_atomic(data, target / DATA_PATH.format(chunk_index=0, file_index=file_index), row_groups(lengths))
-        batch_stats = self._episode_index(episodes, lengths, cols, file_index, target)
+        videos = write_batch(self.features, target, episodes, file_index) if self.videos else ({}, {})
+        batch_stats = self._episode_index(episodes, lengths, cols, file_index, target, videos)
         self.stats = batch_stats if self.stats is None else aggregate([self.stats, batch_stats])
         self.total_episodes += len(episodes)
         self.total_frames += n
@@ -138,7 +142,7 @@ class LeRobotWriter:
                 self.root.rmdir()  # an empty folder the user made; anything else was refused earlier
             os.replace(target, self.root)
 
-    def _episode_index(self, episodes, lengths, cols, file_index, target) -> dict:
+    def _episode_index(self, episodes, lengths, cols, file_index, target, videos) -> dict:
         e = len(episodes)
         starts = self.total_frames + np.concatenate([[0], np.cumsum(lengths)[:-1]])
         columns = {
@@ -149,12 +153,13 @@ class LeRobotWriter:
             "data/file_index": to_arrow(np.full(e, file_index, dtype=np.int64)),
             "dataset_from_index": to_arrow(starts.astype(np.int64)),
             "dataset_to_index": to_arrow((starts + np.asarray(lengths)).astype(np.int64)),
+            **videos[0],
         }
         batch_stats = {}
         for key in self.features:
-            per_ep = per_episode_stats(cols[key], lengths)
+            per_ep = videos[1][key] if key in videos[1] else per_episode_stats(cols[key], lengths)
             for stat, values in per_ep.items():
-                columns[f"stats/{key}/{stat}"] = list_column(values)
+                columns[f"stats/{key}/{stat}"] = stats_column(values) if key in videos[1] else list_column(values)
             batch_stats[key] = aggregate_rows(per_ep)
         columns["meta/episodes/chunk_index"] = to_arrow(np.zeros(e, dtype=np.int64))
         columns["meta/episodes/file_index"] = to_arrow(np.full(e, file_index, dtype=np.int64))

@@ -91,6 +91,13 @@ def close_render_env(env: FetchEnv) -> None:
         env.close()
 
 
+def picture(env: FetchEnv) -> np.ndarray:
+    """The picture of `env`'s state now, (size, size, 3) uint8 (its GL context made current first:
+    another env's may have been since)."""
+    env.sim.mujoco_renderer.viewer.make_context_current()
+    return env.render()
+
+
 def replay_pictures(env: FetchEnv, initial_state: np.ndarray, actions: np.ndarray):
     """Restore `initial_state` and step `actions` (T, 4) as recorded (float32): yields
     (t, picture of state t, observation of state t) for t = 0..T."""

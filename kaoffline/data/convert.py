@@ -1,4 +1,4 @@
-"""`ka convert SRC DST`: MCAP recording <-> LeRobot dataset, lossless both ways."""
+"""`ka convert SRC DST`: LeRobot dataset <-> MCAP recording, LeRobot <-> Minari dataset, lossless both ways."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import numpy as np
 from kaoffline.data.episodes import frames_to_episodes, stack_episodes
 from kaoffline.data.layout import DEFAULT_FEATURES
 from kaoffline.data.mcap_io import read_mcap, write_mcap
+from kaoffline.data.minari_io import is_minari, read_minari, write_minari
 from kaoffline.data.reader import read_frames, read_info, read_provenance
 from kaoffline.data.schema import DataError
 from kaoffline.data.writer import LeRobotWriter
@@ -55,15 +56,67 @@ def load_episodes(src: Path) -> tuple[list[dict], dict, dict]:
     return frames_to_episodes(frames, features), meta, features
 
 
-def convert(src: Path, dst: Path, batch: int = 100) -> dict:
-    """Convert between formats: DST ending in .mcap (or SRC a LeRobot folder) writes MCAP."""
+FORMATS = ("lerobot", "mcap", "minari")
+
+
+def source_format(src: Path) -> str:
+    """ "mcap", "minari" or "lerobot" (a folder with meta/), or one line saying SRC is none of them."""
+    src = _check_exists(src)
+    if is_mcap(src):
+        return "mcap"
+    if is_minari(src):
+        return "minari"
+    if src.is_dir() and (src / "meta").is_dir():
+        return "lerobot"
+    raise DataError(
+        f"{src}: neither a LeRobot dataset (meta/info.json), an MCAP recording (.mcap) nor a Minari dataset "
+        f"(data/metadata.json)"
+    )
+
+
+def target_format(src: Path, fmt: str, to: str | None) -> str:
+    """`to`, checked, or the default: LeRobot from MCAP and Minari, MCAP from LeRobot."""
+    if to is None:
+        return "lerobot" if fmt in ("mcap", "minari") else "mcap"
+    if to not in FORMATS:
+        raise DataError(f"--to {to}: expected one of {', '.join(FORMATS)}")
+    if to == fmt:
+        raise DataError(f"--to {to}: {src} is already one; expected another format")
+    return to
+
+
+def convert(
+    src: Path,
+    dst: Path,
+    batch: int = 100,
+    to: str | None = None,
+    dataset_id: str | None = None,
+    storage: str | None = None,
+) -> dict:
+    """Convert between formats (`to`: see target_format); `dataset_id` and `storage` (default arrow)
+    are the Minari dataset's (kaoffline.data.minari_io)."""
     src, dst = Path(src), Path(dst)
+    fmt = source_format(src)
+    to = target_format(src, fmt, to)
+    if to != "minari" and (dataset_id is not None or storage is not None):
+        raise DataError(f"{'--dataset-id' if dataset_id is not None else '--storage'}: only for --to minari")
     _check_new(dst)
-    episodes, meta, features = load_episodes(src)
+    episodes, meta, features = _load(src, fmt)
     # the inputs are checked: lock DST, and look again that no one wrote it meanwhile (kaoffline.locks)
     with writer_lock(dst, "DST"):
         _check_new(dst)
-        return _write(src, dst, episodes, meta, features, batch)
+        out = {"from": fmt, "to": to, "episodes": len(episodes), "out": str(dst)}
+        if to == "minari":
+            out["dataset_id"] = write_minari(dst, episodes, meta, features, src, dataset_id, storage or "arrow", batch)
+        else:
+            _write(dst, to, episodes, meta, features, batch)
+        return out
+
+
+def _load(src: Path, fmt: str) -> tuple[list[dict], dict, dict]:
+    if fmt == "minari":
+        return read_minari(src)
+    return load_episodes(src)
 
 
 def _check_new(dst: Path) -> None:
@@ -71,14 +124,14 @@ def _check_new(dst: Path) -> None:
         raise DataError(f"{dst}: already exists; refusing to overwrite")
 
 
-def _write(src: Path, dst: Path, episodes: list[dict], meta: dict, features: dict, batch: int) -> dict:
-    if dst.suffix == ".mcap" and not is_mcap(src):
+def _write(dst: Path, to: str, episodes: list[dict], meta: dict, features: dict, batch: int) -> None:
+    if to == "mcap" and dst.suffix == ".mcap":
         write_mcap(dst, episodes, 0, features, meta)  # one file, itself written under a temporary name
-        return {"from": "lerobot", "to": "mcap", "episodes": len(episodes), "out": str(dst)}
+        return
     # a folder: built beside and renamed onto DST, so a killed conversion leaves no half output
     tmp = dst.with_name(f".{dst.name}.converting")
     shutil.rmtree(tmp, ignore_errors=True)
-    if is_mcap(src):
+    if to == "lerobot":
         writer = LeRobotWriter(tmp, features, repo_id=f"kaoffline/{dst.name}", meta=meta)
         for i in range(0, len(episodes), batch):
             writer.append(episodes[i : i + batch])
@@ -88,5 +141,3 @@ def _write(src: Path, dst: Path, episodes: list[dict], meta: dict, features: dic
     if dst.exists():
         dst.rmdir()  # empty (_check_new): the rename needs it gone
     tmp.rename(dst)
-    kind = ("mcap", "lerobot") if is_mcap(src) else ("lerobot", "mcap")
-    return {"from": kind[0], "to": kind[1], "episodes": len(episodes), "out": str(dst)}

@@ -75,6 +75,20 @@ def evaluate_policy(
         )
 
 
+def evaluate_actions(
+    act_batch, name: str, env_id: str, out: str, episodes: int = 1000, zone: str = "all", seed: int = 0
+):
+    """`ka eval`'s evaluation (the same goals, eval.json, episodes.npz, plots) of any policy given as
+    `act_batch(obs list, rngs) -> (n, 4)`, e.g. a peer library's; `name` is recorded as its policy."""
+
+    from types import SimpleNamespace
+
+    pi = SimpleNamespace(act_batch=act_batch)
+    envs = [make_env(env_id, zone=zone) for _ in range(min(25, episodes))]
+    with writer_lock(out, "--out"):
+        return _evaluate(pi, name, envs, env_id, Path(out), episodes, zone, seed, None, None, name=name)
+
+
 def _evaluate(
     pi,
     policy: str,
@@ -89,6 +103,7 @@ def _evaluate(
     render_env=None,
     video: int = 0,
     video_progress=None,
+    name: str | None = None,
 ) -> dict:
     if out_path.exists() and (
         not out_path.is_dir() or (any(out_path.iterdir()) and not (out_path / "eval.json").exists())
@@ -114,7 +129,7 @@ def _evaluate(
             progress(len(done), float(np.mean([e["next.success"][-1, 0] for e in done])))
     success, goals, final_distance = episode_outcomes(done)
     summary = {
-        "policy": str(policy_checkpoint(policy)),
+        "policy": name or str(policy_checkpoint(policy)),
         "env_id": env_id,
         "zone": zone,
         "seed": seed,

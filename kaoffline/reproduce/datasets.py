@@ -66,9 +66,12 @@ def build_dataset(
     return {"out": str(root), "built": built, "seconds": time.perf_counter() - start}
 
 
-def data_success(run_dataset: dict) -> dict | None:
-    """The collected dataset's own success (recipe.json), or None before it is built."""
+def data_success(run_dataset: dict, records: str | None = None) -> dict | None:
+    """The collected dataset's own success (its recipe.json in --out, else in the spec's records,
+    where `export` copies it), or None before it is built."""
     import json
 
-    f = Path(run_dataset["raw"]).parent / "recipe.json"
-    return json.loads(f.read_text()) if f.is_file() else None
+    for f in (Path(run_dataset["raw"]).parent, Path(records or "/nonexistent") / "datasets" / run_dataset["key"]):
+        if (f / "recipe.json").is_file():
+            return json.loads((f / "recipe.json").read_text())
+    return None

@@ -7,6 +7,7 @@ instead of training again (the spec's `records`), and what its report is drawn f
     --to/runs/<experiment>/<method>-s<seed>/   config.json, progress.csv,
                                                eval-{best,last}/{eval.json, episodes.npz, evaluated.json}
     --to/predictors/<hash>/                    recipe.json, predictor/ (safetensors and JSON)
+    --to/datasets/<hash>/recipe.json           an offline experiment's dataset: its recipe and own success
 
 No checkpoints (too large to commit): `--policies` lists each finished run's best checkpoint and
 its zoo name (`policies/<task>-<zone>-<method>-s<seed>-<precision>`) for `scripts/export_policy.py`
@@ -103,12 +104,12 @@ def export_grid(out: str | Path, to: str | Path) -> dict:
         raise ExportError(f"{out / 'report'}: no report; build it first (ka reproduce SPEC --out {out} --report-only)")
     runs = grid_runs(out)  # read before anything is written
     to.mkdir(parents=True, exist_ok=True)
-    tmp = {part: to / f".{part}.tmp" for part in ("report", "runs", "predictors")}
+    tmp = {part: to / f".{part}.tmp" for part in ("report", "runs", "predictors", "datasets")}
     for t in tmp.values():
         shutil.rmtree(t, ignore_errors=True)
     shutil.copytree(out / "report", tmp["report"])
     # the records there now, then the grid's runs over them
-    for part in ("runs", "predictors"):
+    for part in ("runs", "predictors", "datasets"):
         if (to / part).is_dir():
             shutil.copytree(to / part, tmp[part])
         else:
@@ -132,7 +133,14 @@ def export_grid(out: str | Path, to: str | Path) -> dict:
         if (p / "config.json").is_file():  # it names the datasets it was trained on, by path
             copy_json(p / "config.json", dest / "predictor" / "config.json")
         predictors.append(p.parent.name)
+    # the datasets themselves are rebuilt from their recipes; the recipe says what the data scored
+    for recipe in sorted((out / "datasets").glob("*/recipe.json")) if (out / "datasets").is_dir() else []:
+        (tmp["datasets"] / recipe.parent.name).mkdir(exist_ok=True)
+        shutil.copy2(recipe, tmp["datasets"] / recipe.parent.name / "recipe.json")
     for part, t in tmp.items():
+        if part == "datasets" and not any(t.iterdir()):
+            t.rmdir()  # a grid with no offline experiment writes no datasets/ folder
+            continue
         _swap(t, to / part)
     return {"runs": exported, "kept": sorted(kept), "predictors": predictors}
 
@@ -141,7 +149,9 @@ def policy_name(config: dict) -> str:
     """The zoo name of a run's policy: task, zone, method, seed, precision (FetchSlide-v4, far,
     ca2, seed 1, bf16 -> fetchslide-far-ca2-s1-bf16): unique in the paper's grid, the fp32 control included."""
     task = config["env_id"].split("-")[0].lower()
-    return f"{task}-{config['zone']}-{config['ca']}-s{config['seed']}-{config['precision']}"
+    name = f"{task}-{config['zone']}-{config['ca']}-s{config['seed']}-{config['precision']}"
+    # an offline run names its objective (and so never takes an online run's name)
+    return name + (f"-offline-{config.get('objective', 'ddpg')}" if config.get("mode") == "offline" else "")
 
 
 def finished_policies(out: str | Path) -> list[tuple[Path, str]]:

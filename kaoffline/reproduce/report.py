@@ -483,7 +483,7 @@ def offline_section(runs: list[Run], finished: set[str], spec: dict, experiment:
     e = spec["experiments"][experiment]
     d = e["dataset"]
     mine = [r for r in runs if r.experiment == experiment]
-    built = data_success(mine[0].dataset) if mine and mine[0].dataset else None
+    built = data_success(mine[0].dataset, spec.get("records")) if mine and mine[0].dataset else None
     policy = d["policy"]
     what = (
         f"{d['episodes']} episodes of `{policy}` (noise N(0, {d['noise_std']:g}), random actions {d['random_eps']:g}, "

@@ -109,14 +109,29 @@ def test_bad_offline_specs_are_one_line(tmp_path, change, words):
 
 @pytest.mark.timeout(900)
 def test_tiny_offline_grid_collects_annotates_trains_and_reports_against_the_data(tmp_path):
+    from kaoffline.reproduce.export import export_grid, finished_policies
+
     ray_dir = tempfile.mkdtemp(prefix="kr", dir="/tmp")
     try:
         spec, out = write_spec(tmp_path, OFFLINE_SPEC, "offline.toml"), tmp_path / "out"
         r = ka_reproduce(ray_dir, spec, "--out", out, "--no-progress", timeout=800)
+        assert r.returncode == 0, r.stdout + r.stderr
+        # exported as records, then a new machine: nothing is collected, annotated or trained again,
+        # and the report still has the data's own success (the recipe is in the records)
+        export_grid(out, tmp_path / "records")
+        again = write_spec(tmp_path, 'records = "records"\n' + OFFLINE_SPEC, "again.toml")
+        r2 = ka_reproduce(ray_dir, again, "--out", tmp_path / "new-machine", "--no-progress", timeout=300)
     finally:
         kill_ray_processes(ray_dir)
         shutil.rmtree(ray_dir, ignore_errors=True)
-    assert r.returncode == 0, r.stdout + r.stderr
+    assert r2.returncode == 0 and r2.stdout.startswith("nothing to do: all 3 selected runs are finished"), r2.stdout
+    assert sorted(p.name for p in (tmp_path / "new-machine").iterdir()) == ["report", "spec.json"]
+    # an offline run's zoo name says so (it never takes the name of an online run of the same method)
+    assert sorted(name for _, name in finished_policies(out)) == [
+        "fetchreach-all-ca1-s0-fp32-offline-td3bc",
+        "fetchreach-all-none-s0-fp32-offline-gcsl",
+        "fetchreach-all-none-s0-fp32-offline-td3bc",
+    ]
     runs = {x.id: x for x in plan_runs(load_spec(spec), out)}
     raw = Path(runs["td3bc/none-s0"].dataset["raw"])
     # the data's own success, read here from the parquet files themselves
@@ -135,7 +150,8 @@ def test_tiny_offline_grid_collects_annotates_trains_and_reports_against_the_dat
         config = json.loads((Path(runs[run_id].dir) / "config.json").read_text())
         assert config["mode"] == "offline" and config["datasets"] == runs[run_id].train["datasets"]
         assert (Path(runs[run_id].dir) / "eval-last" / "eval.json").is_file()
-    md = (out / "report" / "report.md").read_text()
     k = recipe["success_last_step"]
-    assert f"The data's own success: {100 * k / 8:.1f}% [" in md and "of 8 episodes" in md
-    assert "| ca1 - none |" in md and "offline td3bc" in md and "offline gcsl" in md
+    for report in (out / "report", tmp_path / "new-machine" / "report"):
+        md = (report / "report.md").read_text()
+        assert f"The data's own success: {100 * k / 8:.1f}% [" in md and "of 8 episodes" in md
+        assert "| ca1 - none |" in md and "offline td3bc" in md and "offline gcsl" in md

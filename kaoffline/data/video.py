@@ -13,8 +13,9 @@ info LeRobot reads back (`info`), and `video_path` is set. All of it is LeRobot 
 - one file of several episodes: `concatenate_video_files` (packets copied, no re-encoding), the
   spans from `get_video_duration_in_s`, as `DatasetWriter._save_episode_video` does;
 - the feature's `info`: `get_video_info(file, encoder)`, as `update_video_info` does;
-- the stats: `get_feature_stats` of the frames (`auto_downsample_height_width`, `sample_indices`),
-  divided by 255, as `compute_episode_stats` does for a video feature.
+- the stats: the streaming encoder's (RunningQuantileStats of the frames), divided by 255, as
+  `DatasetWriter.save_episode` stores them with streaming encoding (LeRobot's exact
+  `compute_episode_stats` of 256 px frames took 1.8 s an episode here, four times the rendering).
 
 Frame t of an episode is the picture of state s_t, the state action a_t is taken in (the
 `observation.state` of frame t). Rendering happens in the collection workers
@@ -77,21 +78,6 @@ class Clip:
     end: float = 0.0
 
 
-def frame_stats(frames: np.ndarray) -> dict[str, np.ndarray]:
-    """`compute_episode_stats`' stats of a video feature for RGB frames (T, H, W, 3) uint8."""
-    from lerobot.datasets.compute_stats import auto_downsample_height_width, get_feature_stats, sample_indices
-
-    sampled = np.stack(
-        [auto_downsample_height_width(frames[i].transpose(2, 0, 1)) for i in sample_indices(len(frames))]
-    )
-    stats = get_feature_stats(sampled, axis=(0, 2, 3), keepdims=True)
-    # float64, as LeRobot's episode index stores them (its stats go through Python floats)
-    return {
-        k: v.astype(np.int64) if k == "count" else np.squeeze(v / 255.0, axis=0).astype(np.float64)
-        for k, v in stats.items()
-    }
-
-
 def encode_episode(frames: np.ndarray, fps: int) -> Clip:
     """One episode's RGB frames (T, H, W, 3) uint8 as an MP4 (LeRobot's streaming encoder)."""
     from lerobot.datasets.video_utils import StreamingVideoEncoder
@@ -104,10 +90,18 @@ def encode_episode(frames: np.ndarray, fps: int) -> Clip:
         try:
             for f in frames:
                 enc.feed_frame(key, f)
-            path, _ = enc.finish_episode()[key]
+            path, stats = enc.finish_episode()[key]
         finally:
             enc.close()
-        return Clip(frame_stats(frames), data=path.read_bytes())
+        # LeRobot's `save_episode` with streaming encoding: per channel (C, 1, 1) in [0, 1], the count
+        # in pixels; float64, as its episode index stores them (they go through Python floats)
+        stats = {
+            k: v.astype(np.int64)
+            if k == "count"
+            else np.squeeze(v.reshape(1, -1, 1, 1) / 255.0, axis=0).astype(np.float64)
+            for k, v in stats.items()
+        }
+        return Clip(stats, data=path.read_bytes())
 
 
 def write_clips(target: Path, key: str, clips: list[Clip], file_index: int) -> dict[str, np.ndarray]:

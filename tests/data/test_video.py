@@ -119,7 +119,7 @@ def test_the_layout_is_lerobots(cam):
     assert mean.shape == (3, 3, 1, 1) and (0 < mean).all() and (mean < 1).all()
     assert "observation.images.front" not in pq.read_schema(cam / "data/chunk-000/file-000.parquet").names
     stats = json.loads((cam / "meta/stats.json").read_text())[KEY]
-    assert np.shape(stats["mean"]) == (3, 1, 1) and stats["count"] == [5 * 50]
+    assert np.shape(stats["mean"]) == (3, 1, 1) and stats["count"] == [5 * 50 * SIZE * SIZE]  # pixels
     assert json.loads((cam / "meta/kaoffline.json").read_text())["camera"]["feature"] == KEY
 
 

@@ -1,0 +1,137 @@
+"""The offline study's table: one row per dataset, the data's own success, then each objective x
+credit method's last policy (the offline number) and, labelled, its best-by-test policy, then the
+d3rlpy peers (scripts/peer_d3rlpy.py), all on the same 1000 goals.
+
+    .venv/bin/python scripts/offline_table.py --spec experiments/offline.toml --grid runs/offline \\
+        --peers results/offline/peer --out results/offline/table.md
+
+--grid is a `ka reproduce --out` or the exported records (results/offline); a run counts once its
+last policy is evaluated. Cells: mean over seeds (n), pooled successes of all seeds' episodes with
+the 95% Wilson interval. Beside each dataset: the best cell's last policy against the data,
+unpaired (other goals: Newcombe's interval), and each peer against our best objective's `none`,
+paired by goal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def _eval(folder: Path) -> tuple[dict, dict | None] | None:
+    if not (folder / "eval.json").is_file():
+        return None
+    z = np.load(folder / "episodes.npz", allow_pickle=False) if (folder / "episodes.npz").is_file() else None
+    return json.loads((folder / "eval.json").read_text()), (dict(z) if z is not None else None)
+
+
+def _evals(grid: Path, experiment: str, method: str, seeds: list[int], which: str) -> list:
+    """(seed, evaluation) of an experiment's runs that have one, in a --out or in exported records."""
+    found = []
+    for s in seeds:
+        x = _eval(grid / "runs" / experiment / f"{method}-s{s}" / f"eval-{which}")
+        x = x or _eval(grid / experiment / f"{method}-s{s}" / f"eval-{which}")
+        if x:
+            found.append((s, x))
+    return found
+
+
+def _row(cells: list) -> str:
+    return "| " + " | ".join(str(c) for c in cells) + " |"
+
+
+def _vs_data(k: int, n: int, data: dict | None) -> str:
+    """Successes k of n against the data's own, unpaired (other goals), Newcombe's 95% interval."""
+    from kaoffline.reproduce.report import unpaired_difference
+
+    if not n or not data:
+        return "-"
+    d, lo, hi = (100 * v for v in unpaired_difference(k, n, data["success_last_step"], data["episodes_collected"]))
+    return f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"
+
+
+def _cell(evals: list[tuple[dict, dict | None]]) -> tuple[str, int, int]:
+    from kaoffline.evaluate.core import wilson_interval
+
+    if not evals:
+        return "-", 0, 0
+    k = sum(round(e["success_rate"] * e["n_episodes"]) for e, _ in evals)
+    n = sum(e["n_episodes"] for e, _ in evals)
+    lo, hi = wilson_interval(k, n)
+    mean = 100 * np.mean([e["success_rate"] for e, _ in evals])
+    return f"{mean:.1f} (n={len(evals)}) [{100 * lo:.1f}, {100 * hi:.1f}]", k, n
+
+
+def main(argv=None) -> int:
+    from kaoffline.evaluate.core import paired_difference
+    from kaoffline.reproduce.spec import dataset_key, load_spec
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--spec", default="experiments/offline.toml")
+    p.add_argument("--grid", required=True, help="the ka reproduce --out, or the exported records")
+    p.add_argument("--peers", help="folder of scripts/peer_d3rlpy.py outputs (<dataset>-<algo>-s<seed>)")
+    p.add_argument("--out", required=True, help="the markdown file to write")
+    args = p.parse_args(argv)
+    spec, grid = load_spec(args.spec), Path(args.grid)
+    header = ["dataset", "data's own success", "objective", "method", "last policy (the offline number)"]
+    header += ["best by test (not offline)", "last - data, points"]
+    lines = [_row(header), "|" + " --- |" * len(header)]
+    peer_lines = []
+    for dname in dict.fromkeys(e["dataset"]["name"] for e in spec["experiments"].values() if e.get("dataset")):
+        exps = {n: e for n, e in spec["experiments"].items() if e.get("dataset") and e["dataset"]["name"] == dname}
+        first = next(iter(exps.values()))
+        recipe = {k: first["dataset"][k] for k in ("policy", "episodes", "seed", "noise_std", "random_eps", "zone")}
+        found = grid / "datasets" / dataset_key(recipe, first["env"]) / "recipe.json"
+        data = json.loads(found.read_text()) if found.is_file() else None
+        data_cell = f"{100 * data['success_rate']:.1f}% of {data['episodes_collected']}" if data else "not built"
+        best_none = None  # (success, {seed: episodes}, experiment) of our best `none`: what the peers are paired with
+        for name, e in exps.items():
+            for method in e["methods"]:
+                last = _evals(grid, name, method, e["seeds"], "last")
+                cell, k, n = _cell([x for _, x in last])
+                objective = e["training"].get("objective", "ddpg")
+                best = _cell([x for _, x in _evals(grid, name, method, e["seeds"], "best")])[0]
+                lines.append(_row([dname, data_cell, objective, method, cell, best, _vs_data(k, n, data)]))
+                if method == "none" and n and (best_none is None or k / n > best_none[0]):
+                    best_none = (k / n, {s: x[1] for s, x in last if x[1] is not None}, name)
+        for folder in sorted(Path(args.peers).glob(f"{dname}-*")) if args.peers else []:
+            ev = _eval(folder / "eval-last")
+            if ev is None:
+                continue
+            config = json.loads((folder / "config.json").read_text())
+            cell, k, n = _cell([ev])
+            algo = f"d3rlpy {config['algo']} ({config['epochs']} epochs)"
+            lines.append(_row([dname, data_cell, algo, "none", cell, "-", _vs_data(k, n, data)]))
+            ours = best_none[1].get(config["seed"]) if best_none else None
+            if ours is not None and ev[1] is not None and np.array_equal(ev[1]["goal"], ours["goal"]):
+                d, lo, hi = (100 * v for v in paired_difference(ev[1]["success"], ours["success"]))
+                what = f"{algo} s{config['seed']} - ours {best_none[2]} none s{config['seed']}"
+                peer_lines.append(_row([dname, what, f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"]))
+    md = [
+        "# The offline table",
+        "",
+        f"Made by `scripts/offline_table.py --spec {args.spec} --grid {args.grid}`.",
+        "",
+        *lines,
+        "",
+    ]
+    if peer_lines:
+        md += [
+            "Peers against our best objective's `none` (last policies), paired by goal, 95% interval:",
+            "",
+            "| dataset | comparison | points |",
+            "| --- | --- | --- |",
+            *peer_lines,
+            "",
+        ]
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text("\n".join(md))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -241,6 +241,7 @@ def test_annotate_keeps_the_video(cam, tmp_path):
         np.testing.assert_allclose(ours[s], source[s], rtol=1e-12, err_msg=s)
 
 
+@pytest.mark.slow  # about 50 s: the viewer's own process imports torch and rerun
 def test_lerobots_viewer_saves_a_recording_of_the_dataset(cam, tmp_path):
     """`lerobot-dataset-viz --save 1` (no display): it needs rerun-sdk (LeRobot's `viz` extra)."""
     pytest.importorskip("rerun", reason="rerun-sdk (LeRobot's viz extra) is not installed")

@@ -1,6 +1,7 @@
 """`ka card`, `ka push`, `ka info`: make datasets something people can hand to each other.
 
 ka card datasets/push-ca1                      # (re)write README.md, the dataset card
+ka card merged --from datasets/a --from datasets/b  # provenance of a LeRobot merge, from its sources
 ka push datasets/push-ca1 --repo-id me/push-ca1  # LeRobot's hub upload, card included
 ka info datasets/push-ca1                      # also: run directories, predictors, eval outputs
 ka report --run none=runs/none --eval none=runs/none/eval --dataset datasets/push-ca1 --out report
@@ -13,6 +14,18 @@ def add_parsers(sub) -> None:
     c = sub.add_parser("card", help="write the dataset card (README.md)", description=__doc__)
     c.add_argument("dataset", help="a kaoffline LeRobot dataset folder")
     c.add_argument("--repo-id", help="the name the card shows (default kaoffline/<folder name>)")
+    c.add_argument(
+        "--from",
+        dest="sources",
+        action="append",
+        default=[],
+        metavar="SOURCE",
+        help="a dataset LeRobot's merge was made of (repeatable, in merge order): first rebuild "
+        "meta/kaoffline.json from theirs",
+    )
+    c.add_argument(
+        "--zone", help="with --from: the merged dataset's goal zone (all, near, far), where the sources' differ"
+    )
     p = sub.add_parser("push", help="publish a dataset on the Hugging Face Hub", description=__doc__)
     p.add_argument("dataset", help="a kaoffline LeRobot dataset folder")
     p.add_argument("--repo-id", required=True, help="the Hub dataset to push to (USER/NAME)")
@@ -41,6 +54,12 @@ def run(args) -> int:
         from kaoffline.data.schema import DataError
         from kaoffline.evaluate.info import kind_of
 
+        if args.sources:
+            from kaoffline.data.provenance import rebuild_provenance
+
+            rebuild_provenance(args.dataset, args.sources, args.zone)
+        elif args.zone:
+            raise DataError("--zone sets the goal zone of a provenance rebuilt with --from; give --from too")
         try:
             kind = kind_of(args.dataset)
         except DataError:  # its line lists what `ka info` reads; ka card reads datasets only

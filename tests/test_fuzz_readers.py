@@ -132,8 +132,9 @@ FILES = [
 BINARY = (".parquet", ".safetensors", ".npz", ".mcap")
 # files a valid input may lack, so that deleting one leaves a different valid input: progress.csv (a run
 # killed between its checkpoint and progress.csv has none yet), a predictor's metrics.json (`save_predictor`
-# writes none), a run's cpus.json (a run older than it has none; `ka info` says so)
-OPTIONAL = ("run/progress.csv", "run/cpus.json", "pred/metrics.json")
+# writes none), a run's cpus.json (a run older than it has none; `ka info` says so), a dataset's
+# meta/kaoffline.json (LeRobot's dataset tools drop it; info.json carries what kaoffline needs)
+OPTIONAL = ("run/progress.csv", "run/cpus.json", "pred/metrics.json", "ann/meta/kaoffline.json")
 # type swaps: a value of another JSON type (for a float, an integer is no other type: both are numbers)
 REPLACEMENTS = ["x", 7, 0.5, None, True, [], {}, [1, "x"]]
 
@@ -589,6 +590,7 @@ FOUND = [
     # `ka info`: a traceback (a string formatted as a percentage)
     Damage("ann/meta/kaoffline.json", "swap", ("annotation", "summary", "orig", "key_action_accuracy", "accuracy"), 0),
     Damage("rec.mcap", "flip", 0.6, 1),  # a flipped byte in a chunk: convert wrote other values
+    Damage("ann/meta/kaoffline.json", "delete", 0.0, 1),  # as LeRobot's merge leaves it: read from info.json
 ]
 
 

@@ -80,6 +80,27 @@ def accuracy_phrases(summary: dict, continuation: str | None = None) -> tuple[st
     return contact, decisive
 
 
+def _policy(policy: dict) -> str:
+    if policy.get("spec") == "mixed":  # a merge of datasets of different behaviour policies
+        return "mixed: " + ", ".join(
+            f"`{p.get('spec', '?')}` ({p.get('name', '?')})" if isinstance(p, dict) else f"`{p}`"
+            for p in policy.get("sources", [])
+        )
+    return (
+        f"`{policy.get('spec', '?')}` ({policy.get('name', '?')}), Gaussian noise {policy.get('noise_std', 0)}, "
+        f"random-action probability {policy.get('random_eps', 0)}"
+    )
+
+
+def _rebuilt(rebuilt) -> str:
+    """Where a provenance was rebuilt from: info.json (a LeRobot tool's output) or the merged sources."""
+    if isinstance(rebuilt, str):
+        return f"`{rebuilt}` (a LeRobot dataset tool's output: it drops meta/kaoffline.json)"
+    return "the merged sources " + ", ".join(
+        f"`{r.get('path')}` ({r.get('episodes')} episodes)" if isinstance(r, dict) else f"`{r}`" for r in rebuilt
+    )
+
+
 def dataset_card(root: Path, repo_id: str | None = None, strict: bool = True) -> str:
     """The card's text; `strict=False` (a writer's card of what it was just given) shows the provenance's
     values as they are, where a reader refuses those of the wrong type."""
@@ -90,6 +111,7 @@ def dataset_card(root: Path, repo_id: str | None = None, strict: bool = True) ->
     n = counts["episodes"]
     kind = meta.get("kind", "collected")
     policy = meta.get("behaviour_policy", {})
+    rebuilt = meta.get("rebuilt_from")
     lines = [
         f"# {repo_id}",
         "",
@@ -103,12 +125,16 @@ def dataset_card(root: Path, repo_id: str | None = None, strict: bool = True) ->
         "",
         "## Contents",
         "",
-        f"- env: `{meta.get('env_id', '?')}`, goal zone: `{meta.get('zone', 'all')}`, distance threshold "
-        f"{meta.get('distance_threshold', '?')} m",
-        f"- behaviour policy: `{policy.get('spec', '?')}` ({policy.get('name', '?')}), Gaussian noise "
-        f"{policy.get('noise_std', 0)}, random-action probability {policy.get('random_eps', 0)}, seed {meta.get('seed', '?')}",
+        f"- env: `{meta.get('env_id', '?')}`, goal zone: `{meta.get('zone', '?' if rebuilt else 'all')}`, "
+        f"distance threshold {meta.get('distance_threshold', '?')} m",
+        f"- behaviour policy: {_policy(policy)}, seed {meta.get('seed', '?')}",
         f"- episodes: {n}, frames: {counts['frames']}",
     ]
+    if rebuilt:
+        lost = meta.get("not_carried")
+        lines.append(
+            f"- provenance rebuilt from {_rebuilt(rebuilt)}" + (f"; not carried: {', '.join(lost)}" if lost else "")
+        )
     if "success_last_step" in counts:
         lines += [
             f"- successful at the last step: {_pct(counts['success_last_step'], n)}; "
@@ -133,6 +159,8 @@ def dataset_card(root: Path, repo_id: str | None = None, strict: bool = True) ->
         for v in ("orig", "final"):
             s = ann.get("summary", {}).get(v)
             if not s:
+                if f"key_actions_{v}" in counts:  # a merge or split of annotated datasets: counts of the data
+                    lines.append(f"- goal variant `{v}`: {counts[f'key_actions_{v}']} key actions")
                 continue
             line = (
                 f"- goal variant `{v}`: {s['successful_episodes']} successful episodes, "

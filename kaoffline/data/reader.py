@@ -18,6 +18,7 @@ import pyarrow as pa
 
 from kaoffline.data.arrow import is_list, list_lengths, to_arrow, to_numpy
 from kaoffline.data.layout import DEFAULT_FEATURES, INFO, PROVENANCE, STATS, TASKS
+from kaoffline.data.provenance import CARRIER, not_ours, provenance_from_info
 from kaoffline.data.schema import DataError
 from kaoffline.data.validate import (
     INT_COLUMN,
@@ -44,13 +45,15 @@ PROVENANCE_FIELDS = {
     "env_id": str,
     "env_version": str,
     "zone": str,
-    "seed": int,
+    "seed": (int, list),  # a list: the seeds of the datasets a merge was made of
     "observation_dim": int,
     "episode_length": int,
     "behaviour_policy": dict,
     "packages": dict,
     "reach_threshold": dict,
     "annotation": dict,
+    "rebuilt_from": (str, list),  # "meta/info.json", or the sources of `ka card DIR --from`
+    "not_carried": list,
 }
 ANNOTATION_FIELDS = {
     "strategy": str,
@@ -137,9 +140,19 @@ def check_info(info: dict, path: Path) -> None:
 
 def read_provenance(root: Path, shown: bool = True) -> dict:
     """meta/kaoffline.json: an object whose fields kaoffline reads have their types; `shown`: the
-    fields the dataset card shows too (a writer's own card shows the provenance it was given as given)."""
+    fields the dataset card shows too (a writer's own card shows the provenance it was given as given).
+    Without the file (LeRobot's dataset tools drop it), what meta/info.json carries of it
+    (`kaoffline.data.provenance`), marked `"rebuilt_from": "meta/info.json"`."""
     path = Path(root) / PROVENANCE
-    meta = read_json(path, dict, optional=PROVENANCE_FIELDS, missing="not a kaoffline dataset")
+    if not path.exists() and (Path(root) / INFO).is_file():
+        meta = provenance_from_info(root, read_info(root))
+        if meta is None:
+            raise not_ours(root)
+        path = Path(root) / INFO
+        for key, types in PROVENANCE_FIELDS.items():
+            field(meta, key, types, path, optional=True, name=f"features.{CARRIER}.info.kaoffline.{key}")
+    else:
+        meta = read_json(path, dict, optional=PROVENANCE_FIELDS, missing="not a kaoffline dataset")
     ann = meta.get("annotation")
     if ann is not None:
         for key, types in ANNOTATION_FIELDS.items():

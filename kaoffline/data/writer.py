@@ -3,7 +3,8 @@
 The writer produces what `LeRobotDataset(repo_id, root=DIR)` loads and LeRobot's dataset tools
 edit: `data/chunk-000/file-NNN.parquet` (whole episodes per row group), `meta/episodes/chunk-000/
 file-NNN.parquet` with per-episode stats, `meta/info.json`, `meta/stats.json`, `meta/tasks.parquet`,
-plus our `meta/kaoffline.json` and the `README.md` card. LeRobot's own `add_frame`/`save_episode`
+plus our `meta/kaoffline.json` (the part of it LeRobot's tools keep also in info.json's features,
+`kaoffline.data.provenance`) and the `README.md` card. LeRobot's own `add_frame`/`save_episode`
 path validates and converts frame by frame; this writes whole batches of episodes with pyarrow, in
 the schemas of `kaoffline.data.layout`.
 
@@ -39,6 +40,7 @@ from kaoffline.data.layout import (
     empty_info,
     tasks_table,
 )
+from kaoffline.data.provenance import with_carried
 from kaoffline.data.schema import FPS, TASK
 from kaoffline.data.stats import aggregate, aggregate_rows, per_episode_stats, serialise, stats_from_episode_index
 from kaoffline.data.video import reopen, stats_column, video_keys, write_batch
@@ -64,7 +66,8 @@ class LeRobotWriter:
     def __init__(self, root: Path, features: dict[str, dict], repo_id: str, meta: dict, robot_type: str | None = None):
         self.root = Path(root)
         self.repo_id = repo_id
-        self.features = {**features, **DEFAULT_FEATURES}
+        # info.json's features carry the provenance LeRobot's dataset tools keep (kaoffline.data.provenance)
+        self.features = {**with_carried(features, meta), **DEFAULT_FEATURES}
         self.user_features = features
         self.videos = video_keys(features)  # video features: files of their own, no data column (kaoffline.data.video)
         self.meta = meta

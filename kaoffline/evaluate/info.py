@@ -9,7 +9,7 @@ from kaoffline.data.schema import DataError
 
 def kind_of(path: Path) -> str:
     path = Path(path)
-    if (path / "meta/info.json").is_file() and (path / "meta/kaoffline.json").is_file():
+    if (path / "meta/info.json").is_file() and ((path / "meta/kaoffline.json").is_file() or _carries(path)):
         return "dataset"
     if path.is_dir() and any(path.glob("episodes-*.mcap")) or path.suffix == ".mcap":
         return "mcap"
@@ -20,8 +20,18 @@ def kind_of(path: Path) -> str:
     if (path / "model.safetensors").is_file() and (path / "config.json").is_file():
         return "predictor"
     if (path / "meta/info.json").is_file():
-        raise DataError(f"{path}: a LeRobot dataset, but not a kaoffline one (no meta/kaoffline.json)")
+        from kaoffline.data.provenance import not_ours
+
+        raise not_ours(path)
     raise DataError(f"{path}: not a kaoffline dataset, MCAP recording, run directory, predictor or eval output")
+
+
+def _carries(path: Path) -> bool:
+    """A LeRobot tool's output of a kaoffline dataset: its info.json carries our provenance."""
+    from kaoffline.data.provenance import carried_block
+    from kaoffline.data.reader import read_info
+
+    return carried_block(read_info(path)) is not None
 
 
 def describe(path: str | Path) -> str:

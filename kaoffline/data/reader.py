@@ -110,10 +110,10 @@ def check_info(info: dict, path: Path) -> None:
         if not isinstance(spec, dict):
             field({key: spec}, key, dict, path)
         dtype = field(spec, "dtype", str, path, name=f"{key}.dtype")
-        if dtype == "video":  # frames in videos/, no data column (kaoffline.data.video)
+        if dtype == "video" and name.startswith("observation.images."):  # frames in videos/ (kaoffline.data.video)
             check_video_feature(spec, path, key)
             continue
-        if dtype not in DTYPES:
+        if dtype not in DTYPES:  # a video is a camera's: observation.images.<camera>, never a vector of ours
             raise DataError(f"{path}: field '{key}.dtype' is {dtype!r}, expected one of {', '.join(DTYPES)}")
         shape = field(spec, "shape", list, path, name=f"{key}.shape")
         if len(shape) != 1 or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in shape):

@@ -55,7 +55,7 @@ def run(args) -> int:
         from kaoffline.evaluate.info import kind_of
 
         if args.sources:
-            from kaoffline.data.provenance import rebuild_provenance
+            from kaoffline.data.rebuild import rebuild_provenance
 
             rebuild_provenance(args.dataset, args.sources, args.zone)
         elif args.zone:

@@ -7,10 +7,10 @@ The pipeline, stage by stage (each a subpackage; each imports only the ones abov
     credit     the paper's formulas: reward_labels, differential_table, detect_key_action, assign_ca1/ca2/zone
     policies   random, scripted experts, trained checkpoints: make_policy
     predictor  the rewards-prediction model and its offline training: train_predictor
+    render     recorded episodes replayed offscreen, the credit strip under each picture: render_dataset (collect --camera films with it)
     collect    rollout / rollout_batch (the one rollout loop), RolloutPool (in processes), collect -> datasets
     annotate   dataset -> annotated dataset: annotate_dataset; decisive steps by null continuations
     rl         DDPG+HER with credit assignment in the minibatch: train_policy
-    render     recorded episodes replayed offscreen, the credit strip under each picture: render_dataset
     evaluate   success statistics and the paper's pictures: evaluate_policy
     frames     pandas tables of datasets and eval outputs: episodes_frame, steps_frame, eval_frame
     reproduce  the paper's experiment grid as one resumable command on Ray Tune: reproduce

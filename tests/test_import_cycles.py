@@ -21,10 +21,10 @@ LAYERS: list[tuple[str, ...]] = [
     ("credit",),
     ("policies",),
     ("predictor",),
+    ("render",),  # before collect: `ka collect --camera` films with render.scene's camera
     ("collect",),
     ("annotate",),
     ("rl",),
-    ("render",),
     ("evaluate",),
     ("frames",),
     ("reproduce",),

@@ -80,9 +80,9 @@ def test_offline_runs_share_one_dataset_and_one_annotated_copy(tmp_path):
     assert plan_runs(seed6, tmp_path / "out")[0].dataset["key"] != key
 
 
-def test_a_zoo_policy_is_found_relative_to_the_spec():
+def test_a_zoo_policy_is_found_relative_to_the_spec(tmp_path):
     spec = load_spec(ROOT / "experiments" / "offline.toml")
-    runs = plan_runs(select(spec, "offline.toml", None, None, None), "/tmp/x")
+    runs = plan_runs(select(spec, "offline.toml", None, None, None), tmp_path)
     policies = {r.dataset["policy"] for r in runs if r.dataset["recipe"]["policy"] != "scripted"}
     assert policies == {str(ROOT / "policies" / "fetchpush-ca1-200ep")}
 

@@ -519,7 +519,7 @@ def offline_section(runs: list[Run], finished: set[str], spec: dict, experiment:
             [
                 method,
                 f"{seeds} (n={len(by_seed)})",
-                f"{100 * k / n:.1f} of {n}",
+                f"{100 * k / n:.1f}% of {n}",
                 _interval(diff, d_lo, d_hi),
                 _verdict(d_lo, d_hi, ("beats the data", "below the data", "not separated")),
             ]

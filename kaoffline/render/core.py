@@ -203,7 +203,7 @@ class Painter:
         self.strip, self.columns = draw_strip(self.marks, self.size, strip_height(self.size))
         self.font = _font(round(self.size / 30))
         self.line_h = round(self.font.size * 1.3)
-        self._masks: dict[str, np.ndarray] = {}
+        self._masks: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self.border = max(4, 2 * round(BORDER * self.size / 960))  # even: whole chroma blocks in yuv420p video
 
     def frame(self, picture: np.ndarray, t: int) -> np.ndarray:
@@ -227,15 +227,18 @@ class Painter:
             self._text(out, t, names)
         return out
 
-    def _mask(self, text: str) -> np.ndarray:
-        """The text as an alpha mask (line height, width) uint8; cached (the lines repeat)."""
-        mask = self._masks.get(text)
+    def _mask(self, text: str, colour: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """The text as (255 - alpha (line height, width, 1), colour x alpha (.., 3)) uint16, for
+        integer blending; cached (the lines repeat, and float blending cost ~0.5 ms a frame)."""
+        key = (text, colour)
+        mask = self._masks.get(key)
         if mask is None:
             from PIL import Image, ImageDraw
 
             im = Image.new("L", (int(self.font.getlength(text)) + 2, self.line_h))
             ImageDraw.Draw(im).text((1, 0), text, fill=255, font=self.font)
-            mask = self._masks[text] = np.asarray(im)
+            a = np.asarray(im, np.uint16)[..., None]
+            mask = self._masks[key] = (255 - a, a * np.asarray(colour, np.uint16))
         return mask
 
     def _text(self, out: np.ndarray, t: int, names: list[str]) -> None:
@@ -249,12 +252,13 @@ class Painter:
             (f"goal ({m.variant}) x={g[0]:.2f} y={g[1]:.2f}: {outcome}", (255, 255, 255)),
         ]
         lines += [(f"{name.upper()} t={t}", tuple(min(255, c + 60) for c in MARKS[name])) for name in names]
-        masks = [self._mask(text) for text, _ in lines]
+        masks = [self._mask(text, colour) for text, colour in lines]
         x0 = y0 = (self.border + EDGE) * len(names) + self.border
-        w = min(max(mk.shape[1] for mk in masks) + 8, out.shape[1] - 2 * x0)
+        w = min(max(inv.shape[1] for inv, _ in masks) + 8, out.shape[1] - 2 * x0)
         box = out[y0 : y0 + self.line_h * len(lines) + 4, x0 : x0 + w]
         box //= 2
-        for k, (mask, (_, colour)) in enumerate(zip(masks, lines)):
-            region = box[2 + k * self.line_h : 2 + (k + 1) * self.line_h, 4 : 4 + mask.shape[1]]
-            a = mask[: region.shape[0], : region.shape[1], None].astype(np.float32) / 255
-            region[:] = (region * (1 - a) + np.asarray(colour, np.float32) * a).astype(np.uint8)
+        for k, (inv, ink) in enumerate(masks):
+            region = box[2 + k * self.line_h : 2 + (k + 1) * self.line_h, 4 : 4 + inv.shape[1]]
+            h, w = region.shape[:2]
+            # region (1 - a) + colour a, rounded, in integers: (x (255 - A) + colour A + 127) // 255
+            region[:] = (region * inv[:h, :w] + ink[:h, :w] + 127) // 255

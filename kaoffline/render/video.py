@@ -16,7 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-CODEC_OPTIONS = {"preset": "veryfast", "crf": "23"}
+# superfast on one thread: the renderer already keeps the cores busy, and x264's own threads and
+# slower presets cost it frames; the price is bigger files (docs/benchmarks.md, "Rendering")
+CODEC_OPTIONS = {"preset": "superfast", "crf": "23", "threads": "1"}
 MP4_OPTIONS = {"movflags": "+faststart"}  # the index first: a browser plays it while it loads
 
 
@@ -28,8 +30,7 @@ class Mp4Writer:
     """`add(frame, duration)` RGB (H, W, 3) uint8 frames of one size (H and W even), shown for
     `duration` frame intervals (a held frame is encoded once: the timestamps carry the hold), then
     `close()`; `abort()` leaves nothing behind. Frames are encoded on a thread of their own (x264
-    runs without the GIL), overlapping the next picture's rendering: on 2 busy cores that took the
-    encoding's ~5 ms a frame down to ~2 ms of wall time (bench/render.py)."""
+    runs without the GIL), overlapping the next picture's rendering (bench/render.py)."""
 
     def __init__(self, path: str | Path, fps: int):
         import av

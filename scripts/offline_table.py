@@ -39,6 +39,17 @@ def _evals(grid: Path, experiment: str, method: str, seeds: list[int], which: st
     return found
 
 
+def _epochs(grid: Path, experiment: str, method: str, seeds: list[int]) -> str:
+    """The epochs the runs trained (their config.json), e.g. "10": a cut budget shows in each row."""
+    found = set()
+    for s in seeds:
+        for folder in (grid / "runs" / experiment / f"{method}-s{s}", grid / experiment / f"{method}-s{s}"):
+            if (folder / "eval-last" / "eval.json").is_file() and (folder / "config.json").is_file():
+                found.add(json.loads((folder / "config.json").read_text())["epochs"])
+                break
+    return ", ".join(str(e) for e in sorted(found)) or "-"
+
+
 def _row(cells: list) -> str:
     return "| " + " | ".join(str(c) for c in cells) + " |"
 
@@ -65,6 +76,10 @@ def _cell(evals: list[tuple[dict, dict | None]]) -> tuple[str, int, int]:
     return f"{mean:.1f} (n={len(evals)}) [{100 * lo:.1f}, {100 * hi:.1f}]", k, n
 
 
+def _spec_epochs(spec: dict) -> str:
+    return ", ".join(str(e) for e in sorted({e["epochs"] for e in spec["experiments"].values()}))
+
+
 def main(argv=None) -> int:
     from kaoffline.evaluate.core import paired_difference
     from kaoffline.reproduce.spec import dataset_key, load_spec
@@ -76,7 +91,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, help="the markdown file to write")
     args = p.parse_args(argv)
     spec, grid = load_spec(args.spec), Path(args.grid)
-    header = ["dataset", "data's own success", "objective", "method", "last policy (the offline number)"]
+    header = ["dataset", "data's own success", "objective", "method", "epochs", "last policy (the offline number)"]
     header += ["best by test (not offline)", "last - data, points"]
     lines = [_row(header), "|" + " --- |" * len(header)]
     peer_lines = []
@@ -94,7 +109,8 @@ def main(argv=None) -> int:
                 cell, k, n = _cell([x for _, x in last])
                 objective = e["training"].get("objective", "ddpg")
                 best = _cell([x for _, x in _evals(grid, name, method, e["seeds"], "best")])[0]
-                lines.append(_row([dname, data_cell, objective, method, cell, best, _vs_data(k, n, data)]))
+                epochs = _epochs(grid, name, method, e["seeds"])
+                lines.append(_row([dname, data_cell, objective, method, epochs, cell, best, _vs_data(k, n, data)]))
                 if method == "none" and n and (best_none is None or k / n > best_none[0]):
                     best_none = (k / n, {s: x[1] for s, x in last if x[1] is not None}, name)
         for folder in sorted(Path(args.peers).glob(f"{dname}-*")) if args.peers else []:
@@ -103,8 +119,8 @@ def main(argv=None) -> int:
                 continue
             config = json.loads((folder / "config.json").read_text())
             cell, k, n = _cell([ev])
-            algo = f"d3rlpy {config['algo']} ({config['epochs']} epochs)"
-            lines.append(_row([dname, data_cell, algo, "none", cell, "-", _vs_data(k, n, data)]))
+            algo = f"d3rlpy {config['algo']}"
+            lines.append(_row([dname, data_cell, algo, "none", config["epochs"], cell, "-", _vs_data(k, n, data)]))
             ours = best_none[1].get(config["seed"]) if best_none else None
             if ours is not None and ev[1] is not None and np.array_equal(ev[1]["goal"], ours["goal"]):
                 d, lo, hi = (100 * v for v in paired_difference(ev[1]["success"], ours["success"]))
@@ -113,7 +129,8 @@ def main(argv=None) -> int:
     md = [
         "# The offline table",
         "",
-        f"Made by `scripts/offline_table.py --spec {args.spec} --grid {args.grid}`.",
+        f"Made by `scripts/offline_table.py --spec {args.spec} --grid {args.grid}`. Cells: mean success over",
+        f"seeds (n), pooled 95% Wilson interval; epochs of 2000 updates (the spec's budget: {_spec_epochs(spec)}).",
         "",
         *lines,
         "",

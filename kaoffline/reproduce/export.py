@@ -33,7 +33,7 @@ from kaoffline.reproduce.runs import progress_rows
 
 RUN_FILES = ("config.json", "progress.csv")
 EVAL_FILES = ("eval.json", "episodes.npz", "evaluated.json")  # episodes.npz: the report's paired verdicts
-RUN_NAME = re.compile(r"^[a-z0-9]+-s[0-9]+$")
+RUN_NAME = re.compile(r"^[a-z0-9]+(-[a-z0-9]+)*-s[0-9]+$")  # none-s0, oracle-ca1-s2
 
 
 class ExportError(DataError):

@@ -360,3 +360,16 @@ def test_the_papers_records_count_and_a_fresh_grid_starts_with_what_the_tables_l
     pending = [r.id for r in runs if not states[r.id].finished]
     assert pending == [i for i in order if not states[i].finished]
     assert set(pending) | set(first_machine) | {i for i in order if states[i].finished} == {r.id for r in runs}
+
+
+def test_grid_runs_lists_hyphenated_methods(tmp_path):
+    """oracle-ca1-s0 is a run like none-s0 (the export once dropped it); other folders are not."""
+    import json
+
+    from kaoffline.reproduce.export import grid_runs
+
+    (tmp_path / "spec.json").write_text(json.dumps({"experiments": {"x": {}}}))
+    for name in ("none-s0", "oracle-ca1-s2", "ca2-s1", "notes", "oracle-ca1-sx"):
+        (tmp_path / "x" / name).mkdir(parents=True)
+        (tmp_path / "x" / name / "progress.csv").write_text("epoch\n1\n")
+    assert [d.name for d in grid_runs(tmp_path)] == ["ca2-s1", "none-s0", "oracle-ca1-s2"]

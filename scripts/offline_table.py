@@ -28,25 +28,30 @@ def _eval(folder: Path) -> tuple[dict, dict | None] | None:
     return json.loads((folder / "eval.json").read_text()), (dict(z) if z is not None else None)
 
 
-def _evals(grid: Path, experiment: str, method: str, seeds: list[int], which: str) -> list:
-    """(seed, evaluation) of an experiment's runs that have one, in a --out or in exported records."""
+def _run_folders(grid: Path, experiment: str, method: str, seeds: list[int]) -> list[tuple[int, Path]]:
+    """(seed, run folder) of the runs in a --out or in exported records that have one."""
     found = []
     for s in seeds:
-        x = _eval(grid / "runs" / experiment / f"{method}-s{s}" / f"eval-{which}")
-        x = x or _eval(grid / experiment / f"{method}-s{s}" / f"eval-{which}")
-        if x:
-            found.append((s, x))
+        for folder in (grid / "runs" / experiment / f"{method}-s{s}", grid / experiment / f"{method}-s{s}"):
+            if folder.is_dir():
+                found.append((s, folder))
+                break
     return found
 
 
+def _evals(grid: Path, experiment: str, method: str, seeds: list[int], which: str) -> list:
+    """(seed, evaluation) of an experiment's runs that have one."""
+    found = [(s, _eval(folder / f"eval-{which}")) for s, folder in _run_folders(grid, experiment, method, seeds)]
+    return [(s, x) for s, x in found if x]
+
+
 def _epochs(grid: Path, experiment: str, method: str, seeds: list[int]) -> str:
-    """The epochs the runs trained (their config.json), e.g. "10": a cut budget shows in each row."""
-    found = set()
-    for s in seeds:
-        for folder in (grid / "runs" / experiment / f"{method}-s{s}", grid / experiment / f"{method}-s{s}"):
-            if (folder / "eval-last" / "eval.json").is_file() and (folder / "config.json").is_file():
-                found.add(json.loads((folder / "config.json").read_text())["epochs"])
-                break
+    """The epochs the evaluated runs trained (their config.json), e.g. "10": a cut budget shows in each row."""
+    found = {
+        json.loads((folder / "config.json").read_text())["epochs"]
+        for _, folder in _run_folders(grid, experiment, method, seeds)
+        if (folder / "eval-last" / "eval.json").is_file()
+    }
     return ", ".join(str(e) for e in sorted(found)) or "-"
 
 

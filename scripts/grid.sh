@@ -53,10 +53,9 @@ case "${1:-status}" in
   stop)
     pids=$(driver_pids)
     if [ -z "$pids" ]; then echo "grid: not running"; exit 0; fi
-    kill -9 $pids
-    # the trial processes die with the driver within seconds; Ray's helper processes of that session too
-    sleep 5
-    pkill -9 -f "ray::" || true
+    # `start` makes the driver a session leader (setsid): its Ray (GCS, raylet, trials) lives in that
+    # session, so killing the session stops this grid and no other Ray on the machine
+    for pid in $pids; do pkill -9 -s "$pid" || true; done
     echo "grid: stopped (run the start command to continue)"
     ;;
   status)

@@ -54,6 +54,8 @@ OPTIONAL_KEYS = {
     "trial_cpus": None,
     "compare_with": None,
 }
+# the settings of an offline objective (the offline table names them beside the objective)
+OBJECTIVE_KEYS = ("bc_alpha", "action_l2", "wgcsl_beta", "wgcsl_clip")
 # the training settings a spec may change (tests use them for tiny runs); the rest are the paper's
 TRAINING_KEYS = (
     "cycles",
@@ -65,9 +67,7 @@ TRAINING_KEYS = (
     "learner_threads",
     "mode",
     "objective",
-    "bc_alpha",
-    "wgcsl_beta",
-    "wgcsl_clip",
+    *OBJECTIVE_KEYS,
 )
 DATASET_KEYS = {"policy": None, "episodes": None, "seed": None, "noise_std": 0.0, "random_eps": 0.0, "zone": "all"}
 PREDICTOR_TRAIN_KEYS = {"epochs": None, "lr": None, "seed": None, "batch_size": 128, "horizon": 50}

@@ -59,9 +59,10 @@ RESUME_KEYS = (
     "bc_alpha",
     "wgcsl_beta",
     "wgcsl_clip",
+    "action_l2",
 )
 # what a run that predates a resume key ran with (its config.json lacks the key)
-RESUME_DEFAULTS = {"objective": "ddpg", "bc_alpha": 2.5, "wgcsl_beta": 1.0, "wgcsl_clip": 10.0}
+RESUME_DEFAULTS = {"objective": "ddpg", "bc_alpha": 2.5, "wgcsl_beta": 1.0, "wgcsl_clip": 10.0, "action_l2": 1.0}
 
 
 def resume_value(key: str, value):
@@ -160,6 +161,12 @@ class PolicyTrainConfig:
         choices=lambda: tuple(OBJECTIVE_NAMES),
     )
     bc_alpha: float = setting(2.5, "td3bc: alpha of lambda = alpha / mean|Q| (TD3+BC's 2.5)", min=0)
+    action_l2: float = setting(
+        1.0,
+        "ddpg, td3bc: weight of the actor's action penalty action_l2 * mean((pi / max_u)^2) (the "
+        "reference's 1.0; TD3+BC itself has none: beside its BC term it pulls the cloned action toward 0)",
+        min=0,
+    )
     wgcsl_beta: float = setting(1.0, "wgcsl: beta of the exponential advantage weight exp(beta A)", min=0)
     wgcsl_clip: float = setting(10.0, "wgcsl: the advantage weight's clip (WGCSL's 10)", min=1)
     distribution_length: int = _credit_default("distribution_length")

@@ -62,7 +62,9 @@ class Trainer:
         self.obs_dim = self.envs[0].obs_dim
         self.threshold = self.envs[0].distance_threshold
         self.reward_fn = lambda ag, g: compute_reward(ag, g, self.threshold)
-        self.agent = DDPG(DDPGConfig(obs_dim=self.obs_dim, precision=cfg.precision), seed=cfg.seed)
+        self.agent = DDPG(
+            DDPGConfig(obs_dim=self.obs_dim, precision=cfg.precision, action_l2=cfg.action_l2), seed=cfg.seed
+        )
         # one buffer_size buffer per worker, as the reference's one per MPI process: a 4-worker
         # 200-epoch Slide run never overwrites (its size: docs/training.md)
         self.replay = EpisodeBuffer(self.obs_dim, capacity=cfg.buffer_size * cfg.workers)

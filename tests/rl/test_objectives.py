@@ -79,6 +79,14 @@ def test_each_objective_on_a_hand_worked_minibatch(name):
     assert (math.isnan(critic) and math.isnan(want_critic)) or critic == pytest.approx(want_critic, rel=1e-5)
 
 
+def test_td3bc_without_the_action_penalty_is_td3bc_s_own_actor_loss():
+    """--action-l2 0: -lambda Q + the BC term alone (Fujimoto & Gu 2021, eq. 3): 2.5 + 0.34375."""
+    agent = constant_agent(0.5, -2.0)
+    agent.cfg.action_l2 = 0.0
+    critic, actor = objective("td3bc").update(agent, hand_batch(), Settings, loss_scale=1.0)
+    assert (critic, actor) == (pytest.approx(0.4616, rel=1e-5), pytest.approx(2.84375, rel=1e-5))
+
+
 def test_every_registered_objective_has_a_hand_worked_case():
     assert set(HAND) == set(OBJECTIVE_NAMES)
 
@@ -174,6 +182,23 @@ def test_offline_objectives_learn_fetch_reach_from_random_data(random_reach, tmp
     finally:
         t.close()
     assert rows[-1]["test_success_rate"] >= 0.7, rows
+
+
+def test_the_action_penalty_setting_reaches_the_agent(random_reach, tmp_path):
+    cfg = PolicyTrainConfig(
+        env_id="FetchReach-v4",
+        out=str(tmp_path / "run"),
+        mode="offline",
+        objective="td3bc",
+        datasets=[str(random_reach)],
+        her="future",
+        action_l2=0.0,
+    )
+    t = Trainer(cfg)
+    try:
+        assert (t.agent.cfg.action_l2, PolicyTrainConfig.action_l2) == (0.0, 1.0)
+    finally:
+        t.close()
 
 
 @pytest.mark.slow

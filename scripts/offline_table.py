@@ -81,6 +81,15 @@ def _cell(evals: list[tuple[dict, dict | None]]) -> tuple[str, int, int]:
     return f"{mean:.1f} (n={len(evals)}) [{100 * lo:.1f}, {100 * hi:.1f}]", k, n
 
 
+def _objective_label(training: dict) -> str:
+    """The objective, with any setting of it the spec changes from its default (e.g. td3bc without
+    the action penalty): two experiments of one objective are two rows that say how they differ."""
+    from kaoffline.reproduce.spec import OBJECTIVE_KEYS
+
+    changed = [f"{k} {training[k]:g}" for k in OBJECTIVE_KEYS if k in training]
+    return training.get("objective", "ddpg") + (f" ({', '.join(changed)})" if changed else "")
+
+
 def _spec_epochs(spec: dict) -> str:
     return ", ".join(str(e) for e in sorted({e["epochs"] for e in spec["experiments"].values()}))
 
@@ -112,7 +121,7 @@ def main(argv=None) -> int:
             for method in e["methods"]:
                 last = _evals(grid, name, method, e["seeds"], "last")
                 cell, k, n = _cell([x for _, x in last])
-                objective = e["training"].get("objective", "ddpg")
+                objective = _objective_label(e["training"])
                 best = _cell([x for _, x in _evals(grid, name, method, e["seeds"], "best")])[0]
                 epochs = _epochs(grid, name, method, e["seeds"])
                 lines.append(_row([dname, data_cell, objective, method, epochs, cell, best, _vs_data(k, n, data)]))

@@ -55,7 +55,7 @@ OPTIONAL_KEYS = {
     "compare_with": None,
 }
 # the settings of an offline objective (the offline table names them beside the objective)
-OBJECTIVE_KEYS = ("bc_alpha", "action_l2", "wgcsl_beta", "wgcsl_clip")
+OBJECTIVE_KEYS = ("bc_alpha", "action_l2", "wgcsl_beta", "wgcsl_clip", "wgcsl_filter", "wgcsl_filter_step")
 # the training settings a spec may change (tests use them for tiny runs); the rest are the paper's
 TRAINING_KEYS = (
     "cycles",

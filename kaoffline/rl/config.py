@@ -60,9 +60,19 @@ RESUME_KEYS = (
     "wgcsl_beta",
     "wgcsl_clip",
     "action_l2",
+    "wgcsl_filter",
+    "wgcsl_filter_step",
 )
 # what a run that predates a resume key ran with (its config.json lacks the key)
-RESUME_DEFAULTS = {"objective": "ddpg", "bc_alpha": 2.5, "wgcsl_beta": 1.0, "wgcsl_clip": 10.0, "action_l2": 1.0}
+RESUME_DEFAULTS = {
+    "objective": "ddpg",
+    "bc_alpha": 2.5,
+    "wgcsl_beta": 1.0,
+    "wgcsl_clip": 10.0,
+    "action_l2": 1.0,
+    "wgcsl_filter": 0.0,
+    "wgcsl_filter_step": 0.01,
+}
 
 
 def resume_value(key: str, value):
@@ -169,6 +179,16 @@ class PolicyTrainConfig:
     )
     wgcsl_beta: float = setting(1.0, "wgcsl: beta of the exponential advantage weight exp(beta A)", min=0)
     wgcsl_clip: float = setting(10.0, "wgcsl: the advantage weight's clip (WGCSL's 10)", min=1)
+    wgcsl_filter: float = setting(
+        0.0,
+        "wgcsl: the best-advantage filter's final percentile N: rows whose advantage is below the N-th "
+        "percentile of recent ones weigh 0.05 (WGCSL's 80; 0: no filter, the runs before it)",
+        min=0,
+        max=100,
+    )
+    wgcsl_filter_step: float = setting(
+        0.01, "wgcsl: how far the filter's percentile rises per update, from 0 (WGCSL's 0.01 on Fetch)", min=0
+    )
     distribution_length: int = _credit_default("distribution_length")
     offset_length: int | None = _credit_default("offset_length")
     min_nominations: int = _credit_default("min_nominations")

@@ -50,7 +50,14 @@ def gcsl_loss(agent, x: torch.Tensor, u: torch.Tensor, weights: torch.Tensor | N
 def wgcsl_weights(
     q_data: torch.Tensor, v: torch.Tensor, dt: torch.Tensor, gamma: float, beta: float, clip: float
 ) -> torch.Tensor:
-    """WGCSL's compound weight without its best-advantage filter (Yang et al. 2022, sec. 4):
+    """WGCSL's compound weight before its best-advantage filter (Yang et al. 2022, sec. 4):
     gamma^dt (the discounted relabelling weight, dt the steps from s_t to the goal's state) times
     min(exp(beta * A), clip), A(s, a, g) = Q(s, a, g) - V(s, g) with V(s, g) = Q(s, pi(s, g), g)."""
     return torch.pow(gamma, dt) * torch.clamp(torch.exp(beta * (q_data - v)), max=clip)
+
+
+def best_advantage_filter(advantage: torch.Tensor, threshold: float, eps_min: float = 0.05) -> torch.Tensor:
+    """WGCSL's best-advantage weight eps(A) (Yang et al. 2022, sec. 4): 1 where A is at least the
+    threshold (the N-th percentile of recent advantages, N rising over training), eps_min (their
+    0.05) elsewhere. It multiplies `wgcsl_weights`."""
+    return torch.where(advantage >= threshold, 1.0, eps_min)

@@ -49,6 +49,7 @@ class Trainer:
         cfg.validate()
         cfg.precision = cfg.resolved_precision()  # config.json records what ran
         self.objective = objective(cfg.objective)
+        self.objective_state = self.objective.new_state(cfg)  # e.g. WGCSL's filter; checkpointed
         self.threads_auto = cfg.learner_threads == 0  # a continued run keeps the count it started with
         cfg.learner_threads = cfg.resolved_learner_threads()
         self.cfg, self.run = cfg, Path(cfg.out)
@@ -196,7 +197,7 @@ class Trainer:
             for _ in range(cfg.batches):
                 batch = self.sample()
                 credited.append(float(np.mean(batch["r"] != batch["r_her"])))
-                losses.append(self.objective.update(self.agent, batch, cfg, loss_scale=cfg.workers))
+                losses.append(self.objective.update(self.agent, batch, cfg, cfg.workers, self.objective_state))
             self.agent.update_targets()
             if on_cycle:
                 on_cycle(cycle + 1, np.mean(train_success) if train_success else float("nan"))
@@ -244,6 +245,7 @@ class Trainer:
             "wall": self.wall,
             "rng": self.rng.bit_generator.state,
             "history": self.history,
+            **({"objective": self.objective_state.state_dict()} if self.objective_state is not None else {}),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -252,6 +254,8 @@ class Trainer:
         self.best, self.best_epoch, self.wall = state["best"], state["best_epoch"], state["wall"]
         self.rng.bit_generator.state = state["rng"]
         self.history = state["history"]
+        if self.objective_state is not None:
+            self.objective_state.load_state_dict(state["objective"])
 
     def save(self) -> None:
         """Record the epoch's rollouts, then the best policy, then `last` (the commit point of a resume)."""

@@ -12,9 +12,9 @@ from conftest import ka
 
 from kaoffline.rl import DDPG, DDPGConfig, PolicyTrainConfig, Trainer
 from kaoffline.rl.config import TrainError
-from kaoffline.rl.losses import actor_loss, critic_loss
+from kaoffline.rl.losses import actor_loss, best_advantage_filter, critic_loss
 from kaoffline.rl.objectives import OBJECTIVE_NAMES, objective
-from kaoffline.rl.objectives.wgcsl import steps_to_goal
+from kaoffline.rl.objectives.wgcsl import AdvantageFilter, steps_to_goal
 
 GAMMA = 0.98
 
@@ -52,7 +52,7 @@ def hand_batch() -> dict:
 
 
 class Settings:
-    bc_alpha, wgcsl_beta, wgcsl_clip = 2.5, 1.0, 10.0
+    bc_alpha, wgcsl_beta, wgcsl_clip, wgcsl_filter, wgcsl_filter_step = 2.5, 1.0, 10.0, 0.0, 0.01
 
 
 # pi / max_u = 0.5 and Q = -2 everywhere. The critic's target y = r + 0.98 * (-2) = r - 1.96 (inside
@@ -85,6 +85,37 @@ def test_td3bc_without_the_action_penalty_is_td3bc_s_own_actor_loss():
     agent.cfg.action_l2 = 0.0
     critic, actor = objective("td3bc").update(agent, hand_batch(), Settings, loss_scale=1.0)
     assert (critic, actor) == (pytest.approx(0.4616, rel=1e-5), pytest.approx(2.84375, rel=1e-5))
+
+
+def test_the_best_advantage_filter_weighs_rows_below_the_threshold_0_05():
+    adv = torch.tensor([-1.0, 0.0, 0.5, 2.0])
+    assert best_advantage_filter(adv, 0.5).tolist() == pytest.approx([0.05, 0.05, 1.0, 1.0])
+
+
+def test_the_filter_threshold_is_a_rising_percentile_of_a_ring_of_recent_advantages():
+    f = AdvantageFilter(cap=50, step=20, size=8)
+    # update 1: N = 20 of (0, 1, 2, 3, 4): position 0.2 * 4 = 0.8 -> 0.8
+    assert f.threshold(np.arange(5.0)) == pytest.approx(0.8)
+    # update 2: N = 40; the ring holds 8: 5, 6, 7 fill it, 8, 9 overwrite 0, 1 -> (2, ..., 9),
+    # position 0.4 * 7 = 2.8 -> 4.8
+    assert f.threshold(np.arange(5.0, 10.0)) == pytest.approx(4.8)
+    # update 3: N = min(60, 50) = 50; 10 overwrites 2 -> (3, ..., 10), the median 6.5
+    assert f.threshold(np.array([10.0])) == pytest.approx(6.5)
+    assert (f.stored, f.next, f.updates) == (8, 3, 3)
+
+
+def test_wgcsl_with_the_filter_above_every_advantage_weighs_each_row_0_05():
+    """The hand-worked batch has A = 0 on both rows; a queue of 1s puts the median at 1 > 0."""
+
+    class Filtered(Settings):
+        wgcsl_filter, wgcsl_filter_step = 50.0, 50.0
+
+    state = objective("wgcsl").new_state(Filtered)
+    state.queue[:] = 1.0
+    state.stored = len(state.queue)
+    critic, actor = objective("wgcsl").update(constant_agent(0.5, -2.0), hand_batch(), Filtered, 1.0, state)
+    assert (critic, actor) == (pytest.approx(0.4616, rel=1e-5), pytest.approx(0.05 * HAND["wgcsl"][1], rel=1e-5))
+    assert objective("wgcsl").new_state(Settings) is None  # --wgcsl-filter 0: no filter (HAND's case)
 
 
 def test_every_registered_objective_has_a_hand_worked_case():
@@ -199,6 +230,40 @@ def test_the_action_penalty_setting_reaches_the_agent(random_reach, tmp_path):
         assert (t.agent.cfg.action_l2, PolicyTrainConfig.action_l2) == (0.0, 1.0)
     finally:
         t.close()
+
+
+def test_a_resumed_wgcsl_run_continues_its_filter_bit_for_bit(random_reach, tmp_path):
+    cfg = PolicyTrainConfig(
+        env_id="FetchReach-v4",
+        out=str(tmp_path / "run"),
+        mode="offline",
+        objective="wgcsl",
+        wgcsl_filter=80.0,
+        wgcsl_filter_step=5.0,
+        datasets=[str(random_reach)],
+        her="future",
+        epochs=2,
+        cycles=2,
+        batches=4,
+        test_episodes=2,
+        seed=0,
+    )
+    t = Trainer(cfg)
+    t2 = Trainer(cfg)
+    try:
+        t.load_datasets()
+        t.run_epoch()
+        t.save()
+        t2.restore(tmp_path / "run/checkpoints/last")
+        assert t2.objective_state.updates == t.objective_state.updates == 8
+        np.testing.assert_array_equal(t2.objective_state.queue, t.objective_state.queue)
+        a, b = t.run_epoch(), t2.run_epoch()
+        same = {k for k in a if k not in ("wall_time_s", "train_success_rate")}  # offline: no training episodes (NaN)
+        assert {k: a[k] for k in same} == {k: b[k] for k in same}
+        assert t.objective_state.updates == 16 and t.objective_state.stored == 16 * 256
+    finally:
+        t.close()
+        t2.close()
 
 
 @pytest.mark.slow

@@ -2,8 +2,9 @@
 
 Each objective is one update of the agent on a HER (+CA) minibatch, in its own module here, with
 its paper's equation written out in `kaoffline.rl.losses`. No torch at import: the command line
-reads the names and help. Adding one is a module with `update(agent, batch, cfg, loss_scale) ->
-(critic loss, actor loss)` and one `register` line below:
+reads the names and help. Adding one is a module with `update(agent, batch, cfg, loss_scale, state)
+-> (critic loss, actor loss)` (and `new_state(cfg)` if it keeps one across updates) and one
+`register` line below:
 
     register(Objective("bc", "behaviour cloning", module="bc", critic=False, relabel_all=False))
 
@@ -27,8 +28,17 @@ class Objective:
     relabel_all: bool = False
     bf16: bool = False  # has a bf16 path (the hand-written backprop); others run fp32
 
-    def update(self, agent, batch: dict, cfg, loss_scale: float) -> tuple[float, float]:
-        return importlib.import_module(f"kaoffline.rl.objectives.{self.module}").update(agent, batch, cfg, loss_scale)
+    def _module(self):
+        return importlib.import_module(f"kaoffline.rl.objectives.{self.module}")
+
+    def new_state(self, cfg):
+        """What the objective keeps across updates (saved with the checkpoint: `state_dict` and
+        `load_state_dict`), from its module's `new_state(cfg)`; None for most."""
+        make = getattr(self._module(), "new_state", None)
+        return make(cfg) if make else None
+
+    def update(self, agent, batch: dict, cfg, loss_scale: float, state=None) -> tuple[float, float]:
+        return self._module().update(agent, batch, cfg, loss_scale, state=state)
 
 
 _REGISTRY: dict[str, Objective] = {}
@@ -66,7 +76,7 @@ register(
     Objective(
         "wgcsl",
         "GCSL weighted by gamma^dt and a clipped exp advantage of a critic trained beside it "
-        "(Yang et al. 2022, without the best-advantage filter)",
+        "(Yang et al. 2022); its best-advantage filter with --wgcsl-filter",
         "wgcsl",
     )
 )

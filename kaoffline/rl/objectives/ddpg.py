@@ -3,5 +3,5 @@
 from __future__ import annotations
 
 
-def update(agent, batch: dict, cfg, loss_scale: float) -> tuple[float, float]:
+def update(agent, batch: dict, cfg, loss_scale: float, state=None) -> tuple[float, float]:
     return agent.update(batch, loss_scale)

@@ -9,6 +9,6 @@ from kaoffline.rl.losses import gcsl_loss
 from kaoffline.rl.objectives._autograd import step, tensors
 
 
-def update(agent, batch: dict, cfg, loss_scale: float) -> tuple[float, float]:
+def update(agent, batch: dict, cfg, loss_scale: float, state=None) -> tuple[float, float]:
     x, _, u, _ = tensors(agent, batch)
     return step(agent, None, gcsl_loss(agent, x, u), loss_scale)

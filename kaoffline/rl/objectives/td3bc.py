@@ -6,5 +6,5 @@ smoothed targets) are not part of it here: the critic stays the paper's."""
 from __future__ import annotations
 
 
-def update(agent, batch: dict, cfg, loss_scale: float) -> tuple[float, float]:
+def update(agent, batch: dict, cfg, loss_scale: float, state=None) -> tuple[float, float]:
     return agent.update(batch, loss_scale, bc_alpha=cfg.bc_alpha)

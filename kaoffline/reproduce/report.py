@@ -810,10 +810,21 @@ def _write_report(
         if e.get("compare_with"):
             other = e["compare_with"]
             differences = setting_differences(spec, name, other) or ["nothing that decides a run"]
-            text = compare_table(mine, outcomes[other], spec, name)
+            # offline, the last policy is the result (no test episode chose it); online, the best
+            which = "last" if e.get("dataset") else "best"
+            if which == "last":
+                text = compare_table(
+                    best_outcomes(runs, finished, name, "last"),
+                    best_outcomes(runs, finished, other, "last"),
+                    spec,
+                    name,
+                )
+            else:
+                text = compare_table(mine, outcomes[other], spec, name)
             md += [
-                f"Beside [{other}]: the same runs (method, seed, goals) with {'; '.join(differences)}. Best "
-                f"policies' success, and the difference paired by goal.{' ' + UNPAIRED_NOTE if ' unpaired |' in text else ''}",
+                f"Beside [{other}]: the same runs (method, seed, goals) with {'; '.join(differences)}. "
+                f"{which.capitalize()} policies' success, and the difference paired by goal."
+                f"{' ' + UNPAIRED_NOTE if ' unpaired |' in text else ''}",
                 "",
                 text,
                 "",

@@ -155,3 +155,33 @@ def test_tiny_offline_grid_collects_annotates_trains_and_reports_against_the_dat
         md = (report / "report.md").read_text()
         assert f"The data's own success: {100 * k / 8:.1f}% [" in md and "of 8 episodes" in md
         assert "| ca1 - none |" in md and "offline td3bc" in md and "offline gcsl" in md
+
+
+def test_an_offline_comparison_sets_the_last_policies_side_by_side(tmp_path):
+    """compare_with on an offline experiment pairs the last policies (the offline number), not the best."""
+    from reproduce_helpers import GOALS, fake_run
+
+    from kaoffline.data.atomic import write_json_atomic
+    from kaoffline.evaluate.core import success_summary
+    from kaoffline.reproduce.report import write_report
+
+    text = OFFLINE_SPEC.replace("eval_episodes = 6", "eval_episodes = 40") + (
+        '\n[experiments.td3bc-no-l2]\nobjective = "td3bc"\naction_l2 = 0.0\nmethods = ["none"]\ncompare_with = "td3bc"\n'
+    )
+    spec = _spec(text, tmp_path)
+    runs = {r.id: r for r in plan_runs(spec, tmp_path / "out")}
+    best = np.arange(40) < 30  # both runs' best policies alike: a best-policy comparison would read +0.0
+    for run_id, last_k in (("td3bc/none-s0", 20), ("td3bc-no-l2/none-s0", 24)):
+        fake_run(runs[run_id], 1, best)
+        last = np.arange(40) < last_k
+        out = Path(runs[run_id].dir) / "eval-last"
+        distance = np.where(last, 0.01, 0.3)
+        write_json_atomic(
+            out / "eval.json", {"env_id": "FetchReach-v4", "zone": "all", **success_summary(last, GOALS, distance)}
+        )
+        np.savez(out / "episodes.npz", goal=GOALS, success=last, final_distance=distance)
+    md = (write_report(spec, list(runs.values()), tmp_path / "out", "s.toml") / "report.md").read_text()
+    assert "Beside [td3bc]: the same runs (method, seed, goals) with action_l2" in md
+    assert "Last policies' success, and the difference paired by goal." in md
+    # last policies: 24 of 40 against 20 of 40 on the same goals, 4 discordant, all for td3bc-no-l2: +10.0 points
+    assert "| none | 60.0 | 50.0 | 1 | 40 | +10.0 [" in md

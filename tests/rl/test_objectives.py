@@ -112,7 +112,7 @@ def test_wgcsl_with_the_filter_above_every_advantage_weighs_each_row_0_05():
 
     state = objective("wgcsl").new_state(Filtered)
     state.queue[:] = 1.0
-    state.stored = len(state.queue)
+    state.seen = len(state.queue)
     critic, actor = objective("wgcsl").update(constant_agent(0.5, -2.0), hand_batch(), Filtered, 1.0, state)
     assert (critic, actor) == (pytest.approx(0.4616, rel=1e-5), pytest.approx(0.05 * HAND["wgcsl"][1], rel=1e-5))
     assert objective("wgcsl").new_state(Settings) is None  # --wgcsl-filter 0: no filter (HAND's case)
@@ -186,6 +186,12 @@ def random_reach(tmp_path_factory):
     return reach_dataset(tmp_path_factory.mktemp("reach") / "random")
 
 
+def offline_reach(dataset, out, **kw) -> PolicyTrainConfig:
+    """An offline FetchReach run from `dataset` (HER future), with `kw` changed."""
+    base = dict(env_id="FetchReach-v4", out=str(out), mode="offline", datasets=[str(dataset)], her="future")
+    return PolicyTrainConfig(**{**base, **kw})
+
+
 @pytest.mark.parametrize("name", ["td3bc", "gcsl"])
 def test_offline_objectives_learn_fetch_reach_from_random_data(random_reach, tmp_path, name):
     """200 random-policy FetchReach episodes (asserted: under 20% of them succeed): 2 epochs of
@@ -194,18 +200,7 @@ def test_offline_objectives_learn_fetch_reach_from_random_data(random_reach, tmp
 
     frames = read_frames(random_reach)
     assert np.asarray(frames["next.success"]).reshape(-1, 50)[:, -1].mean() < 0.2
-    cfg = PolicyTrainConfig(
-        env_id="FetchReach-v4",
-        out=str(tmp_path / name),
-        mode="offline",
-        objective=name,
-        datasets=[str(random_reach)],
-        her="future",
-        epochs=2,
-        cycles=10,
-        test_episodes=20,
-        seed=0,
-    )
+    cfg = offline_reach(random_reach, tmp_path / name, objective=name, epochs=2, cycles=10, test_episodes=20, seed=0)
     t = Trainer(cfg)
     try:
         t.load_datasets()
@@ -216,15 +211,7 @@ def test_offline_objectives_learn_fetch_reach_from_random_data(random_reach, tmp
 
 
 def test_the_action_penalty_setting_reaches_the_agent(random_reach, tmp_path):
-    cfg = PolicyTrainConfig(
-        env_id="FetchReach-v4",
-        out=str(tmp_path / "run"),
-        mode="offline",
-        objective="td3bc",
-        datasets=[str(random_reach)],
-        her="future",
-        action_l2=0.0,
-    )
+    cfg = offline_reach(random_reach, tmp_path / "run", objective="td3bc", action_l2=0.0)
     t = Trainer(cfg)
     try:
         assert (t.agent.cfg.action_l2, PolicyTrainConfig.action_l2) == (0.0, 1.0)
@@ -233,15 +220,12 @@ def test_the_action_penalty_setting_reaches_the_agent(random_reach, tmp_path):
 
 
 def test_a_resumed_wgcsl_run_continues_its_filter_bit_for_bit(random_reach, tmp_path):
-    cfg = PolicyTrainConfig(
-        env_id="FetchReach-v4",
-        out=str(tmp_path / "run"),
-        mode="offline",
+    cfg = offline_reach(
+        random_reach,
+        tmp_path / "run",
         objective="wgcsl",
         wgcsl_filter=80.0,
         wgcsl_filter_step=5.0,
-        datasets=[str(random_reach)],
-        her="future",
         epochs=2,
         cycles=2,
         batches=4,

@@ -27,25 +27,31 @@ class AdvantageFilter:
     def __init__(self, cap: float, step: float, size: int = QUEUE):
         self.cap, self.step = cap, step
         self.queue = np.zeros(size, np.float32)
-        self.stored = 0  # advantages in the queue (at most its size)
-        self.next = 0  # where the next advantage goes (the queue is a ring)
+        self.seen = 0  # advantages ever added (the queue is a ring: the last `size` of them are held)
         self.updates = 0
+
+    @property
+    def stored(self) -> int:
+        return min(self.seen, len(self.queue))
+
+    @property
+    def next(self) -> int:  # where the next advantage goes
+        return self.seen % len(self.queue)
 
     def threshold(self, advantage: np.ndarray) -> float:
         """Add one update's advantages, then the threshold for that update (the authors' order)."""
         a = np.asarray(advantage, np.float32).reshape(-1)[-len(self.queue) :]
         self.queue[(self.next + np.arange(len(a))) % len(self.queue)] = a
-        self.next = (self.next + len(a)) % len(self.queue)
-        self.stored = min(self.stored + len(a), len(self.queue))
+        self.seen += len(a)
         self.updates += 1
         return float(np.percentile(self.queue[: self.stored], min(self.updates * self.step, self.cap)))
 
     def state_dict(self) -> dict:
-        return {"queue": self.queue.copy(), "stored": self.stored, "next": self.next, "updates": self.updates}
+        return {"queue": self.queue.copy(), "seen": self.seen, "updates": self.updates}
 
     def load_state_dict(self, state: dict) -> None:
         self.queue = np.array(state["queue"], np.float32)
-        self.stored, self.next, self.updates = int(state["stored"]), int(state["next"]), int(state["updates"])
+        self.seen, self.updates = int(state["seen"]), int(state["updates"])
 
 
 def new_state(cfg) -> AdvantageFilter | None:

@@ -2,6 +2,7 @@
 # The paper grid on this machine, in the background, beside other work:
 #
 #   bash scripts/grid.sh start    # start it, or continue it where it stopped (the same `ka reproduce`)
+#   bash scripts/grid.sh start --only push   # extra arguments go to `ka reproduce` (here: only FetchPush)
 #   bash scripts/grid.sh status   # is it running; the last lines of its log
 #   bash scripts/grid.sh stop     # kill -9 (what kill -9 loses: the epoch in flight of each run)
 #   bash scripts/grid.sh export   # the report, the runs' records and new policies into results/paper and policies/
@@ -44,10 +45,11 @@ driver_pids() { pgrep -f "ka reproduce $SPEC --out $GRID( |$)" || true; }
 
 case "${1:-status}" in
   start)
+    shift
     if [ -n "$(driver_pids)" ]; then echo "grid: already running (pid $(driver_pids | tr '\n' ' '))"; exit 0; fi
     code=$(frozen_code)
     # setsid + nohup: the grid outlives this shell; stdin from /dev/null so nothing waits on a terminal
-    (cd "$code" && setsid nohup .venv/bin/ka reproduce "$SPEC" --out "$GRID" --no-progress >>"$LOG" 2>&1 </dev/null &)
+    (cd "$code" && setsid nohup .venv/bin/ka reproduce "$SPEC" --out "$GRID" --no-progress "$@" >>"$LOG" 2>&1 </dev/null &)
     echo "grid: started from $code at $(cut -c1-12 "$GRID/code.commit") (log $LOG)"
     ;;
   stop)

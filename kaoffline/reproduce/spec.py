@@ -24,6 +24,7 @@ from pathlib import Path
 
 from kaoffline.errors import KaError
 from kaoffline.rl.config import CA_STRATEGIES, PolicyTrainConfig, TrainError
+from kaoffline.rl.objectives import objective_options
 from kaoffline.settings import check_fields, flag_of
 
 
@@ -55,7 +56,7 @@ OPTIONAL_KEYS = {
     "compare_with": None,
 }
 # the settings of an offline objective (the offline table names them beside the objective)
-OBJECTIVE_KEYS = ("bc_alpha", "action_l2", "wgcsl_beta", "wgcsl_clip", "wgcsl_filter", "wgcsl_filter_step")
+OBJECTIVE_KEYS = tuple(objective_options())  # the objective registry's own settings
 # the training settings a spec may change (tests use them for tiny runs); the rest are the paper's
 TRAINING_KEYS = (
     "cycles",
@@ -367,6 +368,10 @@ def _check_experiment(  # noqa: C901 (each key of an experiment table, checked i
     # 0 (one per rollout process) is leaving it out: config.json records the count it resolved to
     if "learner_threads" in training:
         where.pos_int("learner_threads", training["learner_threads"])
+    chosen = training.get("objective", _FIELDS["objective"].default)
+    for k, readers in objective_options().items():
+        if k in training and chosen not in readers and training[k] != _FIELDS[k].default:
+            where.fail(k, f"{training[k]!r}: only objective {' or '.join(readers)} reads it, and this one's is {chosen}")
     e["training"] = training
 
     pname = exp.get("predictor")

@@ -125,6 +125,12 @@ def _bad(text: str, tmp_path) -> str:
         ("seeds = [0, 1]", "seeds = [0, -1]", "[reach] seeds: -1: expected a whole number, 0 or more"),
         # the training settings, by PolicyTrainConfig's declared bounds and choices
         ("cycles = 2", "cycles = 0", "[reach] cycles: 0: expected a positive whole number"),
+        # an objective's own setting on another objective (here the online ddpg) is refused, not ignored
+        (
+            "cycles = 2",
+            "cycles = 2\nwgcsl_filter = 80.0",
+            "[reach] wgcsl_filter: 80.0: only objective wgcsl reads it, and this one's is ddpg",
+        ),
         ('precision = "fp32"', 'precision = "fp16"', "[reach] precision: fp16: expected one of auto, fp32, bf16"),
         (
             "cycles = 2",

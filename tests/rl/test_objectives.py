@@ -266,6 +266,10 @@ def test_slower_offline_objectives_learn_fetch_reach_from_random_data(random_rea
             ["--objective gcsl", "--ca none"],
         ),
         (["--mode", "offline", "--objective", "wgcsl", "--precision", "bf16"], ["--precision bf16", "fp32"]),
+        # a setting the chosen objective never reads is refused, not ignored
+        (["--mode", "offline", "--objective", "td3bc", "--wgcsl-filter", "80"], ["--wgcsl-filter 80", "wgcsl"]),
+        (["--mode", "offline", "--objective", "wgcsl", "--bc-alpha", "1"], ["--bc-alpha 1", "td3bc", "wgcsl"]),
+        (["--mode", "offline", "--objective", "gcsl", "--action-l2", "0"], ["--action-l2 0", "ddpg or td3bc"]),
     ],
 )
 def test_bad_objective_requests_get_one_line_and_write_nothing(tmp_path, args, words):

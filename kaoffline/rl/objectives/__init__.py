@@ -4,7 +4,7 @@ Each objective is one update of the agent on a HER (+CA) minibatch, in its own m
 its paper's equation written out in `kaoffline.rl.losses`. No torch at import: the command line
 reads the names and help. Adding one is a module with `update(agent, batch, cfg, loss_scale, state)
 -> (critic loss, actor loss)` (and `new_state(cfg)` if it keeps one across updates) and one
-`register` line below:
+`register` line below (`options`: the settings only it reads):
 
     register(Objective("bc", "behaviour cloning", module="bc", critic=False, relabel_all=False))
 
@@ -27,6 +27,9 @@ class Objective:
     # every goal relabelled with a future achieved goal (GCSL's hindsight relabelling), whatever --her
     relabel_all: bool = False
     bf16: bool = False  # has a bf16 path (the hand-written backprop); others run fp32
+    # the training settings (PolicyTrainConfig fields) only this objective reads: another objective
+    # refuses them when set away from their defaults, rather than ignoring them
+    options: tuple[str, ...] = ()
 
     def _module(self):
         return importlib.import_module(f"kaoffline.rl.objectives.{self.module}")
@@ -54,13 +57,27 @@ def objective(name: str) -> Objective:
     return _REGISTRY[name]
 
 
-register(Objective("ddpg", "DDPG+HER: critic by TD, actor by -Q (the online update)", "ddpg", bf16=True))
+def objective_options() -> dict[str, list[str]]:
+    """Each objective-specific setting -> the objectives that read it, in registry order."""
+    readers: dict[str, list[str]] = {}
+    for obj in _REGISTRY.values():
+        for key in obj.options:
+            readers.setdefault(key, []).append(obj.name)
+    return readers
+
+
+register(
+    Objective(
+        "ddpg", "DDPG+HER: critic by TD, actor by -Q (the online update)", "ddpg", bf16=True, options=("action_l2",)
+    )
+)
 register(
     Objective(
         "td3bc",
         "DDPG+HER plus TD3+BC's normalised behaviour-cloning term (Fujimoto & Gu 2021, eq. 3)",
         "td3bc",
         bf16=True,
+        options=("bc_alpha", "action_l2"),
     )
 )
 register(
@@ -78,5 +95,6 @@ register(
         "GCSL weighted by gamma^dt and a clipped exp advantage of a critic trained beside it "
         "(Yang et al. 2022); its best-advantage filter with --wgcsl-filter",
         "wgcsl",
+        options=("wgcsl_beta", "wgcsl_clip", "wgcsl_filter", "wgcsl_filter_step"),
     )
 )

@@ -371,7 +371,9 @@ def _check_experiment(  # noqa: C901 (each key of an experiment table, checked i
     chosen = training.get("objective", _FIELDS["objective"].default)
     for k, readers in objective_options().items():
         if k in training and chosen not in readers and training[k] != _FIELDS[k].default:
-            where.fail(k, f"{training[k]!r}: only objective {' or '.join(readers)} reads it, and this one's is {chosen}")
+            where.fail(
+                k, f"{training[k]!r}: only objective {' or '.join(readers)} reads it, and this one's is {chosen}"
+            )
     e["training"] = training
 
     pname = exp.get("predictor")

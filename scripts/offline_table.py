@@ -3,7 +3,7 @@ credit method's last policy (the offline number) and, labelled, its best-by-test
 d3rlpy peers (scripts/peer_d3rlpy.py), all on the same 1000 goals.
 
     .venv/bin/python scripts/offline_table.py --spec experiments/offline.toml --grid runs/offline \\
-        --peers results/offline/peer --out results/offline/table.md
+        --peers results/offline/peer --full-budget results/offline/full-budget --out results/offline/table.md
 
 --grid is a `ka reproduce --out` or the exported records (results/offline); a run counts once its
 last policy is evaluated. Cells: mean over seeds (n), pooled successes of all seeds' episodes with
@@ -55,6 +55,19 @@ def _epochs(grid: Path, experiment: str, method: str, seeds: list[int]) -> str:
     return ", ".join(str(e) for e in sorted(found)) or "-"
 
 
+def _full_budget(folder: str | None, experiment: str, method: str, seeds: list[int]) -> list[tuple[int, dict]]:
+    """(seed, {"epochs", "last", "best"}) of the runs of `folder/<experiment>-<method>-s<seed>` whose last
+    policy is evaluated: runs trained to the spec's own budget beside a grid cut to fewer epochs."""
+    found = []
+    for s in seeds if folder else []:
+        run = Path(folder) / f"{experiment}-{method}-s{s}"
+        last = _eval(run / "eval-last")
+        if last is not None:
+            epochs = json.loads((run / "config.json").read_text())["epochs"]
+            found.append((s, {"epochs": epochs, "last": last, "best": _eval(run / "eval-best")}))
+    return found
+
+
 def _row(cells: list) -> str:
     return "| " + " | ".join(str(c) for c in cells) + " |"
 
@@ -102,13 +115,17 @@ def main(argv=None) -> int:
     p.add_argument("--spec", default="experiments/offline.toml")
     p.add_argument("--grid", required=True, help="the ka reproduce --out, or the exported records")
     p.add_argument("--peers", help="folder of scripts/peer_d3rlpy.py outputs (<dataset>-<algo>-s<seed>)")
+    p.add_argument(
+        "--full-budget",
+        help="folder of runs trained to the spec's own epochs beside the cut grid (<experiment>-<method>-s<seed>)",
+    )
     p.add_argument("--out", required=True, help="the markdown file to write")
     args = p.parse_args(argv)
     spec, grid = load_spec(args.spec), Path(args.grid)
     header = ["dataset", "data's own success", "objective", "method", "epochs", "last policy (the offline number)"]
     header += ["best by test (not offline)", "last - data, points"]
     lines = [_row(header), "|" + " --- |" * len(header)]
-    peer_lines = []
+    peer_lines, budget_lines = [], []
     for dname in dict.fromkeys(e["dataset"]["name"] for e in spec["experiments"].values() if e.get("dataset")):
         exps = {n: e for n, e in spec["experiments"].items() if e.get("dataset") and e["dataset"]["name"] == dname}
         first = next(iter(exps.values()))
@@ -125,6 +142,18 @@ def main(argv=None) -> int:
                 best = _cell([x for _, x in _evals(grid, name, method, e["seeds"], "best")])[0]
                 epochs = _epochs(grid, name, method, e["seeds"])
                 lines.append(_row([dname, data_cell, objective, method, epochs, cell, best, _vs_data(k, n, data)]))
+                for s, full in _full_budget(args.full_budget, name, method, e["seeds"]):
+                    f_cell, f_k, f_n = _cell([full["last"]])
+                    f_best = _cell([full["best"]])[0] if full["best"] else "-"
+                    row = [dname, data_cell, objective, f"{method} (s{s})", full["epochs"], f_cell, f_best]
+                    lines.append(_row([*row, _vs_data(f_k, f_n, data)]))
+                    cut = dict(last).get(s)
+                    if cut is not None and cut[1] is not None and full["last"][1] is not None:
+                        a, b = full["last"][1], cut[1]
+                        if np.array_equal(a["goal"], b["goal"]):
+                            d, lo, hi = (100 * v for v in paired_difference(a["success"], b["success"]))
+                            what = f"{name} {method} s{s}: {full['epochs']} - {epochs} epochs"
+                            budget_lines.append(_row([dname, what, f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"]))
                 if method == "none" and n and (best_none is None or k / n > best_none[0]):
                     best_none = (k / n, {s: x[1] for s, x in last if x[1] is not None}, name)
         for folder in sorted(Path(args.peers).glob(f"{dname}-*")) if args.peers else []:
@@ -149,6 +178,16 @@ def main(argv=None) -> int:
         *lines,
         "",
     ]
+    if budget_lines:
+        md += [
+            "The cut budget against the spec's (`--full-budget` runs, one row each above), last policies,",
+            "paired by goal, 95% interval:",
+            "",
+            "| dataset | comparison | points |",
+            "| --- | --- | --- |",
+            *budget_lines,
+            "",
+        ]
     if peer_lines:
         md += [
             "Peers against our best objective's `none` (last policies), paired by goal, 95% interval:",

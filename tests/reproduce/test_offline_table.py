@@ -1,0 +1,36 @@
+"""scripts/offline_table.py on the committed offline records: a full-budget run is its own row and is
+paired with its cut-budget twin, each number checked against the episodes themselves."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+RESULTS = ROOT / "results/offline"
+
+
+def _table_main():
+    spec = importlib.util.spec_from_file_location("offline_table", ROOT / "scripts/offline_table.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.main
+
+
+def test_a_full_budget_run_is_a_row_and_paired_with_its_cut_twin(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)  # the spec's records and policies are relative to the checkout
+    full = RESULTS / "full-budget/push-medium-td3bc-none-s0"
+    out = tmp_path / "table.md"
+    args = ["--spec", "experiments/offline.toml", "--grid", str(RESULTS), "--full-budget", str(full.parent)]
+    assert _table_main()([*args, "--out", str(out)]) == 0
+    md = out.read_text()
+    a = np.load(full / "eval-last/episodes.npz")
+    b = np.load(RESULTS / "runs/push-medium-td3bc/none-s0/eval-last/episodes.npz")
+    assert np.array_equal(a["goal"], b["goal"])  # the same 1000 goals, so the pairing is possible
+    row = next(line for line in md.splitlines() if "| td3bc | none (s0) |" in line)
+    assert f"| 100 | {100 * a['success'].mean():.1f} (n=1)" in row
+    d = 100 * (a["success"].astype(float).mean() - b["success"].astype(float).mean())
+    pair = next(line for line in md.splitlines() if "push-medium-td3bc none s0: 100 - 10 epochs" in line)
+    assert f"| {d:+.1f} [" in pair
+    lo, hi = (float(x) for x in pair.rsplit("[", 1)[1].rstrip(" |]").split(","))
+    assert lo < d < hi and d < 0  # TD3+BC got worse with the full budget (results/offline/README.md)

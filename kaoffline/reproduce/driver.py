@@ -101,7 +101,7 @@ def reproduce(
             if source is not None:
                 copy_recorded_predictor(source, out_path, key)
         states = {r.id: run_state(r) for r in runs}
-        pending = [r for r in runs if not states[r.id].finished]
+        pending = start_order(runs, states, selected)
         n_records = sum(s.source == "record" for s in states.values())
         if n_records and pending:
             print(
@@ -119,6 +119,16 @@ def reproduce(
         "failed": failed,
         "refused": refused,
     }
+
+
+def start_order(runs: list, states: dict, spec: dict) -> list:
+    """The unfinished runs in the order they start: the plan's (`plan_runs`), except that a run
+    part-trained in --out goes before the unstarted ones of its priority. On a machine that kept
+    its checkpoints, the epochs a run holds do not wait behind runs that begin at epoch 0."""
+    return sorted(
+        (r for r in runs if not states[r.id].finished),
+        key=lambda r: (spec["experiments"][r.experiment]["priority"], states[r.id].epochs_done == 0),
+    )
 
 
 def _read_stored(path: Path) -> dict | None:

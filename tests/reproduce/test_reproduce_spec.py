@@ -58,6 +58,28 @@ def test_paper_grid_order_budget_and_shared_predictor(tmp_path):
     )
     assert far["predictor"] == str(tmp_path / "predictors" / by_id["slide-far/ca2-s1"].predictor_key / "predictor")
     assert Path(by_id["push/ca2-s2"].dir) == tmp_path / "push" / "ca2-s2"
+
+
+def test_part_trained_runs_start_before_unstarted_ones_of_their_priority(tmp_path):
+    from kaoffline.reproduce.driver import start_order
+    from kaoffline.reproduce.runs import RunState
+
+    spec = select(load_spec(PAPER), str(PAPER), None, None, None)
+    runs = plan_runs(spec, tmp_path)
+    # seed 0 finished; push s2 none / ca1 at epoch 68 of 200 (checkpoints kept); the control part-trained
+    states = {r.id: RunState(0, r.epochs, (False, False)) for r in runs}
+    for r in runs:
+        if r.seed == 0 and r.experiment != "slide-fp32":
+            states[r.id] = RunState(r.epochs, r.epochs, (True, True))
+    for i in ("push/none-s2", "push/ca1-s2", "slide-fp32/ca1-s0"):
+        states[i] = RunState(68, 200, (False, False))
+    ids = [r.id for r in start_order(runs, states, spec)]
+    push_s1 = [f"push/{m}-s1" for m in ("none", "ca1", "ca2")]
+    slide_s1 = [f"slide/{m}-s1" for m in ("none", "ca1", "ca2", "zone")] + [
+        f"slide-far/{m}-s1" for m in ("none", "ca1", "ca2")
+    ]
+    # otherwise the plan's order; the control keeps its priority (1): part-trained, it still waits
+    assert ids == ["push/none-s2", "push/ca1-s2", *push_s1, *slide_s1, "push/ca2-s2", "slide-fp32/ca1-s0"]
     recipe = spec["experiments"]["slide"]["predictor"]
     assert recipe["datasets"] == [
         {

@@ -426,13 +426,16 @@ def setting_differences(spec: dict, experiment: str, other: str) -> list[str]:
         out = {k: v for k, v in e.items() if k not in (*FREE_KEYS, "training")}
         return {**out, **e.get("training", {})}
 
+    from dataclasses import fields
+
+    from kaoffline.rl.config import PolicyTrainConfig
+
+    # a setting one experiment leaves out is the trainer's default: shown as its value
+    trainer = {f.name: f.default for f in fields(PolicyTrainConfig)}
     a, b = flat(spec["experiments"][experiment]), flat(spec["experiments"][other])
     keys = list(a) + [k for k in b if k not in a]
-    return [
-        f"{k} {json.dumps(a.get(k, 'default'))} ({other}: {json.dumps(b.get(k, 'default'))})"
-        for k in keys
-        if a.get(k, "default") != b.get(k, "default")
-    ]
+    a, b = ({k: e.get(k, trainer.get(k, "default")) for k in keys} for e in (a, b))
+    return [f"{k} {json.dumps(a[k])} ({other}: {json.dumps(b[k])})" for k in keys if a[k] != b[k]]
 
 
 def compare_table(

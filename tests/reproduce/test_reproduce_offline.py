@@ -181,7 +181,8 @@ def test_an_offline_comparison_sets_the_last_policies_side_by_side(tmp_path):
         )
         np.savez(out / "episodes.npz", goal=GOALS, success=last, final_distance=distance)
     md = (write_report(spec, list(runs.values()), tmp_path / "out", "s.toml") / "report.md").read_text()
-    assert "Beside [td3bc]: the same runs (method, seed, goals) with action_l2" in md
+    # the setting td3bc leaves out reads as the trainer's default (1.0), not "default"
+    assert "Beside [td3bc]: the same runs (method, seed, goals) with action_l2 0.0 (td3bc: 1.0)" in md
     assert "Last policies' success, and the difference paired by goal." in md
     # last policies: 24 of 40 against 20 of 40 on the same goals, 4 discordant, all for td3bc-no-l2: +10.0 points
     assert "| none | 60.0 | 50.0 | 1 | 40 | +10.0 [" in md

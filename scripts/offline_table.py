@@ -56,11 +56,10 @@ def _epochs(grid: Path, experiment: str, method: str, seeds: list[int]) -> str:
 
 
 def _full_budget(folder: str | None, experiment: str, method: str, seeds: list[int]) -> list[tuple[int, dict]]:
-    """(seed, {"epochs", "last", "best"}) of the runs of `folder/<experiment>-<method>-s<seed>` whose last
-    policy is evaluated: runs trained to the spec's own budget beside a grid cut to fewer epochs."""
+    """(seed, {"epochs", "last", "best"}) of the runs in `folder` (a grid or its records, as --grid)
+    whose last policy is evaluated: runs trained to the spec's own budget beside a grid cut short."""
     found = []
-    for s in seeds if folder else []:
-        run = Path(folder) / f"{experiment}-{method}-s{s}"
+    for s, run in _run_folders(Path(folder), experiment, method, seeds) if folder else []:
         last = _eval(run / "eval-last")
         if last is not None:
             epochs = json.loads((run / "config.json").read_text())["epochs"]
@@ -117,7 +116,8 @@ def main(argv=None) -> int:
     p.add_argument("--peers", help="folder of scripts/peer_d3rlpy.py outputs (<dataset>-<algo>-s<seed>)")
     p.add_argument(
         "--full-budget",
-        help="folder of runs trained to the spec's own epochs beside the cut grid (<experiment>-<method>-s<seed>)",
+        help="the records (or --out) of runs trained to the spec's own epochs beside a cut --grid, e.g. "
+        "results/offline/full-budget (experiments/offline-full-budget.toml)",
     )
     p.add_argument("--out", required=True, help="the markdown file to write")
     args = p.parse_args(argv)

@@ -19,9 +19,9 @@ def _table_main():
 
 def test_a_full_budget_run_is_a_row_and_paired_with_its_cut_twin(tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)  # the spec's records and policies are relative to the checkout
-    full = RESULTS / "full-budget/push-medium-td3bc-none-s0"
+    full = RESULTS / "full-budget/runs/push-medium-td3bc/none-s0"
     out = tmp_path / "table.md"
-    args = ["--spec", "experiments/offline.toml", "--grid", str(RESULTS), "--full-budget", str(full.parent)]
+    args = ["--spec", "experiments/offline.toml", "--grid", str(RESULTS), "--full-budget", str(RESULTS / "full-budget")]
     assert _table_main()([*args, "--out", str(out)]) == 0
     md = out.read_text()
     a = np.load(full / "eval-last/episodes.npz")

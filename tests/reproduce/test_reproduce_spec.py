@@ -258,3 +258,18 @@ def test_trial_cpus_decide_the_trials_resources_and_may_change(tmp_path):
     assert {r.trial_cpus for r in plan_runs(spec, tmp_path)} == {1}
     assert {r.trial_cpus for r in plan_runs(parse_spec(TINY_SPEC, "s.toml"), tmp_path)} == {None}
     check_same_grid(recorded_grid(None, spec, spec, False), parse_spec(TINY_SPEC, "s.toml"), "spec.json", "s.toml")
+
+
+@pytest.mark.parametrize("path", sorted(PAPER.parent.glob("*.toml")), ids=lambda p: p.name)
+def test_every_committed_spec_loads_and_its_records_are_accepted(tmp_path, path, monkeypatch):
+    from kaoffline.reproduce.runs import check_record, run_state
+
+    monkeypatch.chdir(PAPER.parents[1])  # records and policies are relative to the spec
+    spec = load_spec(path)
+    runs = plan_runs(select(spec, str(path), None, None, None), tmp_path)
+    for r in runs:
+        check_record(r)  # a record made with other settings than its spec's run is refused
+    finished = {r.id for r in runs if run_state(r).finished}
+    if path.name == "offline-full-budget.toml":  # both of its runs are committed at the full 100 epochs
+        assert finished == {"push-medium-td3bc/none-s0", "push-medium-wgcsl-filter/none-s0"}
+        assert {r.epochs for r in runs} == {100}

@@ -4,7 +4,7 @@ Each objective is one update of the agent on a HER (+CA) minibatch, in its own m
 its paper's equation written out in `kaoffline.rl.losses`. No torch at import: the command line
 reads the names and help. Adding one is a module with `update(agent, batch, cfg, loss_scale, state)
 -> (critic loss, actor loss)` (and `new_state(cfg)` if it keeps one across updates) and one
-`register` line below (`options`: the settings only it reads):
+`register` line below (`options`: the objective-specific settings it reads):
 
     register(Objective("bc", "behaviour cloning", module="bc", critic=False, relabel_all=False))
 
@@ -27,8 +27,8 @@ class Objective:
     # every goal relabelled with a future achieved goal (GCSL's hindsight relabelling), whatever --her
     relabel_all: bool = False
     bf16: bool = False  # has a bf16 path (the hand-written backprop); others run fp32
-    # the training settings (PolicyTrainConfig fields) only this objective reads: another objective
-    # refuses them when set away from their defaults, rather than ignoring them
+    # the objective-specific training settings (PolicyTrainConfig fields) it reads: an objective
+    # that reads one not refuses it when set away from its default, rather than ignoring it
     options: tuple[str, ...] = ()
 
     def _module(self):

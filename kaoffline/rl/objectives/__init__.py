@@ -28,7 +28,7 @@ class Objective:
     relabel_all: bool = False
     bf16: bool = False  # has a bf16 path (the hand-written backprop); others run fp32
     # the objective-specific training settings (PolicyTrainConfig fields) it reads: an objective
-    # that reads one not refuses it when set away from its default, rather than ignoring it
+    # that does not read one refuses it when set away from its default, rather than ignoring it
     options: tuple[str, ...] = ()
 
     def _module(self):

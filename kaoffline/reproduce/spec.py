@@ -24,7 +24,7 @@ from pathlib import Path
 
 from kaoffline.errors import KaError
 from kaoffline.rl.config import CA_STRATEGIES, PolicyTrainConfig, TrainError
-from kaoffline.rl.objectives import objective_options
+from kaoffline.rl.objectives import misplaced_option, objective_options
 from kaoffline.settings import check_fields, flag_of
 
 
@@ -369,11 +369,10 @@ def _check_experiment(  # noqa: C901 (each key of an experiment table, checked i
     if "learner_threads" in training:
         where.pos_int("learner_threads", training["learner_threads"])
     chosen = training.get("objective", _FIELDS["objective"].default)
-    for k, readers in objective_options().items():
-        if k in training and chosen not in readers and training[k] != _FIELDS[k].default:
-            where.fail(
-                k, f"{training[k]!r}: only objective {' or '.join(readers)} reads it, and this one's is {chosen}"
-            )
+    misplaced = misplaced_option(chosen, training, {k: f.default for k, f in _FIELDS.items()})
+    if misplaced:
+        k, readers = misplaced
+        where.fail(k, f"{training[k]!r}: only objective {' or '.join(readers)} reads it, and this one's is {chosen}")
     e["training"] = training
 
     pname = exp.get("predictor")

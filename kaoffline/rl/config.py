@@ -11,7 +11,7 @@ from kaoffline.credit import STRATEGY_NAMES, CreditConfig, strategy
 from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
 from kaoffline.errors import KaError
 from kaoffline.rl.her import HER_STRATEGIES
-from kaoffline.rl.objectives import OBJECTIVE_NAMES, objective, objective_options
+from kaoffline.rl.objectives import OBJECTIVE_NAMES, misplaced_option, objective
 from kaoffline.settings import check_fields, setting
 
 # the registry's names (none, ca1, ca2, zone and any registered later), read when used
@@ -231,14 +231,15 @@ class PolicyTrainConfig:
                 "(online training is DDPG+HER's Algorithm 1)"
             )
         obj = objective(self.objective)
-        defaults = {f.name: f.default for f in fields(self)}
-        for key, readers in objective_options().items():
-            value = getattr(self, key)
-            if obj.name not in readers and value != defaults[key]:
-                raise TrainError(
-                    f"--{key.replace('_', '-')} {value}: only --objective {' or '.join(readers)} reads it, "
-                    f"and this run's is {obj.name}"
-                )
+        misplaced = misplaced_option(
+            obj.name, {f.name: getattr(self, f.name) for f in fields(self)}, {f.name: f.default for f in fields(self)}
+        )
+        if misplaced:
+            key, readers = misplaced
+            raise TrainError(
+                f"--{key.replace('_', '-')} {getattr(self, key)}: only --objective {' or '.join(readers)} reads it, "
+                f"and this run's is {obj.name}"
+            )
         if not obj.critic and credits:
             raise TrainError(
                 f"--objective {obj.name} trains no critic, and credit assignment enters through the "

@@ -66,6 +66,15 @@ def objective_options() -> dict[str, list[str]]:
     return readers
 
 
+def misplaced_option(name: str, settings: dict, defaults: dict) -> tuple[str, list[str]] | None:
+    """The first objective-specific setting in `settings` (set away from `defaults`) that objective
+    `name` does not read, with the objectives that do; None when there is none."""
+    for key, readers in objective_options().items():
+        if key in settings and name not in readers and settings[key] != defaults[key]:
+            return key, readers
+    return None
+
+
 register(
     Objective(
         "ddpg", "DDPG+HER: critic by TD, actor by -Q (the online update)", "ddpg", bf16=True, options=("action_l2",)

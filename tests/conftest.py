@@ -15,6 +15,35 @@ def _hf_cache(tmp_path_factory):
     os.environ["HF_DATASETS_CACHE"] = str(tmp_path_factory.mktemp("hf-datasets-cache"))
 
 
+def _scheduling() -> tuple[int, int]:
+    return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+
+
+@pytest.fixture(autouse=True)
+def _scheduling_kept():
+    # SVT-AV1 (LeRobot's default video codec) makes the thread that opens an encoder SCHED_FIFO 99
+    # when run as root, and every thread started after inherits it: a real-time test process whose
+    # OpenMP threads spin-wait starves the rest of the machine, and pinned to one core it livelocks.
+    # A test that changes the process's scheduling fails here, and the policy is put back.
+    before = _scheduling()
+    yield
+    after = _scheduling()
+    if after != before:
+        os.sched_setscheduler(0, before[0], os.sched_param(before[1]))
+        pytest.fail(f"the test left this thread's scheduling at {after} (policy, priority), not {before}")
+
+
+class keep_scheduling:
+    """Put the calling thread's scheduling policy back after the block (see `_scheduling_kept`)."""
+
+    def __enter__(self):
+        self.before = _scheduling()
+
+    def __exit__(self, *exc):
+        if _scheduling() != self.before:
+            os.sched_setscheduler(0, self.before[0], os.sched_param(self.before[1]))
+
+
 def ka(*args, check=True, **kw) -> subprocess.CompletedProcess:
     """Run the real `ka` command line in a subprocess."""
     r = subprocess.run(

@@ -14,13 +14,14 @@ and after it (the frames are the right ones, in order, not only close on average
 
 import hashlib
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import load_lerobot
+from conftest import keep_scheduling, load_lerobot
 
 from kaoffline.data import read_frames, read_info
 from kaoffline.data.schema import SIM_STATE_KEY
@@ -132,17 +133,19 @@ def _lerobot_video_reference(root) -> None:
     }
     ds = LeRobotDataset.create("lerobot/ref", 25, features, root=root, use_videos=True, video_backend="pyav")
     rng = np.random.default_rng(0)
-    for _ in range(2):
-        for _ in range(4):
-            ds.add_frame(
-                {
-                    "task": "t",
-                    "observation.state": rng.random(3).astype(np.float32),
-                    KEY: (rng.random((32, 32, 3)) * 255).astype(np.uint8),
-                }
-            )
-        ds.save_episode()
-    ds.finalize()
+    # LeRobot's writer opens SVT-AV1 on this thread, which (as root) makes it real-time for good
+    with keep_scheduling():
+        for _ in range(2):
+            for _ in range(4):
+                ds.add_frame(
+                    {
+                        "task": "t",
+                        "observation.state": rng.random(3).astype(np.float32),
+                        KEY: (rng.random((32, 32, 3)) * 255).astype(np.uint8),
+                    }
+                )
+            ds.save_episode()
+        ds.finalize()
 
 
 def test_the_episode_index_and_info_are_as_lerobots_own_writer_gives_them(cam, tmp_path):
@@ -219,7 +222,8 @@ def test_lerobots_merge_and_split_keep_the_videos(cam, tmp_path):
     dt.split_dataset(load_lerobot(cam), {"first": [0, 1, 2], "rest": [3, 4]}, output_dir=tmp_path / "split")
     np.testing.assert_array_equal(_decoded(tmp_path / "split/first"), src[:150])
     np.testing.assert_array_equal(_decoded(tmp_path / "split/rest"), src[150:])
-    dt.split_dataset(load_lerobot(cam), {"one": [1], "others": [0, 2, 3, 4]}, output_dir=tmp_path / "cut")
+    with keep_scheduling():  # the re-encoding opens SVT-AV1 on this thread (see `_scheduling_kept`)
+        dt.split_dataset(load_lerobot(cam), {"one": [1], "others": [0, 2, 3, 4]}, output_dir=tmp_path / "cut")
     one = _decoded(tmp_path / "cut/one")
     assert one.shape == (50, SIZE, SIZE, 3)
     assert _mean_levels(one, src[50:100]).max() <= MEAN_LEVELS  # a second generation of the same lossy code
@@ -297,3 +301,21 @@ def test_no_gl_backend_is_one_line_before_any_progress(tmp_path):
     assert len(lines) == 1, r.stderr
     assert "MUJOCO_GL=egl" in lines[0] and "libegl-mesa0" in lines[0]
     assert not (tmp_path / "d").exists() and "collect" not in r.stdout
+
+
+def test_encoding_leaves_the_scheduling_of_this_process_as_it_was():
+    # SVT-AV1 makes the thread that opens it SCHED_FIFO 99 when it may (root): our encoding opens it
+    # on LeRobot's encoder thread, which ends with the episode, so neither this thread nor one
+    # started after it runs real-time (what a camera collection beside a training run needs)
+    import threading
+
+    from kaoffline.data.video import encode_episode
+
+    before = os.sched_getscheduler(0)
+    clip = encode_episode(np.zeros((6, 32, 32, 3), np.uint8), 25)
+    assert clip.data[4:8] == b"ftyp"  # an MP4 came out
+    seen = []
+    t = threading.Thread(target=lambda: seen.append(os.sched_getscheduler(0)))
+    t.start()
+    t.join()
+    assert os.sched_getscheduler(0) == before and seen == [before]

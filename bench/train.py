@@ -23,6 +23,7 @@ run); wall seconds printed beside them.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import tempfile
 import time
@@ -31,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+from kaoffline.cpu import BF16_ENV
 
 
 def timed(fn):
@@ -194,6 +197,14 @@ def main() -> None:
             args.cycles, args.seed, runs, her="future", ca="ca1", predictor=pred
         )
         rows["ours fp32, future"] = our_epoch(args.cycles, args.seed, runs, her="future", precision="fp32")
+        if default == "bf16":  # bf16 units here: the same bf16 arithmetic the way an AVX2 CPU runs it
+            os.environ[BF16_ENV] = "software"
+            try:
+                rows["ours bf16 in software, future"] = our_epoch(
+                    args.cycles, args.seed, runs, her="future", precision="bf16"
+                )
+            finally:
+                del os.environ[BF16_ENV]
         rows["ours default, final, no CA"] = our_epoch(args.cycles, args.seed, runs, her="final")
         rows["ours default, final, CA_1"] = our_epoch(
             args.cycles, args.seed, runs, her="final", ca="ca1", predictor=pred
@@ -205,6 +216,10 @@ def main() -> None:
                 )
     finally:
         shutil.rmtree(work, ignore_errors=True)
+    report(rows, whole, default, args)
+
+
+def report(rows: dict, whole: dict, default: str, args) -> None:
     print(f"FetchPush-v4, 1 worker, one epoch of {args.cycles} cycles x (2 episodes + 40 x 256) + 10 test episodes")
     for name, (cpu, wall) in rows.items():
         print(f"  {name:34s} {cpu:7.1f} CPU s  {wall:7.1f} wall s")
@@ -244,6 +259,12 @@ def main() -> None:
         f"CA_1 in the loop, future goals (predictor):  {rows['ours default, future, CA_1'][0] / again - 1:+.0%} epoch time "
         "(target <= 15%)"
     )
+    if "ours bf16 in software, future" in rows:
+        native = (base + rows[f"ours {default} (default), future, again"][0]) / 2
+        print(
+            f"bf16 on this CPU's bf16 units vs in software (same arithmetic): "
+            f"{rows['ours bf16 in software, future'][0] / native:.2f}x faster"
+        )
     if not args.skip_workers:
         one, two = rows["ours default, 2 workers, 1 proc"][1], rows["ours default, 2 workers, 2 proc"][1]
         print(

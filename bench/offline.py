@@ -47,7 +47,7 @@ print(json.dumps({{"fit_s": time.perf_counter() - start, "time_step": metrics["t
 """
 
 
-def ours(dataset: str, work: Path, updates: int) -> float:
+def ours(dataset: str, work: Path, updates: int, precision: str = "fp32") -> float:
     out = work / f"ours-{len(list(work.iterdir()))}"
     cycles = updates // 40
     start = time.perf_counter()
@@ -77,7 +77,7 @@ def ours(dataset: str, work: Path, updates: int) -> float:
             "--test-episodes",
             "1",
             "--precision",
-            "fp32",
+            precision,
             "--learner-threads",
             "1",
             "--out",
@@ -98,7 +98,7 @@ def d3rlpy(minari: Path, updates: int) -> tuple[float, dict]:
 
 
 def main() -> None:
-    from kaoffline.cpu import describe
+    from kaoffline.cpu import describe, native_bf16
 
     print(f"CPU: {describe()}", flush=True)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -113,15 +113,17 @@ def main() -> None:
         (work / "runs").mkdir()
         minari = work / "minari" / "kaoffline" / "bench-v0"
         convert(args.dataset, minari, to="minari")
-        a, b, steps = [], [], []
+        a, b, c, steps = [], [], [], []
         for i in range(args.rounds):  # interleaved: a drift of the machine's speed hits both sides alike
             a.append(ours(args.dataset, work / "runs", args.updates))
             t, m = d3rlpy(minari, args.updates)
             b.append(t)
             steps.append(m["time_step"] * args.updates)
+            if native_bf16():  # also the default here (`--precision auto`: bf16 on the CPU's bf16 units)
+                c.append(ours(args.dataset, work / "runs", args.updates, precision="bf16"))
             print(
                 f"round {i + 1}: ours {a[-1]:.1f} s, d3rlpy {b[-1]:.1f} s (its fit {m['fit_s']:.1f} s, "
-                f"time_step x {args.updates} = {steps[-1]:.1f} s)",
+                f"time_step x {args.updates} = {steps[-1]:.1f} s)" + (f", ours bf16 {c[-1]:.1f} s" if c else ""),
                 flush=True,
             )
     mo, md = statistics.median(a), statistics.median(b)
@@ -129,6 +131,9 @@ def main() -> None:
         f"one offline epoch ({args.updates} updates of 256 rows), whole process, median of {args.rounds}: "
         f"ours td3bc {mo:.1f} s, d3rlpy TD3+BC {md:.1f} s: ours {md / mo:.2f}x faster (target >= 2x)"
     )
+    if c:
+        mc = statistics.median(c)
+        print(f"ours td3bc in bf16 (this CPU's `auto`; d3rlpy has no bf16 path): {mc:.1f} s, {md / mc:.2f}x d3rlpy's")
 
 
 if __name__ == "__main__":

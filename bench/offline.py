@@ -114,12 +114,13 @@ def main() -> None:
         minari = work / "minari" / "kaoffline" / "bench-v0"
         convert(args.dataset, minari, to="minari")
         a, b, c, steps = [], [], [], []
+        bf16 = native_bf16()  # then also the default here (`--precision auto`: bf16 on the CPU's bf16 units)
         for i in range(args.rounds):  # interleaved: a drift of the machine's speed hits both sides alike
             a.append(ours(args.dataset, work / "runs", args.updates))
             t, m = d3rlpy(minari, args.updates)
             b.append(t)
             steps.append(m["time_step"] * args.updates)
-            if native_bf16():  # also the default here (`--precision auto`: bf16 on the CPU's bf16 units)
+            if bf16:
                 c.append(ours(args.dataset, work / "runs", args.updates, precision="bf16"))
             print(
                 f"round {i + 1}: ours {a[-1]:.1f} s, d3rlpy {b[-1]:.1f} s (its fit {m['fit_s']:.1f} s, "

@@ -29,6 +29,7 @@ import tempfile
 import time
 import warnings
 from pathlib import Path
+from unittest.mock import patch
 
 import numpy as np
 import torch
@@ -198,13 +199,10 @@ def main() -> None:
         )
         rows["ours fp32, future"] = our_epoch(args.cycles, args.seed, runs, her="future", precision="fp32")
         if default == "bf16":  # bf16 units here: the same bf16 arithmetic the way an AVX2 CPU runs it
-            os.environ[BF16_ENV] = "software"
-            try:
+            with patch.dict(os.environ, {BF16_ENV: "software"}):
                 rows["ours bf16 in software, future"] = our_epoch(
                     args.cycles, args.seed, runs, her="future", precision="bf16"
                 )
-            finally:
-                del os.environ[BF16_ENV]
         rows["ours default, final, no CA"] = our_epoch(args.cycles, args.seed, runs, her="final")
         rows["ours default, final, CA_1"] = our_epoch(
             args.cycles, args.seed, runs, her="final", ca="ca1", predictor=pred
@@ -242,9 +240,9 @@ def report(rows: dict, whole: dict, default: str, args) -> None:
                 f"(target <= {target:.3f})"
             )
     base = rows[f"ours {default} (default), future"][0]
+    around = (base + rows[f"ours {default} (default), future, again"][0]) / 2  # the default, either side of SB3's
     if "SB3 DDPG+HER, future" in rows:
         sb3 = rows["SB3 DDPG+HER, future"][0]
-        around = (base + rows[f"ours {default} (default), future, again"][0]) / 2
         print(
             f"ours {default} (default) / SB3: {around / sb3:.3f} (mean of the two measurements around SB3's; "
             f"target <= 1/3 = 0.333)   ours fp32 / SB3: {rows['ours fp32, future'][0] / sb3:.3f}"
@@ -260,10 +258,9 @@ def report(rows: dict, whole: dict, default: str, args) -> None:
         "(target <= 15%)"
     )
     if "ours bf16 in software, future" in rows:
-        native = (base + rows[f"ours {default} (default), future, again"][0]) / 2
         print(
             f"bf16 on this CPU's bf16 units vs in software (same arithmetic): "
-            f"{rows['ours bf16 in software, future'][0] / native:.2f}x faster"
+            f"{rows['ours bf16 in software, future'][0] / around:.2f}x faster"
         )
     if not args.skip_workers:
         one, two = rows["ours default, 2 workers, 1 proc"][1], rows["ours default, 2 workers, 2 proc"][1]

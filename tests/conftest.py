@@ -1,6 +1,7 @@
 import os
 import subprocess
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -19,6 +20,15 @@ def _scheduling() -> tuple[int, int]:
     return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
 
 
+def _put_back(before: tuple[int, int]) -> tuple[int, int] | None:
+    """Restore this thread's scheduling to `before`; what it had found instead, or None."""
+    after = _scheduling()
+    if after == before:
+        return None
+    os.sched_setscheduler(0, before[0], os.sched_param(before[1]))
+    return after
+
+
 @pytest.fixture(autouse=True)
 def _scheduling_kept():
     # SVT-AV1 (LeRobot's default video codec) makes the thread that opens an encoder SCHED_FIFO 99
@@ -27,21 +37,18 @@ def _scheduling_kept():
     # A test that changes the process's scheduling fails here, and the policy is put back.
     before = _scheduling()
     yield
-    after = _scheduling()
-    if after != before:
-        os.sched_setscheduler(0, before[0], os.sched_param(before[1]))
+    if (after := _put_back(before)) is not None:
         pytest.fail(f"the test left this thread's scheduling at {after} (policy, priority), not {before}")
 
 
-class keep_scheduling:
-    """Put the calling thread's scheduling policy back after the block (see `_scheduling_kept`)."""
-
-    def __enter__(self):
-        self.before = _scheduling()
-
-    def __exit__(self, *exc):
-        if _scheduling() != self.before:
-            os.sched_setscheduler(0, self.before[0], os.sched_param(self.before[1]))
+@contextmanager
+def keep_scheduling():
+    """Put the calling thread's scheduling back after the block (see `_scheduling_kept`)."""
+    before = _scheduling()
+    try:
+        yield
+    finally:
+        _put_back(before)
 
 
 def ka(*args, check=True, **kw) -> subprocess.CompletedProcess:

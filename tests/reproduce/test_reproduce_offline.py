@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 from reproduce_helpers import ka_reproduce, kill_ray_processes, write_spec
 
-from kaoffline.reproduce.spec import SpecError, load_spec, parse_spec, plan_runs, select
+from kaoffline.reproduce.spec import SpecError, is_builtin_policy, load_spec, parse_spec, plan_runs, select
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -83,7 +83,7 @@ def test_offline_runs_share_one_dataset_and_one_annotated_copy(tmp_path):
 def test_a_zoo_policy_is_found_relative_to_the_spec(tmp_path):
     spec = load_spec(ROOT / "experiments" / "offline.toml")
     runs = plan_runs(select(spec, "offline.toml", None, None, None), tmp_path)
-    policies = {r.dataset["policy"] for r in runs if r.dataset["recipe"]["policy"] != "scripted"}
+    policies = {r.dataset["policy"] for r in runs if not is_builtin_policy(r.dataset["recipe"]["policy"])}
     assert policies == {str(ROOT / "policies" / "fetchpush-ca1-200ep")}
 
 

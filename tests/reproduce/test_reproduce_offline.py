@@ -84,7 +84,7 @@ def test_a_zoo_policy_is_found_relative_to_the_spec(tmp_path):
     spec = load_spec(ROOT / "experiments" / "offline.toml")
     runs = plan_runs(select(spec, "offline.toml", None, None, None), tmp_path)
     policies = {r.dataset["policy"] for r in runs if not is_builtin_policy(r.dataset["recipe"]["policy"])}
-    assert policies == {str(ROOT / "policies" / "fetchpush-ca1-200ep")}
+    assert policies == {str(ROOT / "policies" / n) for n in ("fetchpush-ca1-200ep", "fetchslide-all-none-s1-bf16")}
 
 
 @pytest.mark.parametrize(

@@ -16,6 +16,15 @@ def _duration(seconds: float) -> str:
     return f"{seconds:.1f} s" if seconds < 60 else hms(seconds)
 
 
+def recent_epoch_s(seen: tuple[int, float], epoch: int, wall_s: float) -> float:
+    """Seconds an epoch since the last result seen: the run's mean since epoch 0 would keep a slow
+    stretch (a busy machine, an earlier session) in the ETA long after it ended. The mean is the
+    fallback where there is no later result to compare with (the first, or a retry from an earlier
+    checkpoint)."""
+    epoch0, wall0 = seen
+    return (wall_s - wall0) / (epoch - epoch0) if epoch > epoch0 and wall_s >= wall0 else wall_s / epoch
+
+
 class GridProgress(tune.Callback):
     def __init__(self, runs: list[Run], states: dict[str, RunState], pending: set[str], live: bool, max_failures: int):
         self.runs, self.live, self.max_failures = runs, None, max_failures
@@ -29,6 +38,7 @@ class GridProgress(tune.Callback):
                 "success": last.get("test_success_rate", float("nan")),
                 "epoch_s": last["wall_time_s"] / last["epoch"] if last else float("nan"),
                 "status": "waiting" if r.id in pending else states[r.id].label,
+                "at": (last["epoch"], last["wall_time_s"]) if last else (0, 0.0),  # (epoch, wall) last seen
             }
         self.use_live = live
 
@@ -98,8 +108,9 @@ class GridProgress(tune.Callback):
             row.update(
                 epoch=int(result["epoch"]),
                 success=result["test_success_rate"],
-                epoch_s=result["wall_time_s"] / result["epoch"],
+                epoch_s=recent_epoch_s(row["at"], int(result["epoch"]), result["wall_time_s"]),
                 status="training",
+                at=(int(result["epoch"]), result["wall_time_s"]),
             )
             if self.live is None:
                 self.say(

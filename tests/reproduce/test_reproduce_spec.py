@@ -270,6 +270,10 @@ def test_every_committed_spec_loads_and_its_records_are_accepted(tmp_path, path,
     for r in runs:
         check_record(r)  # a record made with other settings than its spec's run is refused
     finished = {r.id for r in runs if run_state(r).finished}
-    if path.name == "offline-full-budget.toml":  # both of its runs are committed at the full 100 epochs
-        assert finished == {"push-medium-td3bc/none-s0", "push-medium-wgcsl-filter/none-s0"}
+    if path.name == "offline-full-budget.toml":  # each of its runs is committed at the full 100 epochs
+        assert finished == {
+            "push-medium-td3bc/none-s0",
+            "push-medium-wgcsl-filter/none-s0",
+            "slide-weak-wgcsl-filter/none-s0",
+        }
         assert {r.epochs for r in runs} == {100}

@@ -16,13 +16,12 @@ def _duration(seconds: float) -> str:
     return f"{seconds:.1f} s" if seconds < 60 else hms(seconds)
 
 
-def recent_epoch_s(seen: tuple[int, float], epoch: int, wall_s: float) -> float:
-    """Seconds an epoch since the last result seen: the run's mean since epoch 0 would keep a slow
-    stretch (a busy machine, an earlier session) in the ETA long after it ended. The mean is the
-    fallback where there is no later result to compare with (the first, or a retry from an earlier
-    checkpoint)."""
-    epoch0, wall0 = seen
-    return (wall_s - wall0) / (epoch - epoch0) if epoch > epoch0 and wall_s >= wall0 else wall_s / epoch
+def recent_epoch_s(epoch0: int, wall0: float, epoch: int, wall_s: float) -> float:
+    """Seconds an epoch since the last result seen (epoch0, wall0; the run's wall time is cumulative,
+    checkpointed with it): the run's mean since epoch 0 would keep a slow stretch (a busy machine, an
+    earlier session) in the ETA long after it ended. The mean is the fallback for a retry from an
+    earlier checkpoint, which has no later result to compare with."""
+    return (wall_s - wall0) / (epoch - epoch0) if epoch > epoch0 else wall_s / epoch
 
 
 class GridProgress(tune.Callback):
@@ -38,7 +37,7 @@ class GridProgress(tune.Callback):
                 "success": last.get("test_success_rate", float("nan")),
                 "epoch_s": last["wall_time_s"] / last["epoch"] if last else float("nan"),
                 "status": "waiting" if r.id in pending else states[r.id].label,
-                "at": (last["epoch"], last["wall_time_s"]) if last else (0, 0.0),  # (epoch, wall) last seen
+                "wall_s": last["wall_time_s"] if last else 0.0,  # at "epoch", the last one seen
             }
         self.use_live = live
 
@@ -108,9 +107,9 @@ class GridProgress(tune.Callback):
             row.update(
                 epoch=int(result["epoch"]),
                 success=result["test_success_rate"],
-                epoch_s=recent_epoch_s(row["at"], int(result["epoch"]), result["wall_time_s"]),
+                epoch_s=recent_epoch_s(row["epoch"], row["wall_s"], int(result["epoch"]), result["wall_time_s"]),
                 status="training",
-                at=(int(result["epoch"]), result["wall_time_s"]),
+                wall_s=result["wall_time_s"],
             )
             if self.live is None:
                 self.say(

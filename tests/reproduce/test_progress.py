@@ -7,10 +7,10 @@ from kaoffline.reproduce.progress import GridProgress, recent_epoch_s
 
 def test_the_epoch_time_is_the_latest_epochs_not_the_runs_mean():
     # 10 epochs took 1000 s on a busy machine; the 11th took 30 s
-    assert recent_epoch_s((10, 1000.0), 11, 1030.0) == 30.0
-    assert recent_epoch_s((10, 1000.0), 12, 1060.0) == 30.0  # two epochs since the last result seen
-    assert recent_epoch_s((0, 0.0), 1, 42.0) == 42.0  # the first result
-    assert recent_epoch_s((10, 1000.0), 4, 200.0) == 50.0  # a retry from an earlier checkpoint: the mean
+    assert recent_epoch_s(10, 1000.0, 11, 1030.0) == 30.0
+    assert recent_epoch_s(10, 1000.0, 12, 1060.0) == 30.0  # two epochs since the last result seen
+    assert recent_epoch_s(0, 0.0, 1, 42.0) == 42.0  # the first result
+    assert recent_epoch_s(10, 1000.0, 4, 200.0) == 50.0  # a retry from an earlier checkpoint: the mean
 
 
 def test_the_eta_follows_a_machine_that_got_faster():
@@ -23,7 +23,7 @@ def test_the_eta_follows_a_machine_that_got_faster():
         "success": 0.7,
         "epoch_s": 66.0,
         "status": "training",
-        "at": (100, 6600.0),
+        "wall_s": 6600.0,
     }
     trial = SimpleNamespace(config={"run": "slide/none-s1"})
     for epoch, wall in ((101, 6633.0), (102, 6666.0)):

@@ -35,7 +35,7 @@ class GridProgress(tune.Callback):
                 "epoch": states[r.id].epochs_done,
                 "epochs": r.epochs,
                 "success": last.get("test_success_rate", float("nan")),
-                "epoch_s": last["wall_time_s"] / last["epoch"] if last else float("nan"),
+                "epoch_s": recent_epoch_s(0, 0.0, last["epoch"], last["wall_time_s"]) if last else float("nan"),
                 "status": "waiting" if r.id in pending else states[r.id].label,
                 "wall_s": last["wall_time_s"] if last else 0.0,  # at "epoch", the last one seen
             }

@@ -28,9 +28,10 @@ only: loading a policy runs no code. Any of them is a behaviour policy or a base
     ka collect --policy policies/NAME --env ENV --episodes 200 --noise-std 0.05 --out datasets/NAME
 
 `success` is that evaluation: the share of 1000 episodes that end within 5 cm of the goal, with its
-95% Wilson interval. The policies were trained on the CPU their run names (`precision` bf16: the
-hidden layers' products in bf16, natively or in software; see docs/training.md); evaluating one on
-another CPU can round differently and so give slightly different episodes.
+95% Wilson interval. The policies were trained on this project's CPUs, an AMX Xeon or AMD EPYCs
+(the provenance records the trainer's commit, not the CPU). `precision` bf16: the hidden layers'
+products in bf16, natively or in software (docs/training.md); evaluating one on another CPU can
+round differently and so give slightly different episodes.
 
 Seeds held: the runs that finished after their folders were first exported (seed 0 of most
 configurations finished on an earlier machine whose run folders are gone; only

@@ -3,7 +3,8 @@
     spec = load_spec("experiments/paper.toml")
     runs = plan_runs(spec, out="runs/paper", only=["slide"], seeds=[0])
 
-A spec has `[defaults]` (keys every experiment takes unless it sets them), named predictor
+A spec has `[defaults]` (keys every experiment takes unless it sets them), optional
+`[groups.NAME]` (keys over the defaults for the experiments that set `group = "NAME"`), named predictor
 recipes `[predictors.NAME]`, named dataset recipes `[datasets.NAME]` (what an offline experiment
 trains from: collected once, annotated once per method) and `[experiments.NAME]`, and optionally
 `records`: a folder (relative to the spec) of exported results (`runs/<experiment>/<method>-s<seed>`,
@@ -325,7 +326,7 @@ def _check_experiment(  # noqa: C901 (each key of an experiment table, checked i
             f"{path}: [experiments.{name}]: the name must be letters, digits, - and _ "
             f"(it names a folder), and none of {', '.join(RESERVED_NAMES)}"
         )
-    where.known_keys(exp, (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS))
+    where.known_keys(exp, (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS, "group"))
     for k in EXPERIMENT_KEYS:
         if k not in exp:
             where.fail(k, "missing (set it here or in [defaults])")
@@ -418,12 +419,16 @@ def parse_spec(text: str, path: str) -> dict:
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"{path}: not valid TOML: {e}") from None
     top = _Where(path, "top level")
-    top.known_keys(raw, ("defaults", "predictors", "datasets", "experiments", "records"))
+    top.known_keys(raw, ("defaults", "groups", "predictors", "datasets", "experiments", "records"))
     records = raw.get("records")
     if records is not None and (not isinstance(records, str) or not records):
         top.fail("records", f'{records!r}: expected a folder, relative to the spec (e.g. "../results/paper")')
     defaults = _table(_Where(path, "defaults"), "", raw.get("defaults", {}))
     _Where(path, "defaults").known_keys(defaults, (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS))
+    groups = _table(top, "groups", raw.get("groups", {}))
+    for name, group in groups.items():
+        _table(_Where(path, "groups"), name, group)
+        _Where(path, f"groups.{name}").known_keys(group, (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS))
     recipes = {
         name: _check_recipe(path, name, r)
         for name, r in _table(_Where(path, "predictors"), "", raw.get("predictors", {})).items()
@@ -438,7 +443,9 @@ def parse_spec(text: str, path: str) -> dict:
         raise SpecError(f"{path}: [experiments]: missing (expected at least one [experiments.NAME] table)")
     resolved = {}
     for name, exp in experiments.items():
-        exp = {**copy.deepcopy(defaults), **_table(_Where(path, name), "", exp)}
+        exp = dict(_table(_Where(path, name), "", exp))
+        group = _group(_Where(path, name), exp.pop("group", None), groups)
+        exp = {**copy.deepcopy(defaults), **copy.deepcopy(group), **exp}
         resolved[name] = _check_experiment(path, name, exp, recipes, datasets, spec_dir)
     for name, e in resolved.items():
         _check_compare(path, name, e, resolved)
@@ -451,6 +458,15 @@ def parse_spec(text: str, path: str) -> dict:
                 "records", f"{spec['records']} is not a folder (expected the folder `scripts/grid.sh export` writes)"
             )
     return spec
+
+
+def _group(where: _Where, name, groups: dict) -> dict:
+    """The [groups.NAME] an experiment's `group` names: keys it takes over [defaults], under its own."""
+    if name is None:
+        return {}
+    if not groups:
+        where.fail("group", f"{name!r}: the spec has no [groups.NAME] tables")
+    return groups[where.choice("group", name, list(groups), "group")]
 
 
 def _check_compare(path: str, name: str, e: dict, experiments: dict) -> None:

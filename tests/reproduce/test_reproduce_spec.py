@@ -184,7 +184,7 @@ def _bad(text: str, tmp_path) -> str:
         (
             "[defaults]",
             "colour = 1\n[defaults]",
-            "[top level] colour: unknown key, expected one of defaults, predictors, datasets, experiments",
+            "[top level] colour: unknown key, expected one of defaults, groups, predictors, datasets, experiments",
         ),
         ("[defaults]", "records = 3\n[defaults]", "[top level] records: 3: expected a folder, relative to the spec"),
         (
@@ -197,12 +197,42 @@ def _bad(text: str, tmp_path) -> str:
             'predictor = "tiny"\ncompare_with = "slide"\n',
             "[reach] compare_with: no experiment 'slide'",
         ),
+        (
+            'predictor = "tiny"\n',
+            'predictor = "tiny"\ngroup = "far"\n',
+            "[reach] group: 'far': the spec has no [groups.NAME]",
+        ),
+        (
+            "[experiments.reach]",
+            '[groups.near]\nzone = "near"\n[experiments.reach]\ngroup = "far"',
+            "[reach] group: unknown group 'far', expected one of near",
+        ),
+        ("[experiments.reach]", "[groups.near]\ncolour = 1\n[experiments.reach]", "[groups.near] colour: unknown key"),
+        ("[defaults]", "groups = 1\n[defaults]", "[top level] groups: expected a table, got int"),
     ],
 )
 def test_bad_spec_is_one_line_naming_the_file_and_key(tmp_path, old, new, expected):
     assert old in TINY_SPEC
     message = _bad(TINY_SPEC.replace(old, new, 1), tmp_path)
     assert expected in message, message
+
+
+def test_a_group_sits_over_the_defaults_and_under_the_experiment(tmp_path):
+    grouped = TINY_SPEC.replace(
+        "[experiments.reach]",
+        '[groups.quick]\neval_episodes = 4\nseeds = [3]\ncycles = 1\n\n[experiments.reach]\ngroup = "quick"\nseeds = [5]',
+    ).replace("seeds = [0, 1]\n", "")
+    spelled_out = TINY_SPEC.replace(
+        "[experiments.reach]", "[experiments.reach]\neval_episodes = 4\nseeds = [5]\ncycles = 1"
+    ).replace("seeds = [0, 1]\n", "")
+    a, b = tmp_path / "grouped.toml", tmp_path / "spelled.toml"
+    a.write_text(grouped)
+    b.write_text(spelled_out)
+    reach = load_spec(a)["experiments"]["reach"]
+    # the group's eval_episodes and cycles over the defaults' 10 and 2, the experiment's seeds over the group's
+    assert (reach["eval_episodes"], reach["training"]["cycles"], reach["seeds"], reach["her"]) == (4, 1, [5], "final")
+    assert "group" not in reach
+    assert reach == load_spec(b)["experiments"]["reach"]
 
 
 def test_unreadable_and_invalid_toml(tmp_path):

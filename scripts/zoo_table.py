@@ -55,7 +55,7 @@ def rows() -> list[str]:
             if ev
             else "not evaluated"
         )
-        method = "none" if t["ca"] == "none" else t["ca"].upper().replace("CA", "CA_")
+        method = {"none": "none", "zone": "zone-adaptive"}.get(t["ca"]) or t["ca"].upper().replace("CA", "CA_")
         run = Path(prov["source_run"])
         grid_run = f"{run.parent.name}/{run.name}"
         out.append(

@@ -15,6 +15,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICIES = ROOT / "policies"
+# the strategies' names as the paper writes them (the rest: the strategy's own name)
+METHOD_NAMES = {"none": "none", "ca1": "CA_1", "ca2": "CA_2", "zone": "zone-adaptive"}
 
 HEAD = """# The policy zoo
 
@@ -55,7 +57,7 @@ def rows() -> list[str]:
             if ev
             else "not evaluated"
         )
-        method = {"none": "none", "zone": "zone-adaptive"}.get(t["ca"]) or t["ca"].upper().replace("CA", "CA_")
+        method = METHOD_NAMES.get(t["ca"], t["ca"])
         run = Path(prov["source_run"])
         grid_run = f"{run.parent.name}/{run.name}"
         out.append(

@@ -71,6 +71,8 @@ TRAINING_KEYS = (
     "objective",
     *OBJECTIVE_KEYS,
 )
+# the keys of [defaults], of a [groups.NAME] and of an experiment (which may also name its `group`)
+SETTING_KEYS = (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS)
 DATASET_KEYS = {"policy": None, "episodes": None, "seed": None, "noise_std": 0.0, "random_eps": 0.0, "zone": "all"}
 PREDICTOR_TRAIN_KEYS = {"epochs": None, "lr": None, "seed": None, "batch_size": 128, "horizon": 50}
 # keys an experiment may change between invocations on one --out: they add, drop or extend runs
@@ -326,7 +328,7 @@ def _check_experiment(  # noqa: C901 (each key of an experiment table, checked i
             f"{path}: [experiments.{name}]: the name must be letters, digits, - and _ "
             f"(it names a folder), and none of {', '.join(RESERVED_NAMES)}"
         )
-    where.known_keys(exp, (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS, "group"))
+    where.known_keys(exp, (*SETTING_KEYS, "group"))  # group: popped by parse_spec, listed for the message
     for k in EXPERIMENT_KEYS:
         if k not in exp:
             where.fail(k, "missing (set it here or in [defaults])")
@@ -423,12 +425,11 @@ def parse_spec(text: str, path: str) -> dict:
     records = raw.get("records")
     if records is not None and (not isinstance(records, str) or not records):
         top.fail("records", f'{records!r}: expected a folder, relative to the spec (e.g. "../results/paper")')
-    defaults = _table(_Where(path, "defaults"), "", raw.get("defaults", {}))
-    _Where(path, "defaults").known_keys(defaults, (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS))
-    groups = _table(top, "groups", raw.get("groups", {}))
-    for name, group in groups.items():
-        _table(_Where(path, "groups"), name, group)
-        _Where(path, f"groups.{name}").known_keys(group, (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS))
+    defaults = _settings(_Where(path, "defaults"), raw.get("defaults", {}))
+    groups = {
+        name: _settings(_Where(path, f"groups.{name}"), group)
+        for name, group in _table(top, "groups", raw.get("groups", {})).items()
+    }
     recipes = {
         name: _check_recipe(path, name, r)
         for name, r in _table(_Where(path, "predictors"), "", raw.get("predictors", {})).items()
@@ -458,6 +459,12 @@ def parse_spec(text: str, path: str) -> dict:
                 "records", f"{spec['records']} is not a folder (expected the folder `scripts/grid.sh export` writes)"
             )
     return spec
+
+
+def _settings(where: _Where, table) -> dict:
+    """[defaults] or a [groups.NAME]: a table of experiment keys."""
+    where.known_keys(_table(where, "", table), SETTING_KEYS)
+    return table
 
 
 def _group(where: _Where, name, groups: dict) -> dict:

@@ -331,7 +331,7 @@ def _check_experiment(  # noqa: C901 (each key of an experiment table, checked i
     where.known_keys(exp, (*SETTING_KEYS, "group"))  # group: popped by parse_spec, listed for the message
     for k in EXPERIMENT_KEYS:
         if k not in exp:
-            where.fail(k, "missing (set it here or in [defaults])")
+            where.fail(k, "missing (set it here, in its [groups.NAME] or in [defaults])")
     datasets = datasets or {}
     e = {k: exp[k] for k in EXPERIMENT_KEYS}
     where.env_zone(e["env"], e["zone"])

@@ -165,7 +165,11 @@ def _bad(text: str, tmp_path) -> str:
             "[reach] predictor: unknown predictor 'huge', expected one of tiny",
         ),
         ('predictor = "tiny"\n', "", "[reach] predictor: missing: the methods ca1 credit with a predictor"),
-        ("eval_episodes = 10", "", "[reach] eval_episodes: missing (set it here or in [defaults])"),
+        (
+            "eval_episodes = 10",
+            "",
+            "[reach] eval_episodes: missing (set it here, in its [groups.NAME] or in [defaults])",
+        ),
         ("cycles = 2", "cycles = 2\nlearning_rate = 3", "[defaults] learning_rate: unknown key, expected one of"),
         ("seed = 1 }", 'seed = 1, colour = "red" }', "[predictors.tiny] datasets[0].colour: unknown key"),
         (

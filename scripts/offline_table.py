@@ -89,7 +89,10 @@ def _cell(evals: list[tuple[dict, dict | None]]) -> tuple[str, int, int]:
     k = sum(round(e["success_rate"] * e["n_episodes"]) for e, _ in evals)
     n = sum(e["n_episodes"] for e, _ in evals)
     lo, hi = wilson_interval(k, n)
-    mean = 100 * np.mean([e["success_rate"] for e, _ in evals])
+    # with equal episodes per seed the mean over seeds is the pooled k / n: computed as that, so it
+    # rounds as the report's pooled cell does (3.55 is 3.5 there, not 3.6 from a mean of rates)
+    same_n = len({e["n_episodes"] for e, _ in evals}) == 1
+    mean = 100 * k / n if same_n else 100 * np.mean([e["success_rate"] for e, _ in evals])
     return f"{mean:.1f} (n={len(evals)}) [{100 * lo:.1f}, {100 * hi:.1f}]", k, n
 
 

@@ -17,32 +17,25 @@ import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from kaoffline.collect.rollout import rollout_batch  # noqa: E402
 from kaoffline.envs.fetch import make_env  # noqa: E402
 from kaoffline.policies.trained import read_policy  # noqa: E402
 
 
 def stats(policy_dir: str, env_id: str, zone: str, episodes: int, seed: int) -> dict:
     policy = read_policy(policy_dir, env_id)
-    env = make_env(env_id, zone=zone)
-    actions, grip_z, moved, success = [], [], [], []
-    for ep in range(episodes):
-        obs, _ = env.reset(seed=seed + ep)
-        start = obs["achieved_goal"].copy()
-        info = {}
-        for _ in range(50):
-            u = policy.actions(obs["observation"][None], obs["desired_goal"][None])[0]
-            obs, _, _, truncated, info = env.step(u)
-            actions.append(u)
-            grip_z.append(obs["observation"][2])  # the gripper's height, m
-            if truncated:
-                break
-        moved.append(float(np.linalg.norm(obs["achieved_goal"][:2] - start[:2])))
-        success.append(float(info.get("is_success", 0.0)))
-    a = np.abs(np.asarray(actions))
-    row = {"policy": policy_dir, "episodes": episodes, "success": np.mean(success)}
+    envs = [make_env(env_id, zone=zone) for _ in range(episodes)]
+    rngs = [np.random.default_rng(0) for _ in envs]  # unused: the policy acts deterministically
+    eps = rollout_batch(envs, policy.act_batch, [seed + i for i in range(episodes)], rngs)
+    a = np.abs(np.concatenate([e["action"] for e in eps]))
+    grip_z = np.concatenate([e["next.observation.state"][:, 2] for e in eps])  # the gripper's height, m
+    moved = [
+        np.linalg.norm(e["next.observation.achieved_goal"][-1, :2] - e["observation.achieved_goal"][0, :2]) for e in eps
+    ]
+    row = {"policy": policy_dir, "episodes": episodes, "success": np.mean([e["next.success"][-1, 0] for e in eps])}
     row |= {f"|a_{k}| mean": a[:, i].mean() for i, k in enumerate("xyzg")}
     row |= {f"|a_{k}| > 0.99": (a[:, i] > 0.99).mean() for i, k in enumerate("xyzg")}
-    return row | {"gripper z, m": float(np.mean(grip_z)), "object moved, m": float(np.mean(moved))}
+    return row | {"gripper z, m": float(grip_z.mean()), "object moved, m": float(np.mean(moved))}
 
 
 def main() -> int:

@@ -25,11 +25,12 @@ def test_a_cell_rounds_as_the_reports_pooled_cell():
     # 36 and 35 of 1000: 71 of 2000 is 3.55%, which the report prints as f"{100 * 71 / 2000:.1f}";
     # a mean of the two rates (3.5500000000000003) would print 3.6 beside the report's 3.5
     evals = [({"success_rate": 0.036, "n_episodes": 1000}, None), ({"success_rate": 0.035, "n_episodes": 1000}, None)]
-    cell, k, n = _table_module()._cell(evals)
+    table = _table_module()
+    cell, k, n = table._cell(evals)
     assert (k, n) == (71, 2000)
     assert cell.startswith("3.5 (n=2) [")
     # unequal episode counts: the mean over seeds, as the table's header says (50% and 10%: 30.0)
-    cell, _, _ = _table_module()._cell(
+    cell, _, _ = table._cell(
         [({"success_rate": 0.5, "n_episodes": 1000}, None), ({"success_rate": 0.1, "n_episodes": 20}, None)]
     )
     assert cell.startswith("30.0 (n=2)")

@@ -74,7 +74,9 @@ def main(argv=None) -> int:
     if out.exists():
         raise SystemExit(f"peer_d3rlpy: {out} exists; choose another --out")
     torch.set_num_threads(1)
-    env_id = read_provenance(Path(args.dataset))["env_id"]
+    provenance = read_provenance(Path(args.dataset))
+    # far-zone data is evaluated on the far goals, as our runs on it are
+    env_id, zone = provenance["env_id"], provenance.get("zone", "all")
     print(f"CPU: {describe()}")
     with tempfile.TemporaryDirectory() as tmp:
         minari = Path(tmp) / "kaoffline" / "peer-v0"
@@ -115,7 +117,12 @@ def main(argv=None) -> int:
         w.writeheader()
         w.writerows(rows)
     summary = evaluate_actions(
-        act_batch, f"d3rlpy {args.algo} (last, epoch {args.epochs})", env_id, str(out / "eval-last"), args.eval_episodes
+        act_batch,
+        f"d3rlpy {args.algo} (last, epoch {args.epochs})",
+        env_id,
+        str(out / "eval-last"),
+        args.eval_episodes,
+        zone=zone,
     )
     (out / "config.json").write_text(
         json.dumps(
@@ -123,6 +130,7 @@ def main(argv=None) -> int:
                 "algo": args.algo,
                 "dataset": Path(args.dataset).name,
                 "env_id": env_id,
+                "zone": zone,
                 "seed": args.seed,
                 "epochs": args.epochs,
                 "updates_per_epoch": args.updates,

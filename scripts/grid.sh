@@ -21,7 +21,10 @@ cd "$(dirname "$0")/.."
 REPO=$PWD
 GRID=$(realpath -m "${GRID:-${KAOFFLINE_GRID:-$REPO/../grid/paper}}")   # default: beside the checkout
 LOG="$(dirname "$GRID")/$(basename "$GRID").log"
-SPEC=experiments/paper.toml
+# the checkout's spec, by absolute path: its `records` (relative to the spec file) are then this
+# checkout's results/paper, every run committed so far; the frozen worktree's own copy holds only
+# the records of the commit it was frozen at, so a new machine would train finished runs again
+SPEC=$REPO/experiments/paper.toml
 
 frozen_code() {  # prints the frozen worktree's path, creating it (and its venv) when missing
   mkdir -p "$GRID"

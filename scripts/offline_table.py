@@ -8,8 +8,8 @@ d3rlpy peers (scripts/peer_d3rlpy.py), all on the same 1000 goals.
 --grid is a `ka reproduce --out` or the exported records (results/offline); a run counts once its
 last policy is evaluated. Cells: mean over seeds (n), pooled successes of all seeds' episodes with
 the 95% Wilson interval. Beside each dataset: the best cell's last policy against the data,
-unpaired (other goals: Newcombe's interval), and each peer against our best objective's `none`,
-paired by goal.
+unpaired (other goals: Newcombe's interval), and each peer against our best objective's `none`
+and against our objective of its algorithm (d3rlpy's TD3+BC against our `td3bc`), paired by goal.
 """
 
 from __future__ import annotations
@@ -137,6 +137,7 @@ def main(argv=None) -> int:
         data = json.loads(found.read_text()) if found.is_file() else None
         data_cell = f"{100 * data['success_rate']:.1f}% of {data['episodes_collected']}" if data else "not built"
         best_none = None  # (success, {seed: episodes}, experiment) of our best `none`: what the peers are paired with
+        none_of = {}  # objective label -> ({seed: episodes}, experiment) of its `none`: a peer of the same algorithm
         for name, e in exps.items():
             for method in e["methods"]:
                 last = _evals(grid, name, method, e["seeds"], "last")
@@ -157,8 +158,11 @@ def main(argv=None) -> int:
                             d, lo, hi = (100 * v for v in paired_difference(a["success"], b["success"]))
                             what = f"{name} {method} s{s}: {full['epochs']} - {epochs} epochs"
                             budget_lines.append(_row([dname, what, f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"]))
-                if method == "none" and n and (best_none is None or k / n > best_none[0]):
-                    best_none = (k / n, {s: x[1] for s, x in last if x[1] is not None}, name)
+                if method == "none" and n:
+                    episodes = {s: x[1] for s, x in last if x[1] is not None}
+                    none_of.setdefault(objective, (episodes, name))
+                    if best_none is None or k / n > best_none[0]:
+                        best_none = (k / n, episodes, name)
         for folder in sorted(Path(args.peers).glob(f"{dname}-*")) if args.peers else []:
             ev = _eval(folder / "eval-last")
             if ev is None:
@@ -167,11 +171,16 @@ def main(argv=None) -> int:
             cell, k, n = _cell([ev])
             algo = f"d3rlpy {config['algo']}"
             lines.append(_row([dname, data_cell, algo, "none", config["epochs"], cell, "-", _vs_data(k, n, data)]))
-            ours = best_none[1].get(config["seed"]) if best_none else None
-            if ours is not None and ev[1] is not None and np.array_equal(ev[1]["goal"], ours["goal"]):
-                d, lo, hi = (100 * v for v in paired_difference(ev[1]["success"], ours["success"]))
-                what = f"{algo} s{config['seed']} - ours {best_none[2]} none s{config['seed']}"
-                peer_lines.append(_row([dname, what, f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"]))
+            # our best `none`, and our own objective of the peer's algorithm (TD3+BC against our `td3bc`)
+            against = [best_none[1:]] if best_none else []
+            if config["algo"] in none_of and none_of[config["algo"]][1] not in [name for _, name in against]:
+                against.append(none_of[config["algo"]])
+            for episodes, name in against:
+                ours = episodes.get(config["seed"])
+                if ours is not None and ev[1] is not None and np.array_equal(ev[1]["goal"], ours["goal"]):
+                    d, lo, hi = (100 * v for v in paired_difference(ev[1]["success"], ours["success"]))
+                    what = f"{algo} s{config['seed']} - ours {name} none s{config['seed']}"
+                    peer_lines.append(_row([dname, what, f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"]))
     md = [
         "# The offline table",
         "",
@@ -193,7 +202,8 @@ def main(argv=None) -> int:
         ]
     if peer_lines:
         md += [
-            "Peers against our best objective's `none` (last policies), paired by goal, 95% interval:",
+            "Peers against our best objective's `none`, and against our objective of the same algorithm",
+            "where there is one (last policies), paired by goal, 95% interval:",
             "",
             "| dataset | comparison | points |",
             "| --- | --- | --- |",

@@ -53,3 +53,20 @@ def test_a_full_budget_run_is_a_row_and_paired_with_its_cut_twin(tmp_path, monke
     assert f"| {d:+.1f} [" in pair
     lo, hi = (float(x) for x in pair.rsplit("[", 1)[1].rstrip(" |]").split(","))
     assert lo < d < hi and d < 0  # TD3+BC got worse with the full budget (results/offline/README.md)
+
+
+def test_a_peer_is_paired_with_our_best_none_and_with_our_objective_of_its_algorithm(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    out = tmp_path / "table.md"
+    args = ["--spec", "experiments/offline.toml", "--grid", str(RESULTS), "--peers", str(RESULTS / "peer")]
+    assert _table_main()([*args, "--out", str(out)]) == 0
+    md = out.read_text().splitlines()
+    peer = np.load(RESULTS / "peer/push-medium-td3bc-s0/eval-last/episodes.npz")
+    for ours in ("push-medium-wgcsl-filter", "push-medium-td3bc"):  # the best none; our td3bc
+        b = np.load(RESULTS / f"runs/{ours}/none-s0/eval-last/episodes.npz")
+        assert np.array_equal(peer["goal"], b["goal"])
+        d = 100 * (peer["success"].astype(float).mean() - b["success"].astype(float).mean())
+        line = next(x for x in md if f"| d3rlpy td3bc s0 - ours {ours} none s0 |" in x)
+        assert f"| {d:+.1f} [" in line
+    # IQL has no objective of its own here: one line, against the best none only
+    assert sum("| d3rlpy iql s0 - ours" in x for x in md) == 1

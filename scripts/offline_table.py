@@ -109,6 +109,33 @@ def _spec_epochs(spec: dict) -> str:
     return ", ".join(str(e) for e in sorted({e["epochs"] for e in spec["experiments"].values()}))
 
 
+def _peer_rows(peers, dname, data_cell, data, best_none, none_of) -> tuple[list[str], list[str]]:
+    """The table rows of `dname`'s d3rlpy peers, and each peer paired by goal with our best `none`
+    and with our objective of its algorithm (d3rlpy's TD3+BC against our `td3bc`)."""
+    from kaoffline.evaluate.core import paired_difference
+
+    lines, peer_lines = [], []
+    for folder in sorted(Path(peers).glob(f"{dname}-*")) if peers else []:
+        ev = _eval(folder / "eval-last")
+        if ev is None:
+            continue
+        config = json.loads((folder / "config.json").read_text())
+        cell, k, n = _cell([ev])
+        algo = f"d3rlpy {config['algo']}"
+        lines.append(_row([dname, data_cell, algo, "none", config["epochs"], cell, "-", _vs_data(k, n, data)]))
+        # our best `none`, and our own objective of the peer's algorithm (TD3+BC against our `td3bc`)
+        against = [best_none[1:]] if best_none else []
+        if config["algo"] in none_of and none_of[config["algo"]][1] not in [name for _, name in against]:
+            against.append(none_of[config["algo"]])
+        for episodes, name in against:
+            ours = episodes.get(config["seed"])
+            if ours is not None and ev[1] is not None and np.array_equal(ev[1]["goal"], ours["goal"]):
+                d, lo, hi = (100 * v for v in paired_difference(ev[1]["success"], ours["success"]))
+                what = f"{algo} s{config['seed']} - ours {name} none s{config['seed']}"
+                peer_lines.append(_row([dname, what, f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"]))
+    return lines, peer_lines
+
+
 def main(argv=None) -> int:
     from kaoffline.evaluate.core import paired_difference
     from kaoffline.reproduce.spec import dataset_key, load_spec
@@ -163,24 +190,9 @@ def main(argv=None) -> int:
                     none_of.setdefault(objective, (episodes, name))
                     if best_none is None or k / n > best_none[0]:
                         best_none = (k / n, episodes, name)
-        for folder in sorted(Path(args.peers).glob(f"{dname}-*")) if args.peers else []:
-            ev = _eval(folder / "eval-last")
-            if ev is None:
-                continue
-            config = json.loads((folder / "config.json").read_text())
-            cell, k, n = _cell([ev])
-            algo = f"d3rlpy {config['algo']}"
-            lines.append(_row([dname, data_cell, algo, "none", config["epochs"], cell, "-", _vs_data(k, n, data)]))
-            # our best `none`, and our own objective of the peer's algorithm (TD3+BC against our `td3bc`)
-            against = [best_none[1:]] if best_none else []
-            if config["algo"] in none_of and none_of[config["algo"]][1] not in [name for _, name in against]:
-                against.append(none_of[config["algo"]])
-            for episodes, name in against:
-                ours = episodes.get(config["seed"])
-                if ours is not None and ev[1] is not None and np.array_equal(ev[1]["goal"], ours["goal"]):
-                    d, lo, hi = (100 * v for v in paired_difference(ev[1]["success"], ours["success"]))
-                    what = f"{algo} s{config['seed']} - ours {name} none s{config['seed']}"
-                    peer_lines.append(_row([dname, what, f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"]))
+        rows, pairs = _peer_rows(args.peers, dname, data_cell, data, best_none, none_of)
+        lines += rows
+        peer_lines += pairs
     md = [
         "# The offline table",
         "",

@@ -69,4 +69,4 @@ def test_a_peer_is_paired_with_our_best_none_and_with_our_objective_of_its_algor
         line = next(x for x in md if f"| d3rlpy td3bc s0 - ours {ours} none s0 |" in x)
         assert f"| {d:+.1f} [" in line
     # IQL has no objective of its own here: one line, against the best none only
-    assert sum("| d3rlpy iql s0 - ours" in x for x in md) == 1
+    assert sum("| push-medium | d3rlpy iql s0 - ours" in x for x in md) == 1

@@ -96,12 +96,14 @@ def _cell(evals: list[tuple[dict, dict | None]]) -> tuple[str, int, int]:
     return f"{mean:.1f} (n={len(evals)}) [{100 * lo:.1f}, {100 * hi:.1f}]", k, n
 
 
-def _objective_label(training: dict) -> str:
+def _objective_label(training: dict, her: str = "final") -> str:
     """The objective, with any setting of it the spec changes from its default (e.g. td3bc without
-    the action penalty): two experiments of one objective are two rows that say how they differ."""
+    the action penalty) and HER other than `final` (the paper's, the annotated rewards'): two
+    experiments of one objective are two rows that say how they differ."""
     from kaoffline.reproduce.spec import OBJECTIVE_KEYS
 
     changed = [f"{k} {training[k]:g}" for k in OBJECTIVE_KEYS if k in training]
+    changed += [f"her {her}"] if her != "final" else []
     return training.get("objective", "ddpg") + (f" ({', '.join(changed)})" if changed else "")
 
 
@@ -169,7 +171,7 @@ def main(argv=None) -> int:
             for method in e["methods"]:
                 last = _evals(grid, name, method, e["seeds"], "last")
                 cell, k, n = _cell([x for _, x in last])
-                objective = _objective_label(e["training"])
+                objective = _objective_label(e["training"], e.get("her", "final"))
                 best = _cell([x for _, x in _evals(grid, name, method, e["seeds"], "best")])[0]
                 epochs = _epochs(grid, name, method, e["seeds"])
                 lines.append(_row([dname, data_cell, objective, method, epochs, cell, best, _vs_data(k, n, data)]))

@@ -70,3 +70,11 @@ def test_a_peer_is_paired_with_our_best_none_and_with_our_objective_of_its_algor
         assert f"| {d:+.1f} [" in line
     # IQL has no objective of its own here: one line, against the best none only
     assert sum("| push-medium | d3rlpy iql s0 - ours" in x for x in md) == 1
+
+
+def test_a_rows_label_names_each_setting_that_differs_from_the_default():
+    label = _table_module()._objective_label
+    assert label({"objective": "td3bc"}) == "td3bc"
+    assert label({"objective": "td3bc"}, "final") == "td3bc"
+    assert label({"objective": "td3bc", "action_l2": 0.0}, "none") == "td3bc (action_l2 0, her none)"
+    assert label({"objective": "wgcsl", "wgcsl_filter": 80.0}) == "wgcsl (wgcsl_filter 80)"

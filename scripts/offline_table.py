@@ -77,8 +77,21 @@ def _vs_data(k: int, n: int, data: dict | None) -> str:
 
     if not n or not data:
         return "-"
-    d, lo, hi = (100 * v for v in unpaired_difference(k, n, data["success_last_step"], data["episodes_collected"]))
-    return f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"
+    return _points(unpaired_difference(k, n, data["success_last_step"], data["episodes_collected"]))
+
+
+def _points(difference: tuple[float, float, float]) -> str:
+    """A difference of success rates (fractions) and its 95% interval, in points."""
+    from kaoffline.reproduce.report import points_interval
+
+    return points_interval(*(100 * v for v in difference))
+
+
+def _paired(a: dict, b: dict) -> str:
+    """a - b on the same goals (two evaluations' episodes), in points with its 95% interval."""
+    from kaoffline.evaluate.core import paired_difference
+
+    return _points(paired_difference(a["success"], b["success"]))
 
 
 def _cell(evals: list[tuple[dict, dict | None]]) -> tuple[str, int, int]:
@@ -114,8 +127,6 @@ def _spec_epochs(spec: dict) -> str:
 def _peer_rows(peers, dname, data_cell, data, best_none, none_of) -> tuple[list[str], list[str]]:
     """The table rows of `dname`'s d3rlpy peers, and each peer paired by goal with our best `none`
     and with our objective of its algorithm (d3rlpy's TD3+BC against our `td3bc`)."""
-    from kaoffline.evaluate.core import paired_difference
-
     lines, peer_lines = [], []
     for folder in sorted(Path(peers).glob(f"{dname}-*")) if peers else []:
         ev = _eval(folder / "eval-last")
@@ -125,21 +136,21 @@ def _peer_rows(peers, dname, data_cell, data, best_none, none_of) -> tuple[list[
         cell, k, n = _cell([ev])
         algo = f"d3rlpy {config['algo']}"
         lines.append(_row([dname, data_cell, algo, "none", config["epochs"], cell, "-", _vs_data(k, n, data)]))
-        # our best `none`, and our own objective of the peer's algorithm (TD3+BC against our `td3bc`)
-        against = [best_none[1:]] if best_none else []
-        if config["algo"] in none_of and none_of[config["algo"]][1] not in [name for _, name in against]:
-            against.append(none_of[config["algo"]])
-        for episodes, name in against:
+        # our best `none`, and our own objective of the peer's algorithm (TD3+BC against our `td3bc`;
+        # `none_of` is keyed by row label, so only our objective at its default settings matches)
+        against = {best_none[2]: best_none[1]} if best_none else {}
+        if config["algo"] in none_of:
+            episodes, name = none_of[config["algo"]]
+            against.setdefault(name, episodes)
+        for name, episodes in against.items():
             ours = episodes.get(config["seed"])
             if ours is not None and ev[1] is not None and np.array_equal(ev[1]["goal"], ours["goal"]):
-                d, lo, hi = (100 * v for v in paired_difference(ev[1]["success"], ours["success"]))
                 what = f"{algo} s{config['seed']} - ours {name} none s{config['seed']}"
-                peer_lines.append(_row([dname, what, f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"]))
+                peer_lines.append(_row([dname, what, _paired(ev[1], ours)]))
     return lines, peer_lines
 
 
 def main(argv=None) -> int:
-    from kaoffline.evaluate.core import paired_difference
     from kaoffline.reproduce.spec import dataset_key, load_spec
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -184,9 +195,8 @@ def main(argv=None) -> int:
                     if cut is not None and cut[1] is not None and full["last"][1] is not None:
                         a, b = full["last"][1], cut[1]
                         if np.array_equal(a["goal"], b["goal"]):
-                            d, lo, hi = (100 * v for v in paired_difference(a["success"], b["success"]))
                             what = f"{name} {method} s{s}: {full['epochs']} - {epochs} epochs"
-                            budget_lines.append(_row([dname, what, f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"]))
+                            budget_lines.append(_row([dname, what, _paired(a, b)]))
                 if method == "none" and n:
                     episodes = {s: x[1] for s, x in last if x[1] is not None}
                     none_of.setdefault(objective, (episodes, name))

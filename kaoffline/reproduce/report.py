@@ -316,7 +316,8 @@ def _verdict(lo: float, hi: float, words=("holds", "reversed", "not separated"))
     return words[0] if lo > 0 else words[1] if hi < 0 else words[2]
 
 
-def _interval(d: float, lo: float, hi: float) -> str:
+def points_interval(d: float, lo: float, hi: float) -> str:
+    """A difference in points and its 95% interval, as every table prints it: "+3.7 [+1.0, +6.4]"."""
     return "-" if math.isnan(d) else f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"
 
 
@@ -337,7 +338,9 @@ def comparison_rows(cells: list, c: dict, words=("holds", "reversed", "not separ
     rows = []
     if c["paired"]:
         seeds, n, (d, lo, hi), per_seed = c["paired"]
-        rows.append(cells + [len(seeds), n, _interval(d, lo, hi), _per_seed(per_seed, d), _verdict(lo, hi, words)])
+        rows.append(
+            cells + [len(seeds), n, points_interval(d, lo, hi), _per_seed(per_seed, d), _verdict(lo, hi, words)]
+        )
     if c["unpaired"]:
         seeds, n_a, n_b, (d, lo, hi), per_seed = c["unpaired"]
         missing = ", ".join(f"s{s}" for s in c["unpaired_why"])
@@ -346,7 +349,7 @@ def comparison_rows(cells: list, c: dict, words=("holds", "reversed", "not separ
             + [
                 len(seeds),
                 f"not paired ({missing}: episodes not exported); {n_a} + {n_b} unpaired",
-                _interval(d, lo, hi) + " unpaired",
+                points_interval(d, lo, hi) + " unpaired",
                 _per_seed(per_seed, d),
                 _verdict(lo, hi, words) + (" (unpaired)" if not math.isnan(lo) else ""),
             ]
@@ -523,7 +526,7 @@ def offline_section(runs: list[Run], finished: set[str], spec: dict, experiment:
                 method,
                 f"{seeds} (n={len(by_seed)})",
                 f"{100 * k / n:.1f}% of {n}",
-                _interval(diff, d_lo, d_hi),
+                points_interval(diff, d_lo, d_hi),
                 _verdict(d_lo, d_hi, ("beats the data", "below the data", "not separated")),
             ]
         )

@@ -170,10 +170,10 @@ class PolicyTrainConfig:
         + "; ".join(f"{o}: {objective(o).help}" for o in OBJECTIVE_NAMES),
         choices=lambda: tuple(OBJECTIVE_NAMES),
     )
-    bc_alpha: float = setting(2.5, "td3bc: alpha of lambda = alpha / mean|Q| (TD3+BC's 2.5)", min=0)
+    bc_alpha: float = setting(2.5, "td3bc, td3bc-twin: alpha of lambda = alpha / mean|Q| (TD3+BC's 2.5)", min=0)
     action_l2: float = setting(
         1.0,
-        "ddpg, td3bc: weight of the actor's action penalty action_l2 * mean((pi / max_u)^2) (the "
+        "ddpg, td3bc, td3bc-twin: weight of the actor's action penalty action_l2 * mean((pi / max_u)^2) (the "
         "reference's 1.0; TD3+BC itself has none: beside its BC term it pulls the cloned action toward 0)",
         min=0,
     )

@@ -17,6 +17,20 @@ def target_q(reward: torch.Tensor, q_next: torch.Tensor, gamma: float, clip_retu
     return torch.clamp(y, -1.0 / (1.0 - gamma), 0.0) if clip_return else y
 
 
+def smoothed_target_action(a: torch.Tensor, noise: torch.Tensor, clip: float, max_u: float) -> torch.Tensor:
+    """TD3's target policy smoothing (Fujimoto et al. 2018, eq. 14): pi'(s') + clip(noise, -c, c),
+    within the action bounds; `noise` is drawn N(0, sigma) by the caller, c = clip * max_u."""
+    return torch.clamp(a + torch.clamp(noise, -clip * max_u, clip * max_u), -max_u, max_u)
+
+
+def twin_critic_target(
+    reward: torch.Tensor, q1_next: torch.Tensor, q2_next: torch.Tensor, gamma: float, clip_return: bool = True
+) -> torch.Tensor:
+    """TD3's clipped double-Q target (Fujimoto et al. 2018, eq. 10): `target_q` on the smaller of
+    the two target critics at the (smoothed) target action."""
+    return target_q(reward, torch.minimum(q1_next, q2_next), gamma, clip_return)
+
+
 def critic_loss(agent, x: torch.Tensor, x2: torch.Tensor, u: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
     """DDPG's critic loss, mean((y - Q(s, a))^2) with the target networks' y."""
     cfg = agent.cfg

@@ -49,7 +49,6 @@ class Trainer:
         cfg.validate()
         cfg.precision = cfg.resolved_precision()  # config.json records what ran
         self.objective = objective(cfg.objective)
-        self.objective_state = self.objective.new_state(cfg)  # e.g. WGCSL's filter; checkpointed
         self.threads_auto = cfg.learner_threads == 0  # a continued run keeps the count it started with
         cfg.learner_threads = cfg.resolved_learner_threads()
         self.cfg, self.run = cfg, Path(cfg.out)
@@ -66,6 +65,8 @@ class Trainer:
         self.agent = DDPG(
             DDPGConfig(obs_dim=self.obs_dim, precision=cfg.precision, action_l2=cfg.action_l2), seed=cfg.seed
         )
+        # e.g. WGCSL's filter, TD3's second critic; checkpointed
+        self.objective_state = self.objective.new_state(cfg, self.agent)
         # one buffer_size buffer per worker, as the reference's one per MPI process: a 4-worker
         # 200-epoch Slide run never overwrites (its size: docs/training.md)
         self.replay = EpisodeBuffer(self.obs_dim, capacity=cfg.buffer_size * cfg.workers)
@@ -199,6 +200,7 @@ class Trainer:
                 credited.append(float(np.mean(batch["r"] != batch["r_her"])))
                 losses.append(self.objective.update(self.agent, batch, cfg, cfg.workers, self.objective_state))
             self.agent.update_targets()
+            self.objective.cycle_done(self.objective_state)
             if on_cycle:
                 on_cycle(cycle + 1, np.mean(train_success) if train_success else float("nan"))
         test = self.collect_episodes(

@@ -12,11 +12,17 @@ from conftest import ka
 
 from kaoffline.rl import DDPG, DDPGConfig, PolicyTrainConfig, Trainer
 from kaoffline.rl.config import TrainError
-from kaoffline.rl.losses import actor_loss, best_advantage_filter, critic_loss
+from kaoffline.rl.losses import actor_loss, best_advantage_filter, critic_loss, smoothed_target_action
 from kaoffline.rl.objectives import OBJECTIVE_NAMES, objective
 from kaoffline.rl.objectives.wgcsl import AdvantageFilter, steps_to_goal
 
 GAMMA = 0.98
+
+
+def constant_critic(critic, q: float) -> None:
+    with torch.no_grad():
+        critic.net[-1].weight.zero_()
+        critic.net[-1].bias.fill_(q)
 
 
 def constant_agent(pi_scaled: float, q: float) -> DDPG:
@@ -27,12 +33,20 @@ def constant_agent(pi_scaled: float, q: float) -> DDPG:
         for actor in (agent.actor, agent.actor_target):
             actor.net[-2].weight.zero_()
             actor.net[-2].bias.fill_(math.atanh(pi_scaled))
-        for critic in (agent.critic, agent.critic_target):
-            critic.net[-1].weight.zero_()
-            critic.net[-1].bias.fill_(q)
+    for critic in (agent.critic, agent.critic_target):
+        constant_critic(critic, q)
     for w in agent.weights:
         w.refresh()
     return agent
+
+
+def constant_state(name: str, agent: DDPG, q: float):
+    """The objective's state for `agent`, with any critic of its own (TD3's twin) output q too."""
+    state = objective(name).new_state(Settings, agent)
+    for critic in (getattr(state, "critic", None), getattr(state, "critic_target", None)):
+        if critic is not None:
+            constant_critic(critic, q)
+    return state
 
 
 def hand_batch() -> dict:
@@ -63,6 +77,8 @@ HAND = {
     "ddpg": (0.4616, 2.25),
     # lambda = 2.5 / |-2| = 1.25: -1.25 * (-2) + 0.25 + the BC term (0.6875 + 0) / 2 = 2.5 + 0.25 + 0.34375
     "td3bc": (0.4616, 3.09375),
+    # both critics -2: y = r + 0.98 * min(-2, -2), td3bc's losses (the first update steps the actor)
+    "td3bc-twin": (0.4616, 3.09375),
     # no critic; (0.6875 + 0) / 2
     "gcsl": (float("nan"), 0.34375),
     # A = Q(s, a) - Q(s, pi) = 0, so the weight is 0.98^dt: (0.98^3 * 0.6875 + 0.98^10 * 0) / 2
@@ -73,7 +89,7 @@ HAND = {
 @pytest.mark.parametrize("name", OBJECTIVE_NAMES)
 def test_each_objective_on_a_hand_worked_minibatch(name):
     agent = constant_agent(0.5, -2.0)
-    critic, actor = objective(name).update(agent, hand_batch(), Settings, loss_scale=1.0)
+    critic, actor = objective(name).update(agent, hand_batch(), Settings, 1.0, constant_state(name, agent, -2.0))
     want_critic, want_actor = HAND[name]
     assert actor == pytest.approx(want_actor, rel=1e-5)
     assert (math.isnan(critic) and math.isnan(want_critic)) or critic == pytest.approx(want_critic, rel=1e-5)
@@ -85,6 +101,45 @@ def test_td3bc_without_the_action_penalty_is_td3bc_s_own_actor_loss():
     agent.cfg.action_l2 = 0.0
     critic, actor = objective("td3bc").update(agent, hand_batch(), Settings, loss_scale=1.0)
     assert (critic, actor) == (pytest.approx(0.4616, rel=1e-5), pytest.approx(2.84375, rel=1e-5))
+
+
+def test_td3bc_twin_targets_the_smaller_target_critic_and_steps_the_actor_every_second_update():
+    """Second target critic -3: y = r + 0.98 * (-3) = r - 2.94 against Q1 = -2, so the first
+    critic's loss is ((0 - 0.94)^2 + (-1 - 0.94)^2) / 2 = 2.3236."""
+    agent = constant_agent(0.5, -2.0)
+    state = constant_state("td3bc-twin", agent, -2.0)
+    constant_critic(state.critic_target, -3.0)
+    critic, actor = objective("td3bc-twin").update(agent, hand_batch(), Settings, 1.0, state)
+    assert (critic, actor) == (pytest.approx(2.3236, rel=1e-5), pytest.approx(3.09375, rel=1e-5))
+    actor_after_one = [p.clone() for p in agent.actor.parameters()]
+    q2_after_one = [p.clone() for p in state.critic.parameters()]
+    critic2, actor2 = objective("td3bc-twin").update(agent, hand_batch(), Settings, 1.0, state)
+    assert all(torch.equal(a, b) for a, b in zip(actor_after_one, agent.actor.parameters()))  # update 2: no actor step
+    assert not all(torch.equal(a, b) for a, b in zip(q2_after_one, state.critic.parameters()))  # the twin learns
+    assert actor2 == actor and state.updates == 2
+
+
+def test_td3_s_smoothed_target_action_clips_the_noise_then_the_action():
+    a, noise = torch.tensor([0.9, -0.9, 0.0, 0.3]), torch.tensor([0.6, -0.1, -0.7, 0.1])
+    # noise clipped to (0.5, -0.1, -0.5, 0.1): a + it = (1.4, -1.0, -0.5, 0.4), then within [-1, 1]
+    got = smoothed_target_action(a, noise, clip=0.5, max_u=1.0)
+    assert got.tolist() == pytest.approx([1.0, -1.0, -0.5, 0.4])
+    # max_u 2 scales both clips: the noise to 1.0, the action to 2
+    assert smoothed_target_action(2 * a, 2 * noise, clip=0.5, max_u=2.0).tolist() == pytest.approx(
+        [2.0, -2.0, -1.0, 0.8]
+    )
+
+
+def test_the_twin_critics_start_apart_and_leave_the_global_torch_stream_alone():
+    agent = DDPG(DDPGConfig(obs_dim=10), seed=0)
+    torch.manual_seed(5)
+    want = torch.rand(3)
+    torch.manual_seed(5)
+    state = objective("td3bc-twin").new_state(Settings, agent)
+    assert torch.equal(torch.rand(3), want)
+    first, twin = agent.critic.net[0].weight, state.critic.net[0].weight
+    assert first.shape == twin.shape and not torch.equal(first, twin)
+    assert torch.equal(state.critic_target.net[0].weight, twin)
 
 
 def test_the_best_advantage_filter_weighs_rows_below_the_threshold_0_05():
@@ -219,6 +274,25 @@ def test_the_action_penalty_setting_reaches_the_agent(random_reach, tmp_path):
         t.close()
 
 
+def resumed_twins(cfg, run) -> tuple[Trainer, Trainer, dict, dict]:
+    """A run trained one epoch and saved, a second trainer restored from its checkpoint, and the
+    next epoch's row of each: the rows must be the same to the last bit (but the wall time)."""
+    t, t2 = Trainer(cfg), Trainer(cfg)
+    try:
+        t.load_datasets()
+        t.run_epoch()
+        t.save()
+        t2.restore(run / "checkpoints/last")
+        assert t2.objective_state.updates == t.objective_state.updates == cfg.cycles * cfg.batches
+        a, b = t.run_epoch(), t2.run_epoch()
+    finally:
+        t.close()
+        t2.close()
+    same = {k for k in a if k not in ("wall_time_s", "train_success_rate")}  # offline: no training episodes (NaN)
+    assert {k: a[k] for k in same} == {k: b[k] for k in same}
+    return t, t2, a, b
+
+
 def test_a_resumed_wgcsl_run_continues_its_filter_bit_for_bit(random_reach, tmp_path):
     cfg = offline_reach(
         random_reach,
@@ -232,26 +306,25 @@ def test_a_resumed_wgcsl_run_continues_its_filter_bit_for_bit(random_reach, tmp_
         test_episodes=2,
         seed=0,
     )
-    t = Trainer(cfg)
-    t2 = Trainer(cfg)
-    try:
-        t.load_datasets()
-        t.run_epoch()
-        t.save()
-        t2.restore(tmp_path / "run/checkpoints/last")
-        assert t2.objective_state.updates == t.objective_state.updates == 8
-        np.testing.assert_array_equal(t2.objective_state.queue, t.objective_state.queue)
-        a, b = t.run_epoch(), t2.run_epoch()
-        same = {k for k in a if k not in ("wall_time_s", "train_success_rate")}  # offline: no training episodes (NaN)
-        assert {k: a[k] for k in same} == {k: b[k] for k in same}
-        assert t.objective_state.updates == 16 and t.objective_state.stored == 16 * 256
-    finally:
-        t.close()
-        t2.close()
+    t, t2, _, _ = resumed_twins(cfg, tmp_path / "run")
+    np.testing.assert_array_equal(t2.objective_state.queue, t.objective_state.queue)
+    assert t.objective_state.updates == 16 and t.objective_state.stored == 16 * 256
+
+
+def test_a_resumed_td3bc_twin_run_continues_its_twin_bit_for_bit(random_reach, tmp_path):
+    """3 updates a cycle: the checkpoint falls between the actor's steps, and the noise stream,
+    the second critic, its target and its Adam must all come back."""
+    cfg = offline_reach(
+        random_reach, tmp_path / "run", objective="td3bc-twin", epochs=2, cycles=1, batches=3, test_episodes=2, seed=0
+    )
+    t, t2, _, _ = resumed_twins(cfg, tmp_path / "run")
+    for p, q in zip(t.objective_state.critic_target.parameters(), t2.objective_state.critic_target.parameters()):
+        assert torch.equal(p, q)
+    assert t.objective_state.updates == t2.objective_state.updates == 6
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["ddpg", "wgcsl"])
+@pytest.mark.parametrize("name", ["ddpg", "wgcsl", "td3bc-twin"])
 def test_slower_offline_objectives_learn_fetch_reach_from_random_data(random_reach, tmp_path, name):
     test_offline_objectives_learn_fetch_reach_from_random_data(random_reach, tmp_path, name)
 
@@ -259,7 +332,7 @@ def test_slower_offline_objectives_learn_fetch_reach_from_random_data(random_rea
 @pytest.mark.parametrize(
     "args, words",
     [
-        (["--objective", "cql"], ["--objective cql", "ddpg, td3bc, gcsl, wgcsl"]),
+        (["--objective", "cql"], ["--objective cql", "ddpg, td3bc, td3bc-twin, gcsl, wgcsl"]),
         (["--objective", "td3bc"], ["--objective td3bc", "--mode offline"]),
         (
             ["--mode", "offline", "--objective", "gcsl", "--ca", "ca1", "--predictor", "p"],

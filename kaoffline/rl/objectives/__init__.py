@@ -3,7 +3,8 @@
 Each objective is one update of the agent on a HER (+CA) minibatch, in its own module here, with
 its paper's equation written out in `kaoffline.rl.losses`. No torch at import: the command line
 reads the names and help. Adding one is a module with `update(agent, batch, cfg, loss_scale, state)
--> (critic loss, actor loss)` (and `new_state(cfg)` if it keeps one across updates) and one
+-> (critic loss, actor loss)` (and `new_state(cfg, agent)` if it keeps one across updates: with
+`cycle_done()` if it has targets of its own, stepped with the agent's once per cycle) and one
 `register` line below (`options`: the objective-specific settings it reads):
 
     register(Objective("bc", "behaviour cloning", module="bc", critic=False, relabel_all=False))
@@ -34,11 +35,17 @@ class Objective:
     def _module(self):
         return importlib.import_module(f"kaoffline.rl.objectives.{self.module}")
 
-    def new_state(self, cfg):
+    def new_state(self, cfg, agent=None):
         """What the objective keeps across updates (saved with the checkpoint: `state_dict` and
-        `load_state_dict`), from its module's `new_state(cfg)`; None for most."""
+        `load_state_dict`), from its module's `new_state(cfg, agent)`; None for most."""
         make = getattr(self._module(), "new_state", None)
-        return make(cfg) if make else None
+        return make(cfg, agent) if make else None
+
+    @staticmethod
+    def cycle_done(state) -> None:
+        """After the agent's targets' polyak step: the state's own targets take theirs."""
+        if state is not None and hasattr(state, "cycle_done"):
+            state.cycle_done()
 
     def update(self, agent, batch: dict, cfg, loss_scale: float, state=None) -> tuple[float, float]:
         return self._module().update(agent, batch, cfg, loss_scale, state=state)
@@ -86,6 +93,15 @@ register(
         "DDPG+HER plus TD3+BC's normalised behaviour-cloning term (Fujimoto & Gu 2021, eq. 3)",
         "td3bc",
         bf16=True,
+        options=("bc_alpha", "action_l2"),
+    )
+)
+register(
+    Objective(
+        "td3bc-twin",
+        "td3bc on TD3's critic (Fujimoto et al. 2018): twin critics, a smoothed target action, the actor "
+        "every second update; TD3+BC as published (Fujimoto & Gu 2021, Alg. 1)",
+        "td3bc_twin",
         options=("bc_alpha", "action_l2"),
     )
 )

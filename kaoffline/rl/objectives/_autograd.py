@@ -16,14 +16,16 @@ def tensors(agent, batch: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tenso
     return x, x2, u, r
 
 
-def step(agent, critic_loss: torch.Tensor | None, actor_loss: torch.Tensor, loss_scale: float) -> tuple[float, float]:
-    """Both gradients at the current parameters (times `loss_scale`), then both Adam steps, as
-    `DDPG.update`; `critic_loss` None leaves the critic untouched. The compute copies of the
-    weights (`DDPG.weights`) are recast, so a later fast update sees these parameters."""
+def step(
+    agent, critic_loss: torch.Tensor | None, actor_loss: torch.Tensor | None, loss_scale: float, extra=()
+) -> tuple[float, float]:
+    """The gradients at the current parameters (times `loss_scale`), then the Adam steps, as
+    `DDPG.update`; a loss None leaves its network untouched (its value reported NaN). `extra`:
+    more (network, optimiser, loss), e.g. a second critic. The compute copies of the weights
+    (`DDPG.weights`) are recast, so a later fast update sees these parameters."""
     with flushed_subnormals():
-        nets = [(agent.actor, agent.actor_opt, actor_loss)]
-        if critic_loss is not None:
-            nets.insert(0, (agent.critic, agent.critic_opt, critic_loss))
+        nets = [(agent.critic, agent.critic_opt, critic_loss), (agent.actor, agent.actor_opt, actor_loss), *extra]
+        nets = [n for n in nets if n[2] is not None]
         grads = [torch.autograd.grad(loss_scale * loss, list(net.parameters())) for net, _, loss in nets]
         for (net, opt, _), gs in zip(nets, grads):
             for p, g in zip(net.parameters(), gs):
@@ -31,4 +33,4 @@ def step(agent, critic_loss: torch.Tensor | None, actor_loss: torch.Tensor, loss
             opt.step()
     agent.weights.actor.refresh()
     agent.weights.critic.refresh()
-    return (float(critic_loss.detach()) if critic_loss is not None else float("nan")), float(actor_loss.detach())
+    return tuple(float("nan") if loss is None else float(loss.detach()) for loss in (critic_loss, actor_loss))

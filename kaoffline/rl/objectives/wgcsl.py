@@ -54,7 +54,7 @@ class AdvantageFilter:
         self.seen, self.updates = int(state["seen"]), int(state["updates"])
 
 
-def new_state(cfg) -> AdvantageFilter | None:
+def new_state(cfg, agent=None) -> AdvantageFilter | None:
     """The filter a run keeps across updates; None without one (`--wgcsl-filter 0`)."""
     return AdvantageFilter(cfg.wgcsl_filter, cfg.wgcsl_filter_step) if cfg.wgcsl_filter > 0 else None
 

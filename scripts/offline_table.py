@@ -124,29 +124,40 @@ def _spec_epochs(spec: dict) -> str:
     return ", ".join(str(e) for e in sorted({e["epochs"] for e in spec["experiments"].values()}))
 
 
+def _peer_pairs(dname, algo, config, ev, best_none, none_of) -> list[str]:
+    """One peer seed paired by goal with our best `none` and our own objective of its algorithm
+    (TD3+BC against our `td3bc`; `none_of` is keyed by row label, so only our objective at its
+    default settings matches), each on the same seed."""
+    against = {best_none[2]: best_none[1]} if best_none else {}
+    if config["algo"] in none_of:
+        episodes, name = none_of[config["algo"]]
+        against.setdefault(name, episodes)
+    lines = []
+    for name, episodes in against.items():
+        ours = episodes.get(config["seed"])
+        if ours is not None and ev[1] is not None and np.array_equal(ev[1]["goal"], ours["goal"]):
+            what = f"{algo} s{config['seed']} - ours {name} none s{config['seed']}"
+            lines.append(_row([dname, what, _paired(ev[1], ours)]))
+    return lines
+
+
 def _peer_rows(peers, dname, data_cell, data, best_none, none_of) -> tuple[list[str], list[str]]:
-    """The table rows of `dname`'s d3rlpy peers, and each peer paired by goal with our best `none`
-    and with our objective of its algorithm (d3rlpy's TD3+BC against our `td3bc`)."""
+    """The table rows of `dname`'s d3rlpy peers, one per algorithm with its seeds pooled as our
+    cells are, and each peer seed paired by goal with our best `none` and with our objective of
+    its algorithm (d3rlpy's TD3+BC against our `td3bc`)."""
     lines, peer_lines = [], []
+    runs: dict[tuple[str, int], list] = {}  # (algo, epochs) -> [(config, evaluation)], by seed
     for folder in sorted(Path(peers).glob(f"{dname}-*")) if peers else []:
         ev = _eval(folder / "eval-last")
-        if ev is None:
-            continue
-        config = json.loads((folder / "config.json").read_text())
-        cell, k, n = _cell([ev])
-        algo = f"d3rlpy {config['algo']}"
-        lines.append(_row([dname, data_cell, algo, "none", config["epochs"], cell, "-", _vs_data(k, n, data)]))
-        # our best `none`, and our own objective of the peer's algorithm (TD3+BC against our `td3bc`;
-        # `none_of` is keyed by row label, so only our objective at its default settings matches)
-        against = {best_none[2]: best_none[1]} if best_none else {}
-        if config["algo"] in none_of:
-            episodes, name = none_of[config["algo"]]
-            against.setdefault(name, episodes)
-        for name, episodes in against.items():
-            ours = episodes.get(config["seed"])
-            if ours is not None and ev[1] is not None and np.array_equal(ev[1]["goal"], ours["goal"]):
-                what = f"{algo} s{config['seed']} - ours {name} none s{config['seed']}"
-                peer_lines.append(_row([dname, what, _paired(ev[1], ours)]))
+        if ev is not None:
+            config = json.loads((folder / "config.json").read_text())
+            runs.setdefault((config["algo"], config["epochs"]), []).append((config, ev))
+    for (algo_name, epochs), seeds in runs.items():
+        cell, k, n = _cell([ev for _, ev in seeds])
+        algo = f"d3rlpy {algo_name}"
+        lines.append(_row([dname, data_cell, algo, "none", epochs, cell, "-", _vs_data(k, n, data)]))
+        for config, ev in seeds:
+            peer_lines += _peer_pairs(dname, algo, config, ev, best_none, none_of)
     return lines, peer_lines
 
 

@@ -72,6 +72,18 @@ def test_a_peer_is_paired_with_our_best_none_and_with_our_objective_of_its_algor
     assert sum("| push-medium | d3rlpy iql s0 - ours" in x for x in md) == 1
 
 
+def test_a_peer_s_seeds_are_pooled_into_one_row(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    out = tmp_path / "table.md"
+    args = ["--spec", "experiments/offline.toml", "--grid", str(RESULTS), "--peers", str(RESULTS / "peer")]
+    assert _table_main()([*args, "--out", str(out)]) == 0
+    rows = [x for x in out.read_text().splitlines() if x.startswith("| slide-medium | 28.1% of 2000 | d3rlpy td3bc |")]
+    seeds = sorted((RESULTS / "peer").glob("slide-medium-td3bc-s*"))
+    assert len(seeds) >= 2 and len(rows) == 1
+    success = np.concatenate([np.load(f / "eval-last/episodes.npz")["success"] for f in seeds]).astype(bool)
+    assert f"| {100 * int(success.sum()) / len(success):.1f} (n={len(seeds)}) [" in rows[0]  # pooled k / n
+
+
 def test_a_rows_label_names_each_setting_that_differs_from_the_default():
     label = _table_module()._objective_label
     assert label({"objective": "td3bc"}) == "td3bc"

@@ -82,6 +82,13 @@ class Critic(nn.Module):
         return self.net(torch.cat([x, u / self.max_u], dim=-1))[..., 0]
 
 
+@torch.no_grad()
+def polyak_update(net: nn.Module, target: nn.Module, polyak: float) -> None:
+    """Polyak averaging, in place: target = polyak * target + (1 - polyak) * net."""
+    for p, tp in zip(net.parameters(), target.parameters()):
+        tp.mul_(polyak).add_(p, alpha=1.0 - polyak)
+
+
 class ComputeWeights(NamedTuple):
     """The four networks' weights in the compute dtype (`kaoffline.rl.backprop.MLPWeights`), in
     the order `ddpg_losses_and_grads` takes them."""
@@ -171,10 +178,9 @@ class DDPG:
 
     @torch.no_grad()
     def update_targets(self) -> None:
-        """Polyak averaging: target = polyak * target + (1 - polyak) * main."""
+        """Polyak averaging of both targets (`polyak_update`)."""
         for net, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
-            for p, tp in zip(net.parameters(), target.parameters()):
-                tp.mul_(self.cfg.polyak).add_(p, alpha=1.0 - self.cfg.polyak)
+            polyak_update(net, target, self.cfg.polyak)
         for w in (
             self.weights.actor_target,
             self.weights.critic_target,

@@ -200,7 +200,7 @@ class Trainer:
                 credited.append(float(np.mean(batch["r"] != batch["r_her"])))
                 losses.append(self.objective.update(self.agent, batch, cfg, cfg.workers, self.objective_state))
             self.agent.update_targets()
-            self.objective.cycle_done(self.objective_state)
+            self.objective.cycle_done(self.agent, self.objective_state)
             if on_cycle:
                 on_cycle(cycle + 1, np.mean(train_success) if train_success else float("nan"))
         test = self.collect_episodes(

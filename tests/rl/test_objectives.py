@@ -274,9 +274,9 @@ def test_the_action_penalty_setting_reaches_the_agent(random_reach, tmp_path):
         t.close()
 
 
-def resumed_twins(cfg, run) -> tuple[Trainer, Trainer, dict, dict]:
-    """A run trained one epoch and saved, a second trainer restored from its checkpoint, and the
-    next epoch's row of each: the rows must be the same to the last bit (but the wall time)."""
+def resumed_twins(cfg, run) -> tuple[Trainer, Trainer]:
+    """A run trained one epoch and saved, and a second trainer restored from its checkpoint, after
+    one more epoch each: their rows of that epoch must be the same to the last bit (but the wall time)."""
     t, t2 = Trainer(cfg), Trainer(cfg)
     try:
         t.load_datasets()
@@ -290,7 +290,7 @@ def resumed_twins(cfg, run) -> tuple[Trainer, Trainer, dict, dict]:
         t2.close()
     same = {k for k in a if k not in ("wall_time_s", "train_success_rate")}  # offline: no training episodes (NaN)
     assert {k: a[k] for k in same} == {k: b[k] for k in same}
-    return t, t2, a, b
+    return t, t2
 
 
 def test_a_resumed_wgcsl_run_continues_its_filter_bit_for_bit(random_reach, tmp_path):
@@ -306,7 +306,7 @@ def test_a_resumed_wgcsl_run_continues_its_filter_bit_for_bit(random_reach, tmp_
         test_episodes=2,
         seed=0,
     )
-    t, t2, _, _ = resumed_twins(cfg, tmp_path / "run")
+    t, t2 = resumed_twins(cfg, tmp_path / "run")
     np.testing.assert_array_equal(t2.objective_state.queue, t.objective_state.queue)
     assert t.objective_state.updates == 16 and t.objective_state.stored == 16 * 256
 
@@ -317,7 +317,7 @@ def test_a_resumed_td3bc_twin_run_continues_its_twin_bit_for_bit(random_reach, t
     cfg = offline_reach(
         random_reach, tmp_path / "run", objective="td3bc-twin", epochs=2, cycles=1, batches=3, test_episodes=2, seed=0
     )
-    t, t2, _, _ = resumed_twins(cfg, tmp_path / "run")
+    t, t2 = resumed_twins(cfg, tmp_path / "run")
     for p, q in zip(t.objective_state.critic_target.parameters(), t2.objective_state.critic_target.parameters()):
         assert torch.equal(p, q)
     assert t.objective_state.updates == t2.objective_state.updates == 6

@@ -4,7 +4,7 @@ Each objective is one update of the agent on a HER (+CA) minibatch, in its own m
 its paper's equation written out in `kaoffline.rl.losses`. No torch at import: the command line
 reads the names and help. Adding one is a module with `update(agent, batch, cfg, loss_scale, state)
 -> (critic loss, actor loss)` (and `new_state(cfg, agent)` if it keeps one across updates: with
-`cycle_done()` if it has targets of its own, stepped with the agent's once per cycle) and one
+`cycle_done(agent)` if it has targets of its own, stepped with the agent's once per cycle) and one
 `register` line below (`options`: the objective-specific settings it reads):
 
     register(Objective("bc", "behaviour cloning", module="bc", critic=False, relabel_all=False))
@@ -42,10 +42,10 @@ class Objective:
         return make(cfg, agent) if make else None
 
     @staticmethod
-    def cycle_done(state) -> None:
+    def cycle_done(agent, state) -> None:
         """After the agent's targets' polyak step: the state's own targets take theirs."""
         if state is not None and hasattr(state, "cycle_done"):
-            state.cycle_done()
+            state.cycle_done(agent)
 
     def update(self, agent, batch: dict, cfg, loss_scale: float, state=None) -> tuple[float, float]:
         return self._module().update(agent, batch, cfg, loss_scale, state=state)

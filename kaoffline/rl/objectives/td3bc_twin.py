@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from kaoffline.rl.adam import ReferenceAdam
-from kaoffline.rl.ddpg import xavier_init
+from kaoffline.rl.ddpg import polyak_update, xavier_init
 from kaoffline.rl.losses import actor_loss, smoothed_target_action, twin_critic_target
 from kaoffline.rl.objectives._autograd import step, tensors
 
@@ -42,16 +42,13 @@ class TwinCritic:
         self.critic_opt = ReferenceAdam(self.critic.parameters(), lr=agent.cfg.lr_critic)
         self.rng = np.random.default_rng([seed, 2018])
         self.updates, self.last_actor_loss = 0, float("nan")
-        self.polyak = agent.cfg.polyak
 
     def noise(self, shape) -> torch.Tensor:
         return torch.from_numpy(self.rng.standard_normal(shape, dtype=np.float32))
 
-    @torch.no_grad()
-    def cycle_done(self) -> None:
-        """The second target's polyak step, when the agent's targets take theirs."""
-        for p, tp in zip(self.critic.parameters(), self.critic_target.parameters()):
-            tp.mul_(self.polyak).add_(p, alpha=1.0 - self.polyak)
+    def cycle_done(self, agent) -> None:
+        """The second target's polyak step, when the agent's targets take theirs (at its polyak)."""
+        polyak_update(self.critic, self.critic_target, agent.cfg.polyak)
 
     def state_dict(self) -> dict:
         return {

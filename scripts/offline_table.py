@@ -115,7 +115,12 @@ def _objective_label(training: dict, her: str = "final") -> str:
     experiments of one objective are two rows that say how they differ."""
     from kaoffline.reproduce.spec import OBJECTIVE_KEYS
 
-    changed = [f"{k} {training[k]:g}" for k in OBJECTIVE_KEYS if k in training]
+    keys = (*OBJECTIVE_KEYS, "batches", "polyak", "clip_return")  # the targets' schedule too (d3rlpy's probe)
+    changed = [
+        f"{k} {str(training[k]).lower() if isinstance(training[k], bool) else f'{training[k]:g}'}"
+        for k in keys
+        if k in training
+    ]
     changed += [f"her {her}"] if her != "final" else []
     return training.get("objective", "ddpg") + (f" ({', '.join(changed)})" if changed else "")
 

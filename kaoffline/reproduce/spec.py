@@ -70,6 +70,8 @@ TRAINING_KEYS = (
     "mode",
     "objective",
     *OBJECTIVE_KEYS,
+    "polyak",
+    "clip_return",
 )
 # the keys of [defaults], of a [groups.NAME] and of an experiment (which may also name its `group`)
 SETTING_KEYS = (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS)

@@ -62,6 +62,8 @@ RESUME_KEYS = (
     "action_l2",
     "wgcsl_filter",
     "wgcsl_filter_step",
+    "polyak",
+    "clip_return",
 )
 # what a run that predates a resume key ran with (its config.json lacks the key)
 RESUME_DEFAULTS = {
@@ -72,6 +74,8 @@ RESUME_DEFAULTS = {
     "action_l2": 1.0,
     "wgcsl_filter": 0.0,
     "wgcsl_filter_step": 0.01,
+    "polyak": 0.95,
+    "clip_return": True,
 }
 
 
@@ -140,6 +144,14 @@ class PolicyTrainConfig:
     episodes_per_worker: int = setting(2, "episodes each worker collects per cycle", min=1)
     batches: int = setting(40, "optimisation steps per cycle", min=1)
     batch_size: int = setting(256, "transitions per minibatch, per worker", min=1)
+    polyak: float = setting(
+        0.95,
+        "target networks after each cycle's updates: target = polyak * target + (1 - polyak) * net (the "
+        "reference's 0.95; with --batches 1 the targets move after every update, as in TD3+BC's tau)",
+        min=0,
+        max=1,
+    )
+    clip_return: bool = setting(True, "clip the critic's TD target to [-1/(1-gamma), 0] (the reference's clip)")
     test_episodes: int = setting(
         20,
         "deterministic test episodes per epoch, per worker (the reference: n_test_rollouts 10 x rollout_batch_size 2)",
@@ -231,15 +243,17 @@ class PolicyTrainConfig:
                 "(online training is DDPG+HER's Algorithm 1)"
             )
         obj = objective(self.objective)
-        misplaced = misplaced_option(
-            obj.name, {f.name: getattr(self, f.name) for f in fields(self)}, {f.name: f.default for f in fields(self)}
-        )
+        defaults = {f.name: f.default for f in fields(self)}
+        misplaced = misplaced_option(obj.name, {f.name: getattr(self, f.name) for f in fields(self)}, defaults)
         if misplaced:
             key, readers = misplaced
             raise TrainError(
                 f"--{key.replace('_', '-')} {getattr(self, key)}: only --objective {' or '.join(readers)} reads it, "
                 f"and this run's is {obj.name}"
             )
+        if not obj.critic and (self.polyak != defaults["polyak"] or not self.clip_return):
+            flag = f"--polyak {self.polyak}" if self.polyak != defaults["polyak"] else "--no-clip-return"
+            raise TrainError(f"{flag}: --objective {obj.name} trains no critic, so it has no targets to move or clip")
         if not obj.critic and credits:
             raise TrainError(
                 f"--objective {obj.name} trains no critic, and credit assignment enters through the "

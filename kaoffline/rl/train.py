@@ -63,7 +63,14 @@ class Trainer:
         self.threshold = self.envs[0].distance_threshold
         self.reward_fn = lambda ag, g: compute_reward(ag, g, self.threshold)
         self.agent = DDPG(
-            DDPGConfig(obs_dim=self.obs_dim, precision=cfg.precision, action_l2=cfg.action_l2), seed=cfg.seed
+            DDPGConfig(
+                obs_dim=self.obs_dim,
+                precision=cfg.precision,
+                action_l2=cfg.action_l2,
+                polyak=cfg.polyak,
+                clip_return=cfg.clip_return,
+            ),
+            seed=cfg.seed,
         )
         # e.g. WGCSL's filter, TD3's second critic; checkpointed
         self.objective_state = self.objective.new_state(cfg, self.agent)

@@ -62,7 +62,7 @@ def configs():
 
 
 # the dests that name another field (by hand: a flag spelled unlike its field)
-DEST_FIELD = {"dataset": "datasets", "no_hindsight": "hindsight"}
+DEST_FIELD = {"dataset": "datasets", "no_hindsight": "hindsight", "no_clip_return": "clip_return"}
 
 
 @pytest.mark.parametrize(
@@ -92,7 +92,7 @@ def test_every_option_is_a_field_with_the_fields_default(path, cls, required, gi
             continue
         value = getattr(args, action.dest)
         expected = defaults[name]
-        if action.dest == "no_hindsight":  # `--no-hindsight` sets hindsight False
+        if action.dest.startswith("no_"):  # `--no-hindsight` sets hindsight False
             value = not value
         assert value == expected, f"{action.option_strings}: {value!r}, {names}.{name} = {expected!r}"
 

@@ -293,3 +293,52 @@ def test_bf16_trains_a_fetch_reach_epoch_without_native_bf16(tmp_path, monkeypat
     assert all(np.isfinite(w).all() for w in bf16.weights)
     assert not all(np.array_equal(a, b) for a, b in zip(bf16.weights, fp32.weights))
     assert train_policy(tiny(tmp_path / "bf16", precision="bf16", epochs=2))["resumed_from_epoch"] == 1
+
+
+def test_polyak_and_target_clip_reach_the_agent(tmp_path):
+    """--polyak / --no-clip-return reach the update: one cycle of one update at polyak 0.5 leaves
+    each target parameter halfway between its old value and the main net's, worked out on copies."""
+    tiny_dataset(tmp_path / "d", obs_dim=10, env_id="FetchReach-v4")
+    data = [str(tmp_path / "d")]
+    t = Trainer(
+        tiny(tmp_path / "run", mode="offline", datasets=data, cycles=1, batches=1, polyak=0.5, clip_return=False)
+    )
+    assert t.agent.cfg.polyak == 0.5 and t.agent.cfg.clip_return is False
+    t.load_datasets()
+    target0 = [p.detach().clone() for p in t.agent.critic_target.parameters()]
+    seen = {}
+    update_targets = t.agent.update_targets
+
+    def spy():
+        seen["main"] = [p.detach().clone() for p in t.agent.critic.parameters()]
+        update_targets()
+
+    t.agent.update_targets = spy
+    t.run_epoch()
+    for p, p0, m in zip(t.agent.critic_target.parameters(), target0, seen["main"]):
+        assert (m - p0).abs().max() > 1e-6  # the update moved the main net
+        torch.testing.assert_close(p.detach(), 0.5 * p0 + 0.5 * m, rtol=1e-6, atol=1e-7)
+    t.close()
+
+
+def test_polyak_is_a_resume_key_and_needs_a_critic(tmp_path):
+    from dataclasses import asdict
+
+    from kaoffline.rl.config import TrainError
+    from kaoffline.rl.rundir import check_resumable
+
+    run = tmp_path / "run"
+    run.mkdir()
+    saved = asdict(tiny(run))
+    del saved["polyak"], saved["clip_return"]  # a run made before the settings existed: 0.95, clipped
+    (run / "config.json").write_text(json.dumps(saved))
+    check_resumable(run, tiny(run), False)
+    with pytest.raises(TrainError, match="polyak"):
+        check_resumable(run, tiny(run, polyak=0.995), False)
+    with pytest.raises(TrainError, match="clip_return"):
+        check_resumable(run, tiny(run, clip_return=False), False)
+    tiny_dataset(tmp_path / "d", obs_dim=10, env_id="FetchReach-v4")
+    common = ("--env", "FetchReach-v4", "--mode", "offline", "--objective", "gcsl", "--dataset", tmp_path / "d")
+    one_line_error(train_cli(tmp_path, *common, "--polyak", "0.9"), "--polyak 0.9", "no critic")
+    one_line_error(train_cli(tmp_path, *common, "--no-clip-return"), "--no-clip-return", "no critic")
+    assert not (tmp_path / "run" / "progress.csv").exists()

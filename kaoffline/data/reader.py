@@ -439,3 +439,15 @@ def dataset_fingerprint(root: Path) -> str:
         h.update(f.relative_to(base).as_posix().encode())
         h.update(f.read_bytes())
     return h.hexdigest()
+
+
+def frames_fingerprint(root: Path) -> str:
+    """sha256 over a LeRobot dataset's frames alone (data/**/*.parquet, names and bytes): its
+    metadata names the machine's paths (the behaviour policy's), so two checkouts that collect
+    the same episodes have the same frames and different metadata."""
+    root = Path(root)
+    h = hashlib.sha256()
+    for f in sorted((root / "data").rglob("*.parquet")):
+        h.update(f.relative_to(root).as_posix().encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()

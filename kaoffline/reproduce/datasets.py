@@ -26,6 +26,7 @@ def build_dataset(
     from kaoffline.annotate import AnnotateConfig, annotate_dataset
     from kaoffline.annotate.decisive import DecisiveConfig
     from kaoffline.data.card import dataset_counts
+    from kaoffline.data.reader import frames_fingerprint
 
     raw = Path(dataset["raw"])
     root = raw.parent
@@ -47,6 +48,8 @@ def build_dataset(
                     "episodes_collected": counts["episodes"],
                     "success_last_step": counts["success_last_step"],
                     "success_rate": counts["success_last_step"] / counts["episodes"],
+                    # a rebuild elsewhere (a new machine) compares its frames with the record's by this
+                    "frames_sha256": frames_fingerprint(raw),
                 },
             )
             built.append(str(raw))

@@ -109,6 +109,7 @@ def test_bad_offline_specs_are_one_line(tmp_path, change, words):
 
 @pytest.mark.timeout(900)
 def test_tiny_offline_grid_collects_annotates_trains_and_reports_against_the_data(tmp_path):
+    from kaoffline.data.reader import frames_fingerprint
     from kaoffline.reproduce.export import export_grid, finished_policies
 
     ray_dir = tempfile.mkdtemp(prefix="kr", dir="/tmp")
@@ -142,6 +143,7 @@ def test_tiny_offline_grid_collects_annotates_trains_and_reports_against_the_dat
     recipe = json.loads((raw.parent / "recipe.json").read_text())
     assert recipe["episodes_collected"] == len(np.unique(ep)) == 8
     assert recipe["success_last_step"] == int(success[last].sum())
+    assert recipe["frames_sha256"] == frames_fingerprint(raw)  # a rebuild elsewhere is checked by it
     # the annotated copy is ka annotate's, with the run's strategy and predictor
     ann = Path(runs["td3bc/ca1-s0"].dataset["annotation"]["dir"])
     meta = json.loads((ann / "meta" / "kaoffline.json").read_text())

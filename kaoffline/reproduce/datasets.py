@@ -78,3 +78,18 @@ def data_success(run_dataset: dict, records: str | None = None) -> dict | None:
         if (f / "recipe.json").is_file():
             return json.loads((f / "recipe.json").read_text())
     return None
+
+
+def frames_against_record(run_dataset: dict, records: str | None) -> bool | None:
+    """Whether the collected frames in --out are those of the spec's record of the same recipe (by
+    `frames_sha256`); None when either has no digest (a record made before it existed)."""
+    import json
+
+    mine, theirs = (
+        Path(run_dataset["raw"]).parent / "recipe.json",
+        Path(records or "/nonexistent") / "datasets" / run_dataset["key"] / "recipe.json",
+    )
+    if not (mine.is_file() and theirs.is_file()):
+        return None
+    a, b = (json.loads(f.read_text()).get("frames_sha256") for f in (mine, theirs))
+    return None if a is None or b is None else a == b

@@ -110,7 +110,9 @@ def reproduce(
             )
         failed, refused = [], []
         if pending:
-            failed, refused = _run_grid(runs, pending, states, selected, out_path, address, max_failures, progress)
+            failed, refused = _run_grid(
+                runs, pending, states, selected, out_path, address, max_failures, progress, records
+            )
         report = write_report(report_spec, report_runs, out_path, spec_path)
     return {
         "report": str(report),
@@ -205,7 +207,7 @@ def start_ray(address: str | None) -> int:
 
 
 def _run_grid(
-    runs, pending, states, selected, out: Path, address, max_failures: int, progress: bool
+    runs, pending, states, selected, out: Path, address, max_failures: int, progress: bool, records=None
 ) -> tuple[list[str], list[str]]:
     _quiet_ray()
     import ray
@@ -226,7 +228,7 @@ def _run_grid(
             f"({cores} CPUs{' on the largest node' if address else ''})"
         )
         _build_predictors(pending, selected, out, cores, say, ray, build_predictor)
-        _build_datasets(pending, out, cores, say, ray)
+        _build_datasets(pending, out, cores, say, ray, records)
         cpus = {r.id: min(r.trial_cpus or r.workers, cores) for r in pending}
         payload = {r.id: asdict(r) for r in pending}
         trainable = tune.with_resources(
@@ -300,10 +302,11 @@ def _build_predictors(pending, selected, out: Path, cores: int, say, ray, build_
         )
 
 
-def _build_datasets(pending, out: Path, cores: int, say, ray) -> None:
+def _build_datasets(pending, out: Path, cores: int, say, ray, records=None) -> None:
     """Every dataset a pending offline run needs, collected once per recipe and annotated once per
-    method (after the predictors: an annotation reads one), as Ray tasks in parallel."""
-    from kaoffline.reproduce.datasets import build_dataset
+    method (after the predictors: an annotation reads one), as Ray tasks in parallel. A collection
+    the spec's records hold too is compared with the record by its frames' digest."""
+    from kaoffline.reproduce.datasets import build_dataset, frames_against_record
 
     todo = {}
     for r in pending:
@@ -338,3 +341,9 @@ def _build_datasets(pending, out: Path, cores: int, say, ray) -> None:
         say(
             f"dataset {todo[key][0]['name']}: {summary['out']} ({len(summary['built'])} built, {summary['seconds']:.0f} s)"
         )
+        same = frames_against_record(todo[key][0], records)
+        if same is not None:
+            say(
+                f"dataset {todo[key][0]['name']}: its frames are "
+                + ("the record's, byte for byte" if same else "NOT the record's (frames_sha256 differs)")
+            )

@@ -188,3 +188,21 @@ def test_an_offline_comparison_sets_the_last_policies_side_by_side(tmp_path):
     assert "Last policies' success, and the difference paired by goal." in md
     # last policies: 24 of 40 against 20 of 40 on the same goals, 4 discordant, all for td3bc-no-l2: +10.0 points
     assert "| none | 60.0 | 50.0 | 1 | 40 | +10.0 [" in md
+
+
+def test_a_rebuilt_dataset_is_compared_with_its_record_by_the_frames_digest(tmp_path):
+    from kaoffline.reproduce.datasets import frames_against_record
+
+    ds = {"raw": str(tmp_path / "out/datasets/k1/k1"), "key": "k1"}
+    mine, record = tmp_path / "out/datasets/k1/recipe.json", tmp_path / "records/datasets/k1/recipe.json"
+    for f in (mine, record):
+        f.parent.mkdir(parents=True)
+    mine.write_text(json.dumps({"frames_sha256": "ab"}))
+    assert frames_against_record(ds, str(tmp_path / "records")) is None  # no record of it
+    record.write_text(json.dumps({"success_rate": 0.2}))
+    assert frames_against_record(ds, str(tmp_path / "records")) is None  # a record from before the digest
+    record.write_text(json.dumps({"frames_sha256": "ab"}))
+    assert frames_against_record(ds, str(tmp_path / "records")) is True
+    record.write_text(json.dumps({"frames_sha256": "cd"}))
+    assert frames_against_record(ds, str(tmp_path / "records")) is False
+    assert frames_against_record(ds, None) is None

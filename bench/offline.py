@@ -10,7 +10,9 @@ and critic(s), Adam 1e-3, gamma 0.98, one thread (torch.set_num_threads(1); ours
 in each minibatch, one test episode, the checkpoint). d3rlpy: a process that loads the same
 dataset's Minari export (made once, before the timing) with `to_d3rlpy` and runs `fit` for 2000
 steps with no evaluator and no logger. d3rlpy's TD3+BC is TD3's: twin critics and an actor update
-every second step, which is what it is. Wall seconds of each process; the median over the rounds;
+every second step, which is what it is; `--twin` adds ours on the same algorithm (`--objective
+td3bc-twin --action-l2 0`: twin critics, smoothed target action, the actor every second update, no
+action penalty), the like-for-like row. Wall seconds of each process; the median over the rounds;
 the ratio. Also printed: d3rlpy's own time per update (its `time_step` metric) x 2000.
 
 Target (issue 27): ours >= 2x faster. Run with the machine otherwise idle (stop the grid).
@@ -47,7 +49,7 @@ print(json.dumps({{"fit_s": time.perf_counter() - start, "time_step": metrics["t
 """
 
 
-def ours(dataset: str, work: Path, updates: int, precision: str = "fp32") -> float:
+def ours(dataset: str, work: Path, updates: int, precision: str = "fp32", objective: str = "td3bc") -> float:
     out = work / f"ours-{len(list(work.iterdir()))}"
     cycles = updates // 40
     start = time.perf_counter()
@@ -63,7 +65,9 @@ def ours(dataset: str, work: Path, updates: int, precision: str = "fp32") -> flo
             "--mode",
             "offline",
             "--objective",
-            "td3bc",
+            objective,
+            # TD3+BC as published has no action penalty (ours keeps DDPG+HER's by default)
+            *(["--action-l2", "0"] if objective == "td3bc-twin" else []),
             "--her",
             "final",
             "--dataset",
@@ -105,6 +109,7 @@ def main() -> None:
     p.add_argument("--dataset", default="datasets/offline/push-medium", help="a kaoffline FetchPush dataset")
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--updates", type=int, default=2000)
+    p.add_argument("--twin", action="store_true", help="also ours on TD3+BC's own algorithm (td3bc-twin)")
     args = p.parse_args()
     from kaoffline.data import convert
 
@@ -113,7 +118,7 @@ def main() -> None:
         (work / "runs").mkdir()
         minari = work / "minari" / "kaoffline" / "bench-v0"
         convert(args.dataset, minari, to="minari")
-        a, b, c, steps = [], [], [], []
+        a, b, c, tw, steps = [], [], [], [], []
         bf16 = native_bf16()  # then also the default here (`--precision auto`: bf16 on the CPU's bf16 units)
         for i in range(args.rounds):  # interleaved: a drift of the machine's speed hits both sides alike
             a.append(ours(args.dataset, work / "runs", args.updates))
@@ -122,9 +127,13 @@ def main() -> None:
             steps.append(m["time_step"] * args.updates)
             if bf16:
                 c.append(ours(args.dataset, work / "runs", args.updates, precision="bf16"))
+            if args.twin:
+                tw.append(ours(args.dataset, work / "runs", args.updates, objective="td3bc-twin"))
             print(
                 f"round {i + 1}: ours {a[-1]:.1f} s, d3rlpy {b[-1]:.1f} s (its fit {m['fit_s']:.1f} s, "
-                f"time_step x {args.updates} = {steps[-1]:.1f} s)" + (f", ours bf16 {c[-1]:.1f} s" if c else ""),
+                f"time_step x {args.updates} = {steps[-1]:.1f} s)"
+                + (f", ours bf16 {c[-1]:.1f} s" if c else "")
+                + (f", ours td3bc-twin {tw[-1]:.1f} s" if tw else ""),
                 flush=True,
             )
     mo, md = statistics.median(a), statistics.median(b)
@@ -135,6 +144,9 @@ def main() -> None:
     if c:
         mc = statistics.median(c)
         print(f"ours td3bc in bf16 (this CPU's `auto`; d3rlpy has no bf16 path): {mc:.1f} s, {md / mc:.2f}x d3rlpy's")
+    if tw:
+        mt = statistics.median(tw)
+        print(f"ours td3bc-twin (d3rlpy's algorithm, fp32): {mt:.1f} s, {md / mt:.2f}x d3rlpy's")
 
 
 if __name__ == "__main__":

@@ -434,6 +434,11 @@ def dataset_fingerprint(root: Path) -> str:
         )
     else:
         files, base = sorted(root.glob("*.mcap")), root
+    return _files_digest(files, base)
+
+
+def _files_digest(files, base: Path) -> str:
+    """sha256 over `files` in order, each by its name relative to `base`, then its bytes."""
     h = hashlib.sha256()
     for f in files:
         h.update(f.relative_to(base).as_posix().encode())
@@ -446,8 +451,4 @@ def frames_fingerprint(root: Path) -> str:
     metadata names the machine's paths (the behaviour policy's), so two checkouts that collect
     the same episodes have the same frames and different metadata."""
     root = Path(root)
-    h = hashlib.sha256()
-    for f in sorted((root / "data").rglob("*.parquet")):
-        h.update(f.relative_to(root).as_posix().encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()
+    return _files_digest(sorted((root / "data").rglob("*.parquet")), root)

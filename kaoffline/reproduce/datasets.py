@@ -8,6 +8,7 @@ idempotent).
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -69,26 +70,27 @@ def build_dataset(
     return {"out": str(root), "built": built, "seconds": time.perf_counter() - start}
 
 
+def _recipe_files(run_dataset: dict, records: str | None) -> tuple[Path, Path]:
+    """The collected dataset's recipe.json in --out, and the one `export` copied into the spec's records."""
+    return (
+        Path(run_dataset["raw"]).parent / "recipe.json",
+        Path(records or "/nonexistent") / "datasets" / run_dataset["key"] / "recipe.json",
+    )
+
+
 def data_success(run_dataset: dict, records: str | None = None) -> dict | None:
     """The collected dataset's own success (its recipe.json in --out, else in the spec's records,
     where `export` copies it), or None before it is built."""
-    import json
-
-    for f in (Path(run_dataset["raw"]).parent, Path(records or "/nonexistent") / "datasets" / run_dataset["key"]):
-        if (f / "recipe.json").is_file():
-            return json.loads((f / "recipe.json").read_text())
+    for f in _recipe_files(run_dataset, records):
+        if f.is_file():
+            return json.loads(f.read_text())
     return None
 
 
 def frames_against_record(run_dataset: dict, records: str | None) -> bool | None:
     """Whether the collected frames in --out are those of the spec's record of the same recipe (by
     `frames_sha256`); None when either has no digest (a record made before it existed)."""
-    import json
-
-    mine, theirs = (
-        Path(run_dataset["raw"]).parent / "recipe.json",
-        Path(records or "/nonexistent") / "datasets" / run_dataset["key"] / "recipe.json",
-    )
+    mine, theirs = _recipe_files(run_dataset, records)
     if not (mine.is_file() and theirs.is_file()):
         return None
     a, b = (json.loads(f.read_text()).get("frames_sha256") for f in (mine, theirs))

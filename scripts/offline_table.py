@@ -114,8 +114,10 @@ def _objective_label(training: dict, her: str = "final") -> str:
     the action penalty) and HER other than `final` (the paper's, the annotated rewards'): two
     experiments of one objective are two rows that say how they differ."""
     from kaoffline.reproduce.spec import OBJECTIVE_KEYS
+    from kaoffline.rl.objectives import CRITIC_OPTIONS
 
-    keys = (*OBJECTIVE_KEYS, "batches", "polyak", "clip_return")  # the targets' schedule too (d3rlpy's probe)
+    # the objective's own, then the targets' schedule (updates per cycle, then the critic's settings)
+    keys = (*(k for k in OBJECTIVE_KEYS if k not in CRITIC_OPTIONS), "batches", *CRITIC_OPTIONS)
     changed = [
         f"{k} {str(training[k]).lower() if isinstance(training[k], bool) else f'{training[k]:g}'}"
         for k in keys

@@ -57,7 +57,7 @@ OPTIONAL_KEYS = {
     "compare_with": None,
 }
 # the settings of an offline objective (the offline table names them beside the objective)
-OBJECTIVE_KEYS = tuple(objective_options())  # the objective registry's own settings
+OBJECTIVE_KEYS = tuple(objective_options())  # the objective registry's own settings (the critic's included)
 # the training settings a spec may change (tests use them for tiny runs); the rest are the paper's
 TRAINING_KEYS = (
     "cycles",
@@ -70,8 +70,6 @@ TRAINING_KEYS = (
     "mode",
     "objective",
     *OBJECTIVE_KEYS,
-    "polyak",
-    "clip_return",
 )
 # the keys of [defaults], of a [groups.NAME] and of an experiment (which may also name its `group`)
 SETTING_KEYS = (*EXPERIMENT_KEYS, *OPTIONAL_KEYS, *TRAINING_KEYS)

@@ -11,8 +11,8 @@ from kaoffline.credit import STRATEGY_NAMES, CreditConfig, strategy
 from kaoffline.envs import FETCH_ENV_IDS, ZONED_ENV_IDS, ZONES
 from kaoffline.errors import KaError
 from kaoffline.rl.her import HER_STRATEGIES
-from kaoffline.rl.objectives import OBJECTIVE_NAMES, misplaced_option, objective
-from kaoffline.settings import check_fields, setting
+from kaoffline.rl.objectives import CRITIC_OPTIONS, OBJECTIVE_NAMES, misplaced_option, objective
+from kaoffline.settings import check_fields, flag_of, setting
 
 # the registry's names (none, ca1, ca2, zone and any registered later), read when used
 CA_STRATEGIES = STRATEGY_NAMES
@@ -151,7 +151,9 @@ class PolicyTrainConfig:
         min=0,
         max=1,
     )
-    clip_return: bool = setting(True, "clip the critic's TD target to [-1/(1-gamma), 0] (the reference's clip)")
+    clip_return: bool = setting(
+        True, "do not clip the critic's TD target to [-1/(1-gamma), 0] (the reference clips it)"
+    )
     test_episodes: int = setting(
         20,
         "deterministic test episodes per epoch, per worker (the reference: n_test_rollouts 10 x rollout_batch_size 2)",
@@ -247,13 +249,12 @@ class PolicyTrainConfig:
         misplaced = misplaced_option(obj.name, {f.name: getattr(self, f.name) for f in fields(self)}, defaults)
         if misplaced:
             key, readers = misplaced
+            f = next(f for f in fields(self) if f.name == key)
+            given = flag_of(f) if f.default is True else f"{flag_of(f)} {getattr(self, key)}"
+            why = ", which trains no critic" if key in CRITIC_OPTIONS and not obj.critic else ""
             raise TrainError(
-                f"--{key.replace('_', '-')} {getattr(self, key)}: only --objective {' or '.join(readers)} reads it, "
-                f"and this run's is {obj.name}"
+                f"{given}: only --objective {' or '.join(readers)} reads it, and this run's is {obj.name}{why}"
             )
-        if not obj.critic and (self.polyak != defaults["polyak"] or not self.clip_return):
-            flag = f"--polyak {self.polyak}" if self.polyak != defaults["polyak"] else "--no-clip-return"
-            raise TrainError(f"{flag}: --objective {obj.name} trains no critic, so it has no targets to move or clip")
         if not obj.critic and credits:
             raise TrainError(
                 f"--objective {obj.name} trains no critic, and credit assignment enters through the "

@@ -153,6 +153,12 @@ def _bad(text: str, tmp_path) -> str:
             "cycles = 2\nwgcsl_filter = 80.0",
             "[reach] wgcsl_filter: 80.0: only objective wgcsl reads it, and this one's is ddpg",
         ),
+        # the critic's target settings, on an objective with no critic (the registry's CRITIC_OPTIONS)
+        (
+            "cycles = 2",
+            'cycles = 2\nobjective = "gcsl"\npolyak = 0.9',
+            "[reach] polyak: 0.9: only objective ddpg or td3bc or td3bc-twin or wgcsl reads it, and this one's is gcsl",
+        ),
         ('precision = "fp32"', 'precision = "fp16"', "[reach] precision: fp16: expected one of auto, fp32, bf16"),
         (
             "cycles = 2",

@@ -5,7 +5,8 @@ its paper's equation written out in `kaoffline.rl.losses`. No torch at import: t
 reads the names and help. Adding one is a module with `update(agent, batch, cfg, loss_scale, state)
 -> (critic loss, actor loss)` (and `new_state(cfg, agent)` if it keeps one across updates: with
 `cycle_done(agent)` if it has targets of its own, stepped with the agent's once per cycle) and one
-`register` line below (`options`: the objective-specific settings it reads):
+`register` line below (`options`: the objective-specific settings it reads; an objective with a
+critic reads CRITIC_OPTIONS too):
 
     register(Objective("bc", "behaviour cloning", module="bc", critic=False, relabel_all=False))
 
@@ -17,6 +18,9 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
+
+# the critic's target networks' settings: read by every objective that trains a critic
+CRITIC_OPTIONS = ("polyak", "clip_return")
 
 
 @dataclass(frozen=True)
@@ -31,6 +35,11 @@ class Objective:
     # the objective-specific training settings (PolicyTrainConfig fields) it reads: an objective
     # that does not read one refuses it when set away from its default, rather than ignoring it
     options: tuple[str, ...] = ()
+
+    @property
+    def settings(self) -> tuple[str, ...]:
+        """Every training setting it reads beyond the common ones: its options, and a critic's."""
+        return self.options + (CRITIC_OPTIONS if self.critic else ())
 
     def _module(self):
         return importlib.import_module(f"kaoffline.rl.objectives.{self.module}")
@@ -65,10 +74,11 @@ def objective(name: str) -> Objective:
 
 
 def objective_options() -> dict[str, list[str]]:
-    """Each objective-specific setting -> the objectives that read it, in registry order."""
+    """Each objective-specific setting (CRITIC_OPTIONS included) -> the objectives that read it, in
+    registry order."""
     readers: dict[str, list[str]] = {}
     for obj in _REGISTRY.values():
-        for key in obj.options:
+        for key in obj.settings:
             readers.setdefault(key, []).append(obj.name)
     return readers
 

@@ -28,9 +28,13 @@ SPEC=$REPO/experiments/paper.toml
 
 frozen_code() {  # prints the frozen worktree's path, creating it (and its venv) when missing
   mkdir -p "$GRID"
-  [ -f "$GRID/code.commit" ] || git -C "$REPO" rev-parse HEAD >"$GRID/code.commit"
-  local commit; commit=$(cat "$GRID/code.commit")
   local code; code="$(dirname "$GRID")/code"
+  # a new grid folder takes the commit of the frozen worktree already beside it (a grid folder lost
+  # while its code survived), else this checkout's HEAD
+  if [ ! -f "$GRID/code.commit" ]; then
+    if [ -d "$code" ]; then git -C "$code" rev-parse HEAD; else git -C "$REPO" rev-parse HEAD; fi >"$GRID/code.commit"
+  fi
+  local commit; commit=$(cat "$GRID/code.commit")
   if [ -d "$code" ] && [ "$(git -C "$code" rev-parse HEAD)" != "$commit" ]; then
     echo "grid: $code is at $(git -C "$code" rev-parse --short HEAD), $GRID/code.commit says ${commit:0:12}: remove one of them" >&2; exit 2
   fi

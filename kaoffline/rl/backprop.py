@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from kaoffline.cpu import native_bf16
+from kaoffline.rl.losses import smoothed_target_action, target_q, twin_critic_target
 
 _threshold_backward = torch.ops.aten.threshold_backward
 
@@ -161,30 +162,58 @@ def ddpg_losses_and_grads(
     action_l2: float,
     loss_scale: float = 1.0,
     bc_alpha: float | None = None,
+    twin: tuple[MLPWeights, MLPWeights] | None = None,
+    target_noise: torch.Tensor | None = None,
+    noise_clip: float = 0.5,
+    actor_step: bool = True,
 ) -> tuple[float, float]:
     """Critic loss mean((y - Q(x, u))^2) with y = clip(r + gamma Q'(x2, pi'(x2))), actor loss
     -mean(Q(x, pi(x))) + action_l2 mean((pi / max_u)^2), both at the same parameters; their
     gradients (times `loss_scale`) land in the parameters' `.grad`. Returns the two losses.
     With `bc_alpha`, TD3+BC's actor loss: the Q term times lambda = alpha / mean|Q(x, pi(x))| (a
-    constant), plus mean((pi - u)^2) / max_u^2 (`kaoffline.rl.losses.actor_loss`)."""
+    constant), plus mean((pi - u)^2) / max_u^2 (`kaoffline.rl.losses.actor_loss`).
+
+    TD3's critic (Fujimoto et al. 2018) with `twin` = (critic2, critic2_target): y from the smaller
+    target critic (`losses.twin_critic_target`), critic2 trained on the same y; with `target_noise`
+    (N(0, sigma) in units of max_u) at the smoothed target action (`losses.smoothed_target_action`,
+    the noise clipped to `noise_clip`). `actor_step` False (TD3's delay) leaves the actor without a
+    gradient and its loss NaN; the actor's term always goes through the first critic."""
     with torch.no_grad():
         B = x.shape[0]
         pre_pi2, _ = actor_target.forward(x2)
-        q2, _ = critic_target.forward(torch.cat([x2, torch.tanh(pre_pi2)], dim=1))  # u / max_u = tanh(.)
-        y = r + gamma * q2[:, 0]
-        if clip_return:
-            y = torch.clamp(y, -1.0 / (1.0 - gamma), 0.0)
+        a2 = torch.tanh(pre_pi2)  # pi'(x2) / max_u
+        if target_noise is not None:
+            a2 = smoothed_target_action(a2, target_noise, noise_clip, 1.0)
+        z2 = torch.cat([x2, a2], dim=1)
+        q2, _ = critic_target.forward(z2)
+        if twin is None:
+            y = target_q(r, q2[:, 0], gamma, clip_return)
+        else:
+            y = twin_critic_target(r, q2[:, 0], twin[1].forward(z2)[0][:, 0], gamma, clip_return)
 
-        pre_pi, actor_hs = actor.forward(x)
-        pi_scaled = torch.tanh(pre_pi)  # pi / max_u
-        z = torch.cat([torch.cat([x, u / max_u], dim=1), torch.cat([x, pi_scaled], dim=1)])
+        z_data = torch.cat([x, u / max_u], dim=1)
+        if actor_step:
+            pre_pi, actor_hs = actor.forward(x)
+            pi_scaled = torch.tanh(pre_pi)  # pi / max_u
+            z = torch.cat([z_data, torch.cat([x, pi_scaled], dim=1)])
+        else:
+            z = z_data
         q, critic_hs = critic.forward(z)
-        q_data, q_pi = q[:B, 0], q[B:, 0]
+        q_data = q[:B, 0]
         critic_loss = torch.mean(torch.square(y - q_data))
+        d_data = (2.0 * loss_scale / B) * (q_data - y)
+        if twin is not None:  # the second critic on the same target, its own gradient
+            q_b, hs_b = twin[0].forward(z_data)
+            twin[0].backward(((2.0 * loss_scale / B) * (q_b[:, 0] - y))[:, None], hs_b)
+        if not actor_step:
+            critic.backward(d_data[:, None], critic_hs)
+            return float(critic_loss), float("nan")
+
+        q_pi = q[B:, 0]
         lam = 1.0 if bc_alpha is None else bc_alpha / float(q_pi.abs().mean())
         actor_loss = -lam * torch.mean(q_pi) + action_l2 * torch.mean(torch.square(pi_scaled))
 
-        d_q = torch.cat([(2.0 * loss_scale / B) * (q_data - y), torch.full((B,), -lam * loss_scale / B)])[:, None]
+        d_q = torch.cat([d_data, torch.full((B,), -lam * loss_scale / B)])[:, None]
         n_x = x.shape[1]
         d_pi_scaled = critic.backward(
             d_q, critic_hs, rows=slice(0, B), input_cols=slice(n_x, None), input_rows=slice(B, None)

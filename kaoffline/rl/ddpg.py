@@ -152,29 +152,34 @@ class DDPG:
 
         `loss_scale` = N sums the gradients of N worker batches of equal size concatenated in `batch`.
         """
-        cfg = self.cfg
         x, x2 = self.batch_inputs(batch)
         u = torch.from_numpy(np.ascontiguousarray(batch["u"], np.float32))
         r = torch.from_numpy(np.ascontiguousarray(batch["r"], np.float32))
         self.weights.actor.refresh()
         self.weights.critic.refresh()
         with flushed_subnormals():
-            losses = ddpg_losses_and_grads(
-                *self.weights,
-                x,
-                x2,
-                u,
-                r,
-                gamma=cfg.gamma,
-                clip_return=cfg.clip_return,
-                max_u=cfg.max_u,
-                action_l2=cfg.action_l2,
-                loss_scale=loss_scale,
-                bc_alpha=bc_alpha,
-            )
+            losses = self.losses_and_grads(x, x2, u, r, loss_scale, bc_alpha=bc_alpha)
             self.critic_opt.step()
             self.actor_opt.step()
         return losses
+
+    def losses_and_grads(self, x, x2, u, r, loss_scale: float = 1.0, **kw) -> tuple[float, float]:
+        """`ddpg_losses_and_grads` on this agent's weights and settings; `kw`: its TD3+BC and TD3
+        options (`bc_alpha`, `twin`, ...). The gradients land in `.grad`; no optimiser steps."""
+        cfg = self.cfg
+        return ddpg_losses_and_grads(
+            *self.weights,
+            x,
+            x2,
+            u,
+            r,
+            gamma=cfg.gamma,
+            clip_return=cfg.clip_return,
+            max_u=cfg.max_u,
+            action_l2=cfg.action_l2,
+            loss_scale=loss_scale,
+            **kw,
+        )
 
     @torch.no_grad()
     def update_targets(self) -> None:

@@ -190,18 +190,21 @@ def test_gcsl_leaves_the_critic_alone():
     assert not torch.equal(agent.actor.net[-2].bias, torch.full((4,), math.atanh(0.5)))  # the actor moved
 
 
-def test_fast_td3bc_gradients_equal_its_autograd_specification():
-    """The hand-written backprop with bc_alpha against kaoffline.rl.losses differentiated by autograd."""
-    agent = DDPG(DDPGConfig(obs_dim=10), seed=1)
-    rng = np.random.default_rng(3)
-    n = 64
-    batch = {
+def random_batch(rng, n: int = 64, max_u: float = 1.0) -> dict:
+    """n rows of FetchReach's shapes (obs 10, goal 3, action 4): normal inputs, uniform actions, rewards 0 / -1."""
+    return {
         "o": rng.standard_normal((n, 10)).astype(np.float32),
         "o2": rng.standard_normal((n, 10)).astype(np.float32),
         "g": rng.standard_normal((n, 3)).astype(np.float32),
-        "u": rng.uniform(-1, 1, (n, 4)).astype(np.float32),
+        "u": rng.uniform(-max_u, max_u, (n, 4)).astype(np.float32),
         "r": -(rng.random(n) < 0.5).astype(np.float32),
     }
+
+
+def test_fast_td3bc_gradients_equal_its_autograd_specification():
+    """The hand-written backprop with bc_alpha against kaoffline.rl.losses differentiated by autograd."""
+    agent = DDPG(DDPGConfig(obs_dim=10), seed=1)
+    batch = random_batch(np.random.default_rng(3))
     x, x2 = agent.batch_inputs(batch)
     u, r = torch.from_numpy(batch["u"]), torch.from_numpy(batch["r"])
     ref_c, ref_a = critic_loss(agent, x, x2, u, r), actor_loss(agent, x, u, bc_alpha=2.5)
@@ -224,6 +227,64 @@ def test_fast_td3bc_gradients_equal_its_autograd_specification():
     )
     assert got[0] == pytest.approx(ref_c.item(), rel=1e-5) and got[1] == pytest.approx(ref_a.item(), rel=1e-5)
     for p, g in zip([*agent.critic.parameters(), *agent.actor.parameters()], [*g_critic, *g_actor]):
+        torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("actor_step", [True, False])
+@pytest.mark.parametrize("max_u", [1.0, 2.0])
+def test_fast_td3bc_twin_gradients_equal_its_autograd_specification(actor_step, max_u):
+    """TD3's critic on the hand-written backprop against kaoffline.rl.losses under autograd: both
+    critics on the smaller target at the smoothed target action, the actor (when it steps) through
+    the first critic; the second target starts apart from the first, so the minimum picks rows of both."""
+    from kaoffline.rl.backprop import ddpg_losses_and_grads
+    from kaoffline.rl.losses import twin_critic_target
+
+    agent = DDPG(DDPGConfig(obs_dim=10, max_u=max_u), seed=1)
+    state = objective("td3bc-twin").new_state(Settings, agent)
+    rng, n = np.random.default_rng(4), 64
+    batch = random_batch(rng, n, max_u)
+    noise = torch.from_numpy(rng.standard_normal((n, 4)).astype(np.float32))
+    x, x2 = agent.batch_inputs(batch)
+    u, r = torch.from_numpy(batch["u"]), torch.from_numpy(batch["r"])
+    cfg = agent.cfg
+    with torch.no_grad():
+        a2 = smoothed_target_action(agent.actor_target(x2), 0.2 * max_u * noise, 0.5, max_u)
+        q1t, q2t = agent.critic_target(x2, a2), state.critic_target(x2, a2)
+        y = twin_critic_target(r, q1t, q2t, cfg.gamma, cfg.clip_return)
+    assert 0 < int((q1t < q2t).sum()) < n  # each target critic is the smaller on some rows
+    ref_c = torch.mean(torch.square(y - agent.critic(x, u)))
+    ref_c2 = torch.mean(torch.square(y - state.critic(x, u)))
+    ref_a = actor_loss(agent, x, u, bc_alpha=2.5)
+    g_critic = torch.autograd.grad(ref_c, list(agent.critic.parameters()))
+    g_critic2 = torch.autograd.grad(ref_c2, list(state.critic.parameters()))
+    g_actor = torch.autograd.grad(ref_a, list(agent.actor.parameters()))
+
+    for p in agent.actor.parameters():
+        p.grad = None
+    got = ddpg_losses_and_grads(
+        *agent.weights,
+        x,
+        x2,
+        u,
+        r,
+        gamma=cfg.gamma,
+        clip_return=cfg.clip_return,
+        max_u=max_u,
+        action_l2=cfg.action_l2,
+        bc_alpha=2.5,
+        twin=state.weights,
+        target_noise=0.2 * noise,
+        noise_clip=0.5,
+        actor_step=actor_step,
+    )
+    assert got[0] == pytest.approx(ref_c.item(), rel=1e-5)
+    pairs = [*zip(agent.critic.parameters(), g_critic), *zip(state.critic.parameters(), g_critic2)]
+    if actor_step:
+        assert got[1] == pytest.approx(ref_a.item(), rel=1e-5)
+        pairs += list(zip(agent.actor.parameters(), g_actor))
+    else:  # TD3's delay: no actor gradient at all
+        assert math.isnan(got[1]) and all(p.grad is None for p in agent.actor.parameters())
+    for p, g in pairs:
         torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
 
 

@@ -17,14 +17,13 @@ def tensors(agent, batch: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tenso
 
 
 def step(
-    agent, critic_loss: torch.Tensor | None, actor_loss: torch.Tensor | None, loss_scale: float, extra=()
+    agent, critic_loss: torch.Tensor | None, actor_loss: torch.Tensor | None, loss_scale: float
 ) -> tuple[float, float]:
     """The gradients at the current parameters (times `loss_scale`), then the Adam steps, as
-    `DDPG.update`; a loss None leaves its network untouched (its value reported NaN). `extra`:
-    more (network, optimiser, loss), e.g. a second critic. The compute copies of the weights
-    (`DDPG.weights`) are recast, so a later fast update sees these parameters."""
+    `DDPG.update`; a loss None leaves its network untouched (its value reported NaN). The compute
+    copies of the weights (`DDPG.weights`) are recast, so a later fast update sees these parameters."""
     with flushed_subnormals():
-        nets = [(agent.critic, agent.critic_opt, critic_loss), (agent.actor, agent.actor_opt, actor_loss), *extra]
+        nets = [(agent.critic, agent.critic_opt, critic_loss), (agent.actor, agent.actor_opt, actor_loss)]
         nets = [n for n in nets if n[2] is not None]
         grads = [torch.autograd.grad(loss_scale * loss, list(net.parameters())) for net, _, loss in nets]
         for (net, opt, _), gs in zip(nets, grads):

@@ -2,7 +2,8 @@
 published (Fujimoto & Gu 2021, Algorithm 1): twin critics whose target is the smaller of the two
 target critics (`kaoffline.rl.losses.twin_critic_target`), at the target actor's action smoothed
 by clipped noise (`smoothed_target_action`), and the actor stepped every `ACTOR_DELAY`-th update.
-Autograd, fp32.
+On the hand-written backprop (`kaoffline.rl.backprop.ddpg_losses_and_grads` with `twin`), fp32;
+`tests/rl/test_objectives.py` holds its gradients to these losses under autograd.
 
 The second critic, its target, its Adam and the noise's generator are the objective's state
 (checkpointed with the run). The targets keep DDPG+HER's schedule (polyak once per cycle,
@@ -17,9 +18,10 @@ import numpy as np
 import torch
 
 from kaoffline.rl.adam import ReferenceAdam
+from kaoffline.rl.backprop import MLPWeights
 from kaoffline.rl.ddpg import polyak_update, xavier_init
-from kaoffline.rl.losses import actor_loss, smoothed_target_action, twin_critic_target
-from kaoffline.rl.objectives._autograd import step, tensors
+from kaoffline.rl.objectives._autograd import tensors
+from kaoffline.subnormals import flushed_subnormals
 
 # TD3's (Fujimoto et al. 2018, sec. 6.1) and TD3+BC's: noise N(0, 0.2 max_u) clipped to 0.5 max_u,
 # the actor every second update
@@ -40,6 +42,8 @@ class TwinCritic:
         for p in self.critic_target.parameters():
             p.requires_grad_(False)
         self.critic_opt = ReferenceAdam(self.critic.parameters(), lr=agent.cfg.lr_critic)
+        # fp32: the compute weights are the parameters themselves (steps and loads are in place)
+        self.weights = (MLPWeights(self.critic.net, torch.float32), MLPWeights(self.critic_target.net, torch.float32))
         self.rng = np.random.default_rng([seed, 2018])
         self.updates, self.last_actor_loss = 0, float("nan")
 
@@ -73,15 +77,24 @@ def new_state(cfg, agent) -> TwinCritic:
 
 def update(agent, batch: dict, cfg, loss_scale: float, state: TwinCritic) -> tuple[float, float]:
     x, x2, u, r = tensors(agent, batch)
-    c = agent.cfg
-    with torch.no_grad():
-        a2 = smoothed_target_action(agent.actor_target(x2), NOISE * c.max_u * state.noise(u.shape), NOISE_CLIP, c.max_u)
-        y = twin_critic_target(r, agent.critic_target(x2, a2), state.critic_target(x2, a2), c.gamma, c.clip_return)
-    q1_loss = torch.mean(torch.square(y - agent.critic(x, u)))
-    q2_loss = torch.mean(torch.square(y - state.critic(x, u)))
-    actor = actor_loss(agent, x, u, bc_alpha=cfg.bc_alpha) if state.updates % ACTOR_DELAY == 0 else None
+    actor_step = state.updates % ACTOR_DELAY == 0
     state.updates += 1
-    critic, actor_value = step(agent, q1_loss, actor, loss_scale, extra=[(state.critic, state.critic_opt, q2_loss)])
-    if actor is not None:
-        state.last_actor_loss = actor_value
+    with flushed_subnormals():
+        critic, actor = agent.losses_and_grads(
+            x,
+            x2,
+            u,
+            r,
+            loss_scale,
+            bc_alpha=cfg.bc_alpha,
+            twin=state.weights,
+            target_noise=NOISE * state.noise(u.shape),  # in units of max_u, as the clip
+            noise_clip=NOISE_CLIP,
+            actor_step=actor_step,
+        )
+        agent.critic_opt.step()
+        state.critic_opt.step()
+        if actor_step:
+            agent.actor_opt.step()
+            state.last_actor_loss = actor
     return critic, state.last_actor_loss

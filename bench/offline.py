@@ -49,6 +49,11 @@ print(json.dumps({{"fit_s": time.perf_counter() - start, "time_step": metrics["t
 """
 
 
+# each of our objectives' flags beyond the shared ones: TD3+BC as published has no action penalty
+# (ours keeps DDPG+HER's by default); the td3bc row is our own objective as it ships
+OBJECTIVE_FLAGS = {"td3bc": (), "td3bc-twin": ("--action-l2", "0")}
+
+
 def ours(dataset: str, work: Path, updates: int, precision: str = "fp32", objective: str = "td3bc") -> float:
     out = work / f"ours-{len(list(work.iterdir()))}"
     cycles = updates // 40
@@ -66,8 +71,7 @@ def ours(dataset: str, work: Path, updates: int, precision: str = "fp32", object
             "offline",
             "--objective",
             objective,
-            # TD3+BC as published has no action penalty (ours keeps DDPG+HER's by default)
-            *(["--action-l2", "0"] if objective == "td3bc-twin" else []),
+            *OBJECTIVE_FLAGS[objective],
             "--her",
             "final",
             "--dataset",

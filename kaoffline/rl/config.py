@@ -262,7 +262,7 @@ class PolicyTrainConfig:
             )
         if not obj.bf16 and self.precision == "bf16":
             raise TrainError(
-                f"--precision bf16: --objective {obj.name} runs its losses through autograd in fp32; "
+                f"--precision bf16: --objective {obj.name} has no bf16 path (it trains in fp32): "
                 "use --precision fp32 or auto"
             )
         if strategy(self.ca).keys == "decisive" and (self.mode != "offline" or self.her != "final"):

@@ -233,57 +233,47 @@ def test_fast_td3bc_gradients_equal_its_autograd_specification():
 @pytest.mark.parametrize("actor_step", [True, False])
 @pytest.mark.parametrize("max_u", [1.0, 2.0])
 def test_fast_td3bc_twin_gradients_equal_its_autograd_specification(actor_step, max_u):
-    """TD3's critic on the hand-written backprop against kaoffline.rl.losses under autograd: both
-    critics on the smaller target at the smoothed target action, the actor (when it steps) through
-    the first critic; the second target starts apart from the first, so the minimum picks rows of both."""
-    from kaoffline.rl.backprop import ddpg_losses_and_grads
+    """One `td3bc-twin` update on the hand-written backprop against kaoffline.rl.losses under
+    autograd: both critics on the smaller target at the smoothed target action (the noise drawn from
+    the objective's own stream), the actor (when it steps) through the first critic, every gradient
+    times loss_scale 2. The second target starts apart from the first, so the minimum picks rows of
+    both; 512 rows draw noise past the clip (0.5 max_u = 2.5 sigma) on some of them."""
+    import copy
+
     from kaoffline.rl.losses import twin_critic_target
 
     agent = DDPG(DDPGConfig(obs_dim=10, max_u=max_u), seed=1)
     state = objective("td3bc-twin").new_state(Settings, agent)
-    rng, n = np.random.default_rng(4), 64
-    batch = random_batch(rng, n, max_u)
-    noise = torch.from_numpy(rng.standard_normal((n, 4)).astype(np.float32))
+    state.updates = 0 if actor_step else 1  # TD3's delay: the actor steps on every second update
+    n = 512
+    batch = random_batch(np.random.default_rng(4), n, max_u)
+    noise = 0.2 * max_u * torch.from_numpy(copy.deepcopy(state.rng).standard_normal((n, 4), dtype=np.float32))
+    assert (noise.abs() > 0.5 * max_u).any()
     x, x2 = agent.batch_inputs(batch)
     u, r = torch.from_numpy(batch["u"]), torch.from_numpy(batch["r"])
     cfg = agent.cfg
     with torch.no_grad():
-        a2 = smoothed_target_action(agent.actor_target(x2), 0.2 * max_u * noise, 0.5, max_u)
+        a2 = smoothed_target_action(agent.actor_target(x2), noise, 0.5, max_u)
         q1t, q2t = agent.critic_target(x2, a2), state.critic_target(x2, a2)
         y = twin_critic_target(r, q1t, q2t, cfg.gamma, cfg.clip_return)
     assert 0 < int((q1t < q2t).sum()) < n  # each target critic is the smaller on some rows
     ref_c = torch.mean(torch.square(y - agent.critic(x, u)))
     ref_c2 = torch.mean(torch.square(y - state.critic(x, u)))
     ref_a = actor_loss(agent, x, u, bc_alpha=2.5)
-    g_critic = torch.autograd.grad(ref_c, list(agent.critic.parameters()))
-    g_critic2 = torch.autograd.grad(ref_c2, list(state.critic.parameters()))
-    g_actor = torch.autograd.grad(ref_a, list(agent.actor.parameters()))
+    g_critic = torch.autograd.grad(2 * ref_c, list(agent.critic.parameters()))
+    g_critic2 = torch.autograd.grad(2 * ref_c2, list(state.critic.parameters()))
+    g_actor = torch.autograd.grad(2 * ref_a, list(agent.actor.parameters()))
+    actor_before = [p.detach().clone() for p in agent.actor.parameters()]
 
-    for p in agent.actor.parameters():
-        p.grad = None
-    got = ddpg_losses_and_grads(
-        *agent.weights,
-        x,
-        x2,
-        u,
-        r,
-        gamma=cfg.gamma,
-        clip_return=cfg.clip_return,
-        max_u=max_u,
-        action_l2=cfg.action_l2,
-        bc_alpha=2.5,
-        twin=state.weights,
-        target_noise=0.2 * noise,
-        noise_clip=0.5,
-        actor_step=actor_step,
-    )
+    got = objective("td3bc-twin").update(agent, batch, Settings, 2.0, state)
     assert got[0] == pytest.approx(ref_c.item(), rel=1e-5)
     pairs = [*zip(agent.critic.parameters(), g_critic), *zip(state.critic.parameters(), g_critic2)]
     if actor_step:
         assert got[1] == pytest.approx(ref_a.item(), rel=1e-5)
         pairs += list(zip(agent.actor.parameters(), g_actor))
-    else:  # TD3's delay: no actor gradient at all
+    else:  # no actor gradient, no actor step; the loss reported is the last one (none yet)
         assert math.isnan(got[1]) and all(p.grad is None for p in agent.actor.parameters())
+        assert all(torch.equal(a, b) for a, b in zip(actor_before, agent.actor.parameters()))
     for p, g in pairs:
         torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
 

@@ -33,6 +33,8 @@ class TwinCritic:
     initialised apart from the first, as TD3's), the noise's generator and the update count."""
 
     def __init__(self, agent, seed: int):
+        if agent.cfg.precision != "fp32":  # the config refuses bf16; the twin's weights are fp32 views
+            raise ValueError(f"td3bc-twin trains in fp32, not {agent.cfg.precision}")
         # a copy of the first critic re-initialised from a stream of its own: the twins start apart
         self.critic = copy.deepcopy(agent.critic)
         with torch.random.fork_rng():

@@ -32,7 +32,8 @@ frozen_code() {  # prints the frozen worktree's path, creating it (and its venv)
   # a new grid folder takes the commit of the frozen worktree already beside it (a grid folder lost
   # while its code survived), else this checkout's HEAD
   if [ ! -f "$GRID/code.commit" ]; then
-    local found; found=$(git -C "$([ -d "$code" ] && echo "$code" || echo "$REPO")" rev-parse HEAD 2>/dev/null || true)
+    local from=$REPO; [ -d "$code" ] && from=$code
+    local found; found=$(git -C "$from" rev-parse HEAD 2>/dev/null || true)
     if ! [[ $found =~ ^[0-9a-f]{40}$ ]]; then
       echo "grid: $code is not a git worktree (no commit to freeze): remove it and start again" >&2; exit 2
     fi

@@ -1,6 +1,6 @@
 """scripts/grid.sh's frozen code: which commit a new grid folder freezes. The real script, a real
-git worktree of this checkout, and a stand-in `ka` in the worktree's venv (what `start` launches),
-so no training starts."""
+git repository where the frozen worktree goes (its commit not this checkout's, so the two are told
+apart), and a stand-in `ka` in its venv (what `start` launches), so no training starts."""
 
 import os
 import subprocess
@@ -9,10 +9,6 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def git(*args) -> str:
-    return subprocess.run(["git", "-C", str(ROOT), *args], check=True, capture_output=True, text=True).stdout.strip()
 
 
 def start(grid: Path) -> subprocess.CompletedProcess:
@@ -24,31 +20,25 @@ def start(grid: Path) -> subprocess.CompletedProcess:
 
 @pytest.fixture
 def worktree(tmp_path):
-    """A detached worktree of this checkout's first parent (not HEAD: the test tells the two apart)
-    at tmp/code, where grid.sh looks for the frozen code of tmp/paper."""
-    if not (ROOT / ".git").exists():
-        pytest.skip("not a git checkout")
-    parent = subprocess.run(
-        ["git", "-C", str(ROOT), "rev-parse", "--verify", "-q", "HEAD~1"], capture_output=True, text=True
-    )
-    if parent.returncode != 0:
-        pytest.skip("a shallow clone: HEAD has no parent here")
-    commit = parent.stdout.strip()
+    """A git repository of one commit of its own at tmp/code, where grid.sh looks for the frozen
+    code of tmp/paper (grid.sh reads only its HEAD), with a stand-in `ka` in its venv."""
     code = tmp_path / "code"
-    git("worktree", "add", "--detach", str(code), commit)
+    (code / ".venv" / "bin").mkdir(parents=True)
     ka = code / ".venv" / "bin" / "ka"
-    ka.parent.mkdir(parents=True)
     ka.write_text("#!/bin/sh\nexit 0\n")
     ka.chmod(0o755)
-    yield code, commit
-    git("worktree", "remove", "--force", str(code))
+    git = ["git", "-C", str(code), "-c", "user.name=t", "-c", "user.email=t@example.org"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    subprocess.run([*git, "commit", "-q", "--allow-empty", "-m", "frozen"], check=True)
+    commit = subprocess.run([*git, "rev-parse", "HEAD"], check=True, capture_output=True, text=True).stdout.strip()
+    return code, commit
 
 
 def test_a_new_grid_folder_freezes_the_commit_of_the_worktree_beside_it(tmp_path, worktree):
     code, commit = worktree
     r = start(tmp_path / "paper")
     assert r.returncode == 0, r.stderr
-    assert (tmp_path / "paper" / "code.commit").read_text().strip() == commit != git("rev-parse", "HEAD")
+    assert (tmp_path / "paper" / "code.commit").read_text().strip() == commit
     assert f"started from {code} at {commit[:12]}" in r.stdout
 
 

@@ -41,23 +41,9 @@ def batch_for(agent: DDPG, rng, n=256):
 
 
 def hand_written(agent: DDPG, x, x2, u, r, loss_scale: float):
-    from kaoffline.rl.backprop import ddpg_losses_and_grads
-
-    cfg = agent.cfg
     for w in agent.weights:  # the agent's own compute-dtype weights, recast after any edit above
         w.refresh()
-    losses = ddpg_losses_and_grads(
-        *agent.weights,
-        x,
-        x2,
-        u,
-        r,
-        gamma=cfg.gamma,
-        clip_return=cfg.clip_return,
-        max_u=cfg.max_u,
-        action_l2=cfg.action_l2,
-        loss_scale=loss_scale,
-    )
+    losses = agent.losses_and_grads(x, x2, u, r, loss_scale)  # ddpg_losses_and_grads at its settings
     return (*losses, [p.grad for p in agent.critic.parameters()], [p.grad for p in agent.actor.parameters()])
 
 

@@ -210,21 +210,7 @@ def test_fast_td3bc_gradients_equal_its_autograd_specification():
     ref_c, ref_a = critic_loss(agent, x, x2, u, r), actor_loss(agent, x, u, bc_alpha=2.5)
     g_critic = torch.autograd.grad(ref_c, list(agent.critic.parameters()))
     g_actor = torch.autograd.grad(ref_a, list(agent.actor.parameters()))
-    from kaoffline.rl.backprop import ddpg_losses_and_grads
-
-    cfg = agent.cfg
-    got = ddpg_losses_and_grads(
-        *agent.weights,
-        x,
-        x2,
-        u,
-        r,
-        gamma=cfg.gamma,
-        clip_return=cfg.clip_return,
-        max_u=cfg.max_u,
-        action_l2=cfg.action_l2,
-        bc_alpha=2.5,
-    )
+    got = agent.losses_and_grads(x, x2, u, r, bc_alpha=2.5)  # ddpg_losses_and_grads at the agent's settings
     assert got[0] == pytest.approx(ref_c.item(), rel=1e-5) and got[1] == pytest.approx(ref_a.item(), rel=1e-5)
     for p, g in zip([*agent.critic.parameters(), *agent.actor.parameters()], [*g_critic, *g_actor]):
         torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)

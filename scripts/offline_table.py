@@ -131,27 +131,44 @@ def _spec_epochs(spec: dict) -> str:
     return ", ".join(str(e) for e in sorted({e["epochs"] for e in spec["experiments"].values()}))
 
 
-def _peer_pairs(dname, algo, config, ev, best_none, none_of) -> list[str]:
-    """One peer seed paired by goal with our best `none` and our own objective of its algorithm
+def _peer_pairs(config, ev, best_none, none_of) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """One peer seed's goals paired with our best `none` and our own objective of its algorithm
     (TD3+BC against our `td3bc`; `none_of` is keyed by row label, so only our objective at its
-    default settings matches), each on the same seed."""
+    default settings matches), each on the same seed: (our experiment, the peer's successes, ours)."""
     against = {best_none[2]: best_none[1]} if best_none else {}
     if config["algo"] in none_of:
         episodes, name = none_of[config["algo"]]
         against.setdefault(name, episodes)
-    lines = []
+    pairs = []
     for name, episodes in against.items():
         ours = episodes.get(config["seed"])
         if ours is not None and ev[1] is not None and np.array_equal(ev[1]["goal"], ours["goal"]):
-            what = f"{algo} s{config['seed']} - ours {name} none s{config['seed']}"
-            lines.append(_row([dname, what, _paired(ev[1], ours)]))
+            pairs.append((name, ev[1]["success"], ours["success"]))
+    return pairs
+
+
+def _pair_lines(dname: str, algo: str, name: str, pairs: list[tuple[int, np.ndarray, np.ndarray]]) -> list[str]:
+    """A peer against one of ours: each seed paired by goal, then with two or more seeds all their
+    goals pooled, with each seed's difference and how many share the pooled one's sign."""
+    from kaoffline.evaluate.core import paired_difference
+    from kaoffline.reproduce.report import per_seed_signs
+
+    lines = [
+        _row([dname, f"{algo} s{s} - ours {name} none s{s}", _points(paired_difference(x, y))]) for s, x, y in pairs
+    ]
+    if len(pairs) > 1:
+        pooled = paired_difference(np.concatenate([x for _, x, _ in pairs]), np.concatenate([y for _, _, y in pairs]))
+        seeds = ",".join(str(s) for s, _, _ in pairs)
+        per_seed = per_seed_signs([100 * paired_difference(x, y)[0] for _, x, y in pairs], 100 * pooled[0])
+        what = f"{algo} - ours {name} none, seeds {seeds} pooled: per seed {per_seed}"
+        lines.append(_row([dname, what, _points(pooled)]))
     return lines
 
 
 def _peer_rows(peers, dname, data_cell, data, best_none, none_of) -> tuple[list[str], list[str]]:
     """The table rows of `dname`'s d3rlpy peers, one per algorithm with its seeds pooled as our
-    cells are, and each peer seed paired by goal with our best `none` and with our objective of
-    its algorithm (d3rlpy's TD3+BC against our `td3bc`)."""
+    cells are, and the peer paired by goal with our best `none` and with our objective of its
+    algorithm (d3rlpy's TD3+BC against our `td3bc`): per seed, then pooled over the seeds."""
     lines, peer_lines = [], []
     runs: dict[tuple[str, int], list] = {}  # (algo, epochs) -> [(config, evaluation)], by seed
     for folder in sorted(Path(peers).glob(f"{dname}-*")) if peers else []:
@@ -163,8 +180,12 @@ def _peer_rows(peers, dname, data_cell, data, best_none, none_of) -> tuple[list[
         cell, k, n = _cell([ev for _, ev in seeds])
         algo = f"d3rlpy {algo_name}"
         lines.append(_row([dname, data_cell, algo, "none", epochs, cell, "-", _vs_data(k, n, data)]))
-        for config, ev in seeds:
-            peer_lines += _peer_pairs(dname, algo, config, ev, best_none, none_of)
+        against: dict[str, list] = {}  # our experiment -> [(seed, the peer's successes, ours)]
+        for config, ev in sorted(seeds, key=lambda se: se[0]["seed"]):
+            for name, x, y in _peer_pairs(config, ev, best_none, none_of):
+                against.setdefault(name, []).append((config["seed"], x, y))
+        for name, pairs in against.items():
+            peer_lines += _pair_lines(dname, algo, name, pairs)
     return lines, peer_lines
 
 
@@ -245,7 +266,8 @@ def main(argv=None) -> int:
     if peer_lines:
         md += [
             "Peers against our best objective's `none`, and against our objective of the same algorithm",
-            "where there is one (last policies), paired by goal, 95% interval:",
+            "where there is one (last policies), paired by goal, 95% interval: each seed, then the seeds'",
+            "goals pooled:",
             "",
             "| dataset | comparison | points |",
             "| --- | --- | --- |",

@@ -321,7 +321,7 @@ def points_interval(d: float, lo: float, hi: float) -> str:
     return "-" if math.isnan(d) else f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]"
 
 
-def _per_seed(per_seed: list[float], d: float) -> str:
+def per_seed_signs(per_seed: list[float], d: float) -> str:
     """Each seed's difference, and with two or more how many share the sign of the pooled one."""
     text = ", ".join(f"{x:+.1f}" for x in per_seed)
     if len(per_seed) < 2 or math.isnan(d):
@@ -339,7 +339,7 @@ def comparison_rows(cells: list, c: dict, words=("holds", "reversed", "not separ
     if c["paired"]:
         seeds, n, (d, lo, hi), per_seed = c["paired"]
         rows.append(
-            cells + [len(seeds), n, points_interval(d, lo, hi), _per_seed(per_seed, d), _verdict(lo, hi, words)]
+            cells + [len(seeds), n, points_interval(d, lo, hi), per_seed_signs(per_seed, d), _verdict(lo, hi, words)]
         )
     if c["unpaired"]:
         seeds, n_a, n_b, (d, lo, hi), per_seed = c["unpaired"]
@@ -350,7 +350,7 @@ def comparison_rows(cells: list, c: dict, words=("holds", "reversed", "not separ
                 len(seeds),
                 f"not paired ({missing}: episodes not exported); {n_a} + {n_b} unpaired",
                 points_interval(d, lo, hi) + " unpaired",
-                _per_seed(per_seed, d),
+                per_seed_signs(per_seed, d),
                 _verdict(lo, hi, words) + (" (unpaired)" if not math.isnan(lo) else ""),
             ]
         )

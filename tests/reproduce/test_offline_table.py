@@ -21,6 +21,15 @@ def _table_main():
     return _table_module().main
 
 
+def _peer_table(tmp_path, monkeypatch) -> list[str]:
+    """The table of the committed records with the committed peers, as lines."""
+    monkeypatch.chdir(ROOT)  # the spec's records and policies are relative to the checkout
+    out = tmp_path / "table.md"
+    args = ["--spec", "experiments/offline.toml", "--grid", str(RESULTS), "--peers", str(RESULTS / "peer")]
+    assert _table_main()([*args, "--out", str(out)]) == 0
+    return out.read_text().splitlines()
+
+
 def test_a_cell_rounds_as_the_reports_pooled_cell():
     # 36 and 35 of 1000: 71 of 2000 is 3.55%, which the report prints as f"{100 * 71 / 2000:.1f}";
     # a mean of the two rates (3.5500000000000003) would print 3.6 beside the report's 3.5
@@ -56,11 +65,7 @@ def test_a_full_budget_run_is_a_row_and_paired_with_its_cut_twin(tmp_path, monke
 
 
 def test_a_peer_is_paired_with_our_best_none_and_with_our_objective_of_its_algorithm(tmp_path, monkeypatch):
-    monkeypatch.chdir(ROOT)
-    out = tmp_path / "table.md"
-    args = ["--spec", "experiments/offline.toml", "--grid", str(RESULTS), "--peers", str(RESULTS / "peer")]
-    assert _table_main()([*args, "--out", str(out)]) == 0
-    md = out.read_text().splitlines()
+    md = _peer_table(tmp_path, monkeypatch)
     peer = np.load(RESULTS / "peer/push-medium-td3bc-s0/eval-last/episodes.npz")
     for ours in ("push-medium-wgcsl-filter", "push-medium-td3bc"):  # the best none; our td3bc
         b = np.load(RESULTS / f"runs/{ours}/none-s0/eval-last/episodes.npz")
@@ -73,11 +78,9 @@ def test_a_peer_is_paired_with_our_best_none_and_with_our_objective_of_its_algor
 
 
 def test_a_peer_s_seeds_are_pooled_into_one_row(tmp_path, monkeypatch):
-    monkeypatch.chdir(ROOT)
-    out = tmp_path / "table.md"
-    args = ["--spec", "experiments/offline.toml", "--grid", str(RESULTS), "--peers", str(RESULTS / "peer")]
-    assert _table_main()([*args, "--out", str(out)]) == 0
-    rows = [x for x in out.read_text().splitlines() if x.startswith("| slide-medium | 28.1% of 2000 | d3rlpy td3bc |")]
+    rows = [
+        x for x in _peer_table(tmp_path, monkeypatch) if x.startswith("| slide-medium | 28.1% of 2000 | d3rlpy td3bc |")
+    ]
     seeds = sorted((RESULTS / "peer").glob("slide-medium-td3bc-s*"))
     assert len(seeds) >= 2 and len(rows) == 1
     success = np.concatenate([np.load(f / "eval-last/episodes.npz")["success"] for f in seeds]).astype(bool)
@@ -90,3 +93,27 @@ def test_a_rows_label_names_each_setting_that_differs_from_the_default():
     assert label({"objective": "td3bc"}, "final") == "td3bc"
     assert label({"objective": "td3bc", "action_l2": 0.0}, "none") == "td3bc (action_l2 0, her none)"
     assert label({"objective": "wgcsl", "wgcsl_filter": 80.0}) == "wgcsl (wgcsl_filter 80)"
+
+
+def test_a_peer_s_seeds_are_paired_with_ours_and_pooled_over_their_goals(tmp_path, monkeypatch):
+    md = _peer_table(tmp_path, monkeypatch)
+    peers = sorted((RESULTS / "peer").glob("slide-medium-iql-s*"))
+    assert len(peers) == 3  # IQL has no objective of ours: only against our best none, plain wgcsl
+    xs, ys, per_seed = [], [], []
+    for s in range(3):
+        a = np.load(RESULTS / f"peer/slide-medium-iql-s{s}/eval-last/episodes.npz")
+        b = np.load(RESULTS / f"runs/slide-medium-wgcsl/none-s{s}/eval-last/episodes.npz")
+        assert np.array_equal(a["goal"], b["goal"])
+        xs.append(a["success"].astype(float))
+        ys.append(b["success"].astype(float))
+        per_seed.append(100 * (xs[-1].mean() - ys[-1].mean()))
+    d = 100 * (np.concatenate(xs).mean() - np.concatenate(ys).mean())
+    line = next(x for x in md if "| d3rlpy iql - ours slide-medium-wgcsl none, seeds 0,1,2 pooled" in x)
+    same = sum((p > 0) == (d > 0) for p in per_seed if p != 0)
+    assert f"{same} of 3 seeds of its sign" in line and f"{per_seed[0]:+.1f}, {per_seed[1]:+.1f}" in line
+    assert line.split("|")[-2].strip().startswith(f"{d:+.1f} [")
+    lo, hi = (float(v) for v in line.rsplit("[", 1)[1].rstrip(" |]").split(","))
+    assert lo < d < hi
+    # one seed's own row stays, and a peer with one seed gets no pooled row
+    assert any("| d3rlpy iql s1 - ours slide-medium-wgcsl none s1 |" in x for x in md)
+    assert not any("d3rlpy iql - ours push-medium" in x for x in md)

@@ -272,8 +272,8 @@ def test_one_h_mm_ss_for_the_report_and_the_live_view():
 
 
 def test_per_seed_differences_say_how_many_seeds_share_the_pooled_sign():
-    from kaoffline.reproduce.report import _per_seed
+    from kaoffline.reproduce.report import per_seed_signs
 
-    assert _per_seed([29.3, 68.2], 48.8) == "+29.3, +68.2 (2 of 2 seeds of its sign)"
-    assert _per_seed([-2.2, 0.5, 0.0], -1.4) == "-2.2, +0.5, +0.0 (1 of 3 seeds of its sign)"
-    assert _per_seed([3.0], 3.0) == "+3.0"  # one seed: nothing to agree with
+    assert per_seed_signs([29.3, 68.2], 48.8) == "+29.3, +68.2 (2 of 2 seeds of its sign)"
+    assert per_seed_signs([-2.2, 0.5, 0.0], -1.4) == "-2.2, +0.5, +0.0 (1 of 3 seeds of its sign)"
+    assert per_seed_signs([3.0], 3.0) == "+3.0"  # one seed: nothing to agree with

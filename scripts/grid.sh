@@ -80,8 +80,7 @@ case "${1:-status}" in
     # the report only reads the run directories (and the records): this checkout's code draws it,
     # so a new table in the report reaches runs the frozen code trained
     frozen_code >/dev/null
-    # from the checkout (cwd), by its relative path: the committed report names no machine's path
-    .venv/bin/ka reproduce experiments/paper.toml --out "$GRID" --report-only >/dev/null
+    .venv/bin/ka reproduce "$SPEC" --out "$GRID" --report-only >/dev/null
     # report, runs (config, progress, evaluations with their episodes), predictors; records of runs
     # this grid does not hold (finished on an earlier machine) are kept
     .venv/bin/python -m kaoffline.reproduce.export --out "$GRID" --to results/paper

@@ -153,13 +153,12 @@ def _pair_lines(dname: str, algo: str, name: str, pairs: list[tuple[int, np.ndar
     from kaoffline.evaluate.core import paired_difference
     from kaoffline.reproduce.report import per_seed_signs
 
-    lines = [
-        _row([dname, f"{algo} s{s} - ours {name} none s{s}", _points(paired_difference(x, y))]) for s, x, y in pairs
-    ]
+    each = [paired_difference(x, y) for _, x, y in pairs]  # once per seed: its row and the pooled row's list
+    lines = [_row([dname, f"{algo} s{s} - ours {name} none s{s}", _points(d)]) for (s, _, _), d in zip(pairs, each)]
     if len(pairs) > 1:
         pooled = paired_difference(np.concatenate([x for _, x, _ in pairs]), np.concatenate([y for _, _, y in pairs]))
         seeds = ",".join(str(s) for s, _, _ in pairs)
-        per_seed = per_seed_signs([100 * paired_difference(x, y)[0] for _, x, y in pairs], 100 * pooled[0])
+        per_seed = per_seed_signs([100 * d[0] for d in each], 100 * pooled[0])
         what = f"{algo} - ours {name} none, seeds {seeds} pooled: per seed {per_seed}"
         lines.append(_row([dname, what, _points(pooled)]))
     return lines

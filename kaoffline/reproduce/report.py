@@ -741,7 +741,7 @@ def _write_report(
     summary.to_csv(tmp / "results.csv", index=False)
     n_done = len(finished)
     md = [
-        f"# ka reproduce: {spec_path}",
+        f"# ka reproduce: {_where(spec_path)}",
         "",
         f"{n_done} of {len(runs)} runs finished. Success in percent on each run's evaluation episodes "
         "(the same goals for every run: seed 0 of the evaluation stream), mean +- std over the finished seeds "
